@@ -1,0 +1,8 @@
+"""stagejax: a pure-JAX rerun of the stage-information interface study on LIBERO-10 (MJX).
+
+Subpackages: `sim` (LIBERO-10 on MJX), `data` (experts, demos, annotations, batches),
+`model` (GR00T-style policy and progress model), `rollout` (stage pointer, closed loop,
+evaluation), `experiment` (presets, runner, report). The CLI is `python -m stagejax.run`.
+"""
+
+__version__ = "0.1.0"

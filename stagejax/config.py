@@ -1,0 +1,239 @@
+"""Every number of the protocol, as frozen dataclasses, and the named presets.
+
+`get_preset(name)` returns a `StudyConfig`; `"auto"` picks `paper` when JAX sees a GPU and
+`cpu` otherwise. Variants are made with `dataclasses.replace`. `config_hash` fingerprints a
+config (or one section of it) so that cached artifacts can be checked against the config that
+would make them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import hashlib
+import json
+from dataclasses import dataclass, field
+
+from stagejax.errors import ConfigError
+
+INTERFACES = ("original", "taskctx", "stage_state")
+INTERFACE_LABELS = {
+    "original": "Original",
+    "taskctx": "TaskCtx",
+    "stage_state": "Ordinal Stage-State",
+}
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """LIBERO-10 on MJX."""
+
+    physics_dt: float = 0.005  # s; MJX Panda setups use 5 ms (mjx-notes)
+    control_hz: float = 20.0  # LIBERO's OSC_POSE runs at 20 Hz
+    solver: str = "CG"  # Newton is pathological under vmap on CPU (mjx-notes)
+    iterations: int = 5
+    ls_iterations: int = 8
+    max_geom_pairs: int = 24  # MJX collision caps (mjx-notes: 221 ms -> 7.5 ms)
+    max_contact_points: int = 24
+    pos_scale: float = 0.05  # m per control step at |action| = 1 (OSC_POSE output limit)
+    rot_scale: float = 0.5  # rad per control step at |action| = 1
+    settle_steps: int = 10  # control steps of zero action after mapping an init state
+    max_episode_steps: int = 520  # libero_10 evaluation horizon
+    wait_steps: int = 10  # LIBERO evaluators' wait steps (gripper open, no motion)
+
+    @property
+    def substeps(self) -> int:
+        return int(round(1.0 / (self.control_hz * self.physics_dt)))
+
+
+@dataclass(frozen=True)
+class CameraConfig:
+    """Pure-JAX ray-cast cameras: agentview and robot0_eye_in_hand."""
+
+    resolution: int = 64  # square images; 64 for `paper`
+    cameras: tuple[str, ...] = ("agentview", "robot0_eye_in_hand")
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """Scripted demonstrations, annotations and the training dataset."""
+
+    demos_generated: int = 50  # successful demos generated per task
+    demos_per_task: int = 30  # the study fine-tunes on the first 30
+    max_demo_steps: int = 505  # longest LIBERO-10 demonstration
+    demo_seed: int = 0  # key for sampled training init states and expert variety
+    k_max: int = 6  # K_max = max_tau K_tau for LIBERO-10
+    horizon: int = 16  # action chunk length H
+    pretrain_demos_per_stage: int = 8  # single-stage sub-task episodes per (task, stage)
+    max_attempts: int = 4  # regeneration rounds for failed demos before giving up
+
+
+@dataclass(frozen=True)
+class ModelConfig:
+    """GR00T-style VLA at a small width. Structure is the study's; widths are ours."""
+
+    width: int = 128  # DiT / backbone width
+    heads: int = 4
+    encoder_layers: int = 2  # frozen encoder stub depth
+    top_layers: int = 4  # trainable top language layers
+    dit_layers: int = 32  # N1.6 DiT depth
+    patch: int = 8  # image patch size (pixels)
+    max_prompt_len: int = 24  # tokens
+    max_state_dim: int = 64  # zero-padded state input (ninth column exists everywhere)
+    max_action_dim: int = 32
+    state_dim: int = 8  # LIBERO state used by GR00T
+    action_dim: int = 7
+    horizon: int = 16
+    num_inference_steps: int = 4  # Euler steps of the flow sampler
+    timestep_buckets: int = 1000
+    compute_dtype: str = "float32"  # "bfloat16" on GPU presets
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Optimiser and step budgets (GR00T fine-tuning defaults)."""
+
+    lr: float = 1e-4
+    weight_decay: float = 1e-5
+    warmup_ratio: float = 0.05
+    grad_clip: float = 1.0
+    batch_size: int = 64
+    pretrain_steps: int = 5000
+    pretrain_lr: float = 3e-4
+    progress_steps: int = 10000
+    direct_steps: int = 5000
+    continuation_steps: int = 1000
+    seeds: tuple[int, ...] = (101, 202, 303)
+    pretrain_seed: int = 0
+    progress_seed: int = 1
+    log_every: int = 100  # steps per compiled training chunk / progress line
+
+
+@dataclass(frozen=True)
+class RolloutConfig:
+    """Closed-loop evaluation with the shared stage pointer."""
+
+    action_stride: int = 8  # actions executed per 16-step chunk
+    progress_stride: int = 8  # control steps between progress queries
+    progress_threshold: float = 0.8
+    min_stage_frames: int = 15
+    max_steps: int = 520
+    rollout_seed: int = 7001
+    n_envs: int = 10  # envs stepped together; results do not depend on it
+    episodes_per_task: int = 50
+    tasks: tuple[int, ...] = tuple(range(10))
+
+
+@dataclass(frozen=True)
+class StudyConfig:
+    name: str = "paper"
+    sim: SimConfig = field(default_factory=SimConfig)
+    camera: CameraConfig = field(default_factory=CameraConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    model: ModelConfig = field(default_factory=ModelConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+    rollout: RolloutConfig = field(default_factory=RolloutConfig)
+    interfaces: tuple[str, ...] = INTERFACES
+
+    def __post_init__(self):
+        bad = [i for i in self.interfaces if i not in INTERFACES]
+        if bad:
+            raise ConfigError(f"unknown interface(s) {bad}; choose from {list(INTERFACES)}")
+        if self.model.horizon != self.data.horizon:
+            raise ConfigError("model.horizon must equal data.horizon")
+        if self.rollout.action_stride > self.model.horizon:
+            raise ConfigError("rollout.action_stride cannot exceed the chunk horizon")
+        if self.model.state_dim + 1 > self.model.max_state_dim:
+            raise ConfigError("model.max_state_dim must leave room for the ninth state value")
+
+
+def _paper() -> StudyConfig:
+    return StudyConfig(name="paper", model=ModelConfig(compute_dtype="bfloat16"))
+
+
+def _cpu() -> StudyConfig:
+    """Whole protocol shape (10 tasks, 3 seeds, 3 interfaces) at a 2-core-CPU budget."""
+    return StudyConfig(
+        name="cpu",
+        camera=CameraConfig(resolution=32),
+        data=DataConfig(demos_generated=12, demos_per_task=10, pretrain_demos_per_stage=2),
+        model=ModelConfig(width=64, heads=4, encoder_layers=1, patch=8),
+        train=TrainConfig(
+            batch_size=32, pretrain_steps=400, progress_steps=300, direct_steps=200,
+            continuation_steps=40, log_every=20,
+        ),
+        rollout=RolloutConfig(episodes_per_task=2, n_envs=20),
+    )
+
+
+def _smoke() -> StudyConfig:
+    """CI-sized: every stage of the pipeline, tiny everything."""
+    return StudyConfig(
+        name="smoke",
+        sim=SimConfig(max_episode_steps=48),
+        camera=CameraConfig(resolution=16),
+        data=DataConfig(demos_generated=2, demos_per_task=2, pretrain_demos_per_stage=1),
+        model=ModelConfig(width=32, heads=2, encoder_layers=1, top_layers=4, dit_layers=4,
+                          patch=8, max_prompt_len=24),
+        train=TrainConfig(batch_size=8, pretrain_steps=6, progress_steps=4, direct_steps=4,
+                          continuation_steps=2, seeds=(101, 202), log_every=2),
+        rollout=RolloutConfig(episodes_per_task=2, n_envs=4, max_steps=48, tasks=(0, 2)),
+    )
+
+
+PRESETS = {"smoke": _smoke, "cpu": _cpu, "paper": _paper}
+
+
+def has_gpu() -> bool:
+    import jax
+
+    try:
+        return any(d.platform == "gpu" for d in jax.devices())
+    except RuntimeError:
+        return False
+
+
+def get_preset(name: str = "auto") -> StudyConfig:
+    """The named preset; `auto` is `paper` on a GPU, `cpu` otherwise."""
+    if name == "auto":
+        name = "paper" if has_gpu() else "cpu"
+    if name not in PRESETS:
+        close = difflib.get_close_matches(name, PRESETS, n=1)
+        hint = f" Did you mean {close[0]!r}?" if close else ""
+        raise ConfigError(f"unknown preset {name!r}; choose from {sorted(PRESETS)}.{hint}")
+    return PRESETS[name]()
+
+
+def to_dict(cfg) -> dict:
+    """A JSON-ready dict of a config (or a section of one)."""
+    return json.loads(json.dumps(dataclasses.asdict(cfg)))
+
+
+def config_hash(cfg) -> str:
+    """Stable 12-hex fingerprint of a config or section (field order independent)."""
+    blob = json.dumps(to_dict(cfg), sort_keys=True).encode()
+    return hashlib.sha256(blob).hexdigest()[:12]
+
+
+def from_dict(d: dict) -> StudyConfig:
+    """Inverse of `to_dict` for a whole StudyConfig (tuples restored)."""
+    sections = {
+        "sim": SimConfig, "camera": CameraConfig, "data": DataConfig,
+        "model": ModelConfig, "train": TrainConfig, "rollout": RolloutConfig,
+    }
+    kw = {}
+    for key, value in d.items():
+        if key in sections:
+            cls = sections[key]
+            names = {f.name for f in dataclasses.fields(cls)}
+            unknown = set(value) - names
+            if unknown:
+                raise ConfigError(f"config section {key!r} has unknown field(s) {sorted(unknown)}")
+            kw[key] = cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
+        elif key == "interfaces":
+            kw[key] = tuple(value)
+        elif key == "name":
+            kw[key] = value
+        else:
+            raise ConfigError(f"config has unknown field {key!r}")
+    return StudyConfig(**kw)
