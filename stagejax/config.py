@@ -31,10 +31,10 @@ class SimConfig:
     physics_dt: float = 0.005  # s; MJX Panda setups use 5 ms (mjx-notes)
     control_hz: float = 20.0  # LIBERO's OSC_POSE runs at 20 Hz
     solver: str = "CG"  # Newton is pathological under vmap on CPU (mjx-notes)
-    iterations: int = 5
+    iterations: int = 30  # CG at 5 iterations lets resting 5-30 g boxes slide cm (measured)
     ls_iterations: int = 8
-    max_geom_pairs: int = 24  # MJX collision caps (mjx-notes: 221 ms -> 7.5 ms)
-    max_contact_points: int = 24
+    max_geom_pairs: int = 32  # MJX collision caps per collision function (mjx-notes)
+    max_contact_points: int = 64  # 8 resting boxes x 4 points need 32; 24 dropped contacts
     pos_scale: float = 0.05  # m per control step at |action| = 1 (OSC_POSE output limit)
     rot_scale: float = 0.5  # rad per control step at |action| = 1
     settle_steps: int = 10  # control steps of zero action after mapping an init state
@@ -66,6 +66,8 @@ class DataConfig:
     horizon: int = 16  # action chunk length H
     pretrain_demos_per_stage: int = 8  # single-stage sub-task episodes per (task, stage)
     max_attempts: int = 4  # regeneration rounds for failed demos before giving up
+    expert_eval_episodes: int = 50  # init states per set (sampled, LIBERO's) for expert success
+    corpus_seed: int = 1  # key for the pretraining corpus's sampled init states (not demo_seed)
 
 
 @dataclass(frozen=True)
@@ -78,7 +80,9 @@ class ModelConfig:
     top_layers: int = 4  # trainable top language layers
     dit_layers: int = 32  # N1.6 DiT depth
     patch: int = 8  # image patch size (pixels)
-    max_prompt_len: int = 24  # tokens
+    max_prompt_len: int = 32  # tokens; task + longest stage phrase is 30 for LIBERO-10
+    vocab_size: int = 256  # token-embedding rows; the project's vocabulary is ~60 words + corpus
+    num_cameras: int = 2  # agentview + robot0_eye_in_hand
     max_state_dim: int = 64  # zero-padded state input (ninth column exists everywhere)
     max_action_dim: int = 32
     state_dim: int = 8  # LIBERO state used by GR00T
@@ -122,6 +126,11 @@ class RolloutConfig:
     n_envs: int = 10  # envs stepped together; results do not depend on it
     episodes_per_task: int = 50
     tasks: tuple[int, ...] = tuple(range(10))
+    # Envs computed side by side in one compiled step (n_envs is rounded up to a multiple,
+    # per device). XLA rounds a matmul row differently for different batch widths, so records
+    # are bitwise independent of n_envs and device count only for a fixed `lanes`; 0 vmaps
+    # the whole batch (fastest, identical only up to float rounding). Results depend on it.
+    lanes: int = 10
 
 
 @dataclass(frozen=True)
@@ -156,13 +165,14 @@ def _cpu() -> StudyConfig:
     return StudyConfig(
         name="cpu",
         camera=CameraConfig(resolution=32),
-        data=DataConfig(demos_generated=12, demos_per_task=10, pretrain_demos_per_stage=2),
+        data=DataConfig(demos_generated=12, demos_per_task=10, pretrain_demos_per_stage=2,
+                        expert_eval_episodes=12),
         model=ModelConfig(width=64, heads=4, encoder_layers=1, patch=8),
         train=TrainConfig(
             batch_size=32, pretrain_steps=400, progress_steps=300, direct_steps=200,
             continuation_steps=40, log_every=20,
         ),
-        rollout=RolloutConfig(episodes_per_task=2, n_envs=20),
+        rollout=RolloutConfig(episodes_per_task=2, n_envs=20, lanes=1),
     )
 
 
@@ -172,12 +182,13 @@ def _smoke() -> StudyConfig:
         name="smoke",
         sim=SimConfig(max_episode_steps=48),
         camera=CameraConfig(resolution=16),
-        data=DataConfig(demos_generated=2, demos_per_task=2, pretrain_demos_per_stage=1),
+        data=DataConfig(demos_generated=2, demos_per_task=2, pretrain_demos_per_stage=1,
+                        expert_eval_episodes=2),
         model=ModelConfig(width=32, heads=2, encoder_layers=1, top_layers=4, dit_layers=4,
-                          patch=8, max_prompt_len=24),
+                          patch=8, max_prompt_len=32),
         train=TrainConfig(batch_size=8, pretrain_steps=6, progress_steps=4, direct_steps=4,
                           continuation_steps=2, seeds=(101, 202), log_every=2),
-        rollout=RolloutConfig(episodes_per_task=2, n_envs=4, max_steps=48, tasks=(0, 2)),
+        rollout=RolloutConfig(episodes_per_task=2, n_envs=4, max_steps=48, tasks=(0, 2), lanes=1),
     )
 
 

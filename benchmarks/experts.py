@@ -1,0 +1,116 @@
+"""Scripted-expert success per task on sampled training states and LIBERO's fixed states.
+
+    python benchmarks/experts.py [--n 50] [--tasks 0,1,...] [--preset paper] [--trace]
+
+Runs every requested task through one compiled, batched rollout (task id traced), prints a
+table and writes benchmarks/results/experts.json. `--trace` also prints, for failed episodes,
+the phase sequence and the goal terms, which is how the plans were tuned.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--n", type=int, default=50)
+    ap.add_argument("--tasks", default="0,1,2,3,4,5,6,7,8,9")
+    ap.add_argument("--preset", default="auto")
+    ap.add_argument("--steps", type=int, default=0)
+    ap.add_argument("--trace", action="store_true")
+    ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
+                                                  "experts.json"))
+    args = ap.parse_args(argv)
+
+    from stagejax import sim
+    from stagejax.config import get_preset
+    from stagejax.data import experts as X
+
+    cfg = get_preset(args.preset)
+    tasks = [int(t) for t in args.tasks.split(",")]
+    steps = args.steps or cfg.data.max_demo_steps
+    t0 = time.perf_counter()
+    scene = sim.build_scene(cfg.sim)
+    plans = X.build_plans(scene)
+    names = [[p.name for p in v[0]] for v in X.task_plans(scene)[0]]
+    key = jax.random.PRNGKey(cfg.data.demo_seed)
+    # one batch over all tasks and both sets: one compile
+    tids, inits, keys, sets = [], [], [], []
+    for t in tasks:
+        for name in ("sampled", "libero"):
+            if name == "sampled":
+                init = sim.sample_init_states(scene, jax.random.fold_in(key, 1000 + t), t, args.n)
+            else:
+                init = jax.tree.map(lambda x: x[:args.n], sim.libero_init_states(scene, t))
+            m = jax.tree.leaves(init)[0].shape[0]
+            inits.append(init)
+            tids += [t] * m
+            sets += [name] * m
+            keys.append(jax.vmap(lambda i: jax.random.fold_in(jax.random.fold_in(key, t), i))(
+                jnp.arange(m) + (0 if name == "sampled" else 1 << 20)))
+    inits = jax.tree.map(lambda *x: jnp.concatenate(x), *inits)
+    keys = jnp.concatenate(keys)
+    tids = jnp.asarray(tids, jnp.int32)
+    run = jax.jit(X.rollout_fn(scene, plans, steps))
+    t1 = time.perf_counter()
+    r = jax.device_get(run(tids, inits, keys))
+    t2 = time.perf_counter()
+    B = len(sets)
+    print(f"{B} episodes x {steps} steps: build {t1 - t0:.0f} s, compile+run {t2 - t1:.0f} s "
+          f"({B * steps / (t2 - t1):.0f} env-steps/s incl. compile)", flush=True)
+    sets = np.array(sets)
+    tids_np = np.asarray(tids)
+    ok = np.asarray(r.ever_success)
+    final_ok = np.asarray(r.success)[np.arange(B), np.minimum(np.asarray(r.length), steps) - 1]
+    rows = []
+    print(f"{'task':>4} {'sampled':>8} {'libero':>7} {'final_s':>8} {'final_l':>8} {'len_s':>6} {'len_l':>6} "
+          f"{'swap%':>6}")
+    for t in tasks:
+        row = {"task_id": t, "task": sim.TASKS[t].language}
+        for name in ("sampled", "libero"):
+            m = (tids_np == t) & (sets == name)
+            row[f"success_{name}"] = float(ok[m].mean())
+            row[f"final_success_{name}"] = float(final_ok[m].mean())
+            row[f"mean_length_{name}"] = float(np.asarray(r.length)[m].mean())
+            row[f"done_{name}"] = float((np.asarray(r.length)[m] < steps).mean())
+            row[f"n_{name}"] = int(m.sum())
+        row["swapped_fraction"] = float(np.asarray(r.variant)[tids_np == t].mean())
+        rows.append(row)
+        print(f"{t:>4} {row['success_sampled']:>8.2f} {row['success_libero']:>7.2f} "
+              f"{row['final_success_sampled']:>8.2f} {row['final_success_libero']:>8.2f} "
+              f"{row['mean_length_sampled']:>6.0f} {row['mean_length_libero']:>6.0f} "
+              f"{100 * row['swapped_fraction']:>5.0f}%", flush=True)
+    if args.trace:
+        ph, stg = np.asarray(r.phase), np.asarray(r.stage)
+        for b in range(B):
+            if final_ok[b]:
+                continue
+            t = tids_np[b]
+            seq, prev = [], -1
+            for s in range(steps):
+                if ph[b, s] != prev:
+                    prev = ph[b, s]
+                    seq.append(f"{s}:{names[t][prev]}")
+            print(f"FAIL task {t} {sets[b]} ep {b}: ever {ok[b]} len {r.length[b]} :: " + " ".join(seq))
+    os.makedirs(os.path.dirname(args.out), exist_ok=True)
+    tmp = args.out + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump({"preset": cfg.name, "n": args.n, "steps": steps, "device": str(jax.devices()[0]),
+                   "seconds": t2 - t0, "tasks": rows}, f, indent=1)
+    os.replace(tmp, args.out)
+    return rows
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,170 @@
+"""Model benchmark: forward latency of one action-chunk request (batch 1 and 50), train
+steps/s at the preset batch (64 for `paper`), param counts, compile times; also one vmapped
+program training 3 members (`train.train_many`'s step) against 3 separate runs.
+
+    python benchmarks/model.py [--presets paper,cpu] [--train-steps 50]
+
+Prints a table and writes benchmarks/results/model_<platform>.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+
+sys.path.insert(0, os.path.join(os.path.dirname(os.path.abspath(__file__)), ".."))
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+
+from stagejax import config  # noqa: E402
+from stagejax.data import dataset as ds  # noqa: E402
+from stagejax.data.stages import K_MAX, STAGE_PHRASES  # noqa: E402
+from stagejax.model import interfaces, policy, tokenizer, train  # noqa: E402
+
+
+def synthetic_dataset(cfg, n=2048, seed=0):
+    rng = np.random.default_rng(seed)
+    r = cfg.camera.resolution
+    ends = np.minimum((np.arange(n) // 256 + 1) * 256, n).astype(np.int32)
+    return ds.Dataset(
+        images=jnp.asarray(rng.integers(0, 256, (n, 2, r, r, 3), dtype=np.uint8)),
+        state=jnp.asarray(rng.uniform(-1, 1, (n, 8)), jnp.float32),
+        actions=jnp.asarray(rng.uniform(-1, 1, (n, 7)), jnp.float32),
+        stage=jnp.asarray(rng.integers(1, 5, n), jnp.int32),
+        phrase_stage=jnp.asarray(rng.integers(1, 5, n), jnp.int32),
+        progress=jnp.asarray(rng.uniform(0, 1, n), jnp.float32),
+        task_id=jnp.asarray(rng.integers(0, 10, n), jnp.int32),
+        prompt_id=jnp.asarray(rng.integers(0, 10, n), jnp.int32),
+        episode_end=jnp.asarray(ends), horizon=cfg.model.horizon)
+
+
+def _timed(fn, *args, reps=20):
+    out = fn(*args)
+    jax.block_until_ready(out)
+    ts = []
+    for _ in range(reps):
+        t0 = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        ts.append(time.perf_counter() - t0)
+    return float(np.median(ts))
+
+
+def bench(preset: str, train_steps: int, reps: int, width: int | None = None) -> dict:
+    import dataclasses  # noqa: PLC0415
+
+    cfg = config.get_preset(preset)
+    if width:
+        cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, width=width))
+    m = cfg.model
+    tok = tokenizer.Tokenizer.build()
+    prompts = interfaces.PromptTable.build(tok, m, tokenizer.task_languages(), STAGE_PHRASES)
+    data = synthetic_dataset(cfg)
+    params = policy.init(jax.random.PRNGKey(0), m)
+    mask = policy.trainable_mask(params, "finetune")
+    n_tr = sum(int(np.size(p)) for p, k in zip(jax.tree_util.tree_leaves(params),
+                                               jax.tree_util.tree_leaves(mask)) if k)
+    n_all = sum(int(np.size(p)) for p in jax.tree_util.tree_leaves(params))
+    res = {"preset": preset, "model": config.to_dict(m), "batch_size": cfg.train.batch_size,
+           "params_trainable": n_tr, "params_frozen": n_all - n_tr, "params_total": n_all}
+
+    # ---- forward latency of one chunk request (encoder + 4 Euler steps), interface stage_state
+    @jax.jit
+    def request(params, images, state8, task, k, key):
+        tokens, s64 = interfaces.policy_inputs(2, prompts, task, k, state8, K_MAX, m.max_state_dim)
+        return policy.sample_actions(params, m, images, tokens, s64, key)
+
+    for b in (1, 50):
+        idx = jnp.arange(b)
+        args = (params, data.images[idx], data.state[idx], data.task_id[idx], data.stage[idx],
+                jax.random.split(jax.random.PRNGKey(1), b))
+        t0 = time.perf_counter()
+        compiled = request.lower(*args).compile()
+        res[f"request_compile_s_b{b}"] = time.perf_counter() - t0
+        res[f"request_latency_ms_b{b}"] = 1e3 * _timed(compiled, *args, reps=reps)
+
+    # ---- training: one compiled chunk of `chunk` steps (as train.train runs it)
+    tx, _ = train.make_optimizer(cfg.train, mask, 5000)
+    step = train.make_step(m, tx, mask, "flow", cfg.train.batch_size, ds.sample_batch)
+    chunk = min(train_steps, cfg.train.log_every)
+    codes = jnp.asarray([2], jnp.int32)
+    fn = train._chunk_fn(step, chunk, many=False)
+    state = train.TrainState(params, tx.init(params), jnp.zeros((), jnp.int32))
+    key = jax.random.PRNGKey(101)
+    t0 = time.perf_counter()
+    compiled = fn.lower(state, data, prompts, codes, key).compile()
+    res["train_compile_s"] = time.perf_counter() - t0
+    state, met = compiled(state, data, prompts, codes, key)  # warm-up
+    jax.block_until_ready(met)
+    n_chunks = max(1, train_steps // chunk)
+    t0 = time.perf_counter()
+    for _ in range(n_chunks):
+        state, met = compiled(state, data, prompts, codes, key)
+    jax.block_until_ready(met)
+    dt = time.perf_counter() - t0
+    res["train_steps_per_s"] = n_chunks * chunk / dt
+    res["finetune_5k_estimate_s"] = 5000 / res["train_steps_per_s"] + res["train_compile_s"]
+    res["loss_finite"] = bool(np.all(np.isfinite(np.asarray(met["loss"]))))
+
+    # ---- 3 members in one vmapped program
+    fn3 = train._chunk_fn(step, chunk, many=True)
+    p3 = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (3,) + x.shape), params)
+    st3 = train.TrainState(p3, jax.vmap(tx.init)(p3), jnp.zeros((3,), jnp.int32))
+    codes3 = jnp.asarray([[0], [1], [2]], jnp.int32)
+    keys3 = jnp.stack([jax.random.PRNGKey(s) for s in (101, 202, 303)])
+    t0 = time.perf_counter()
+    c3 = fn3.lower(st3, data, prompts, codes3, keys3).compile()
+    res["train3_compile_s"] = time.perf_counter() - t0
+    st3, met = c3(st3, data, prompts, codes3, keys3)
+    jax.block_until_ready(met)
+    t0 = time.perf_counter()
+    for _ in range(n_chunks):
+        st3, met = c3(st3, data, prompts, codes3, keys3)
+    jax.block_until_ready(met)
+    res["train3_vmapped_member_steps_per_s"] = 3 * n_chunks * chunk / (time.perf_counter() - t0)
+    res["vmap3_speedup_vs_sequential"] = res["train3_vmapped_member_steps_per_s"] / res["train_steps_per_s"]
+    return res
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--presets", default="paper,cpu")
+    ap.add_argument("--train-steps", type=int, default=100)
+    ap.add_argument("--reps", type=int, default=20)
+    ap.add_argument("--out", default=None)
+    ap.add_argument("--width", type=int, default=None, help="override model.width (exploration)")
+    a = ap.parse_args(argv)
+    platform = jax.default_backend()
+    device = str(jax.devices()[0].device_kind)
+    results = {"platform": platform, "device": device, "jax": jax.__version__, "presets": {}}
+    for p in a.presets.split(","):
+        print(f"benchmarking preset {p} on {device} ...", flush=True)
+        r = bench(p, a.train_steps, a.reps, a.width)
+        results["presets"][p if not a.width else f"{p}_w{a.width}"] = r
+        print(json.dumps(r | {"model": None}), flush=True)
+    cols = [("params_trainable", "{:,}"), ("params_frozen", "{:,}"),
+            ("request_latency_ms_b1", "{:.2f}"), ("request_latency_ms_b50", "{:.2f}"),
+            ("request_compile_s_b1", "{:.1f}"), ("train_compile_s", "{:.1f}"),
+            ("train_steps_per_s", "{:.1f}"), ("finetune_5k_estimate_s", "{:.0f}"),
+            ("train3_vmapped_member_steps_per_s", "{:.1f}"), ("vmap3_speedup_vs_sequential", "{:.2f}")]
+    print(f"\nmodel benchmark on {device} ({platform}), jax {jax.__version__}")
+    print("| metric | " + " | ".join(results["presets"]) + " |")
+    print("|---|" + "---|" * len(results["presets"]))
+    for c, f in cols:
+        print(f"| {c} | " + " | ".join(f.format(r[c]) for r in results["presets"].values()) + " |")
+    out = a.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
+                                f"model_{platform}.json")
+    os.makedirs(os.path.dirname(out), exist_ok=True)
+    tmp = out + ".tmp"
+    with open(tmp, "w") as f:
+        json.dump(results, f, indent=1)
+    os.replace(tmp, out)
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

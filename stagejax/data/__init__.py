@@ -1,0 +1,7 @@
+"""Scripted demos, stage annotations and training batches.
+
+Public API: `annotations` (build/save/load -> Annotations, progress_targets, frame_stages),
+`dataset` (z_value, NormStats, Dataset, Batch, sample_batch, load_dataset),
+`demos.generate_demos(cfg, demos_dir)`, `pretrain_corpus` (build_corpus(cfg, dir),
+load_corpus(dir) -> Corpus); stage phrases in `stages`, the scripted experts in `experts`.
+"""

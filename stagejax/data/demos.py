@@ -1,0 +1,472 @@
+"""Scripted demonstrations: expert + env + cameras in one jit'd, batched scan per chunk.
+
+`generate_demos(cfg, demos_dir)` writes, into `demos_dir` (the runner's `OUT/demos/`):
+  task{N}.npz     uint8 images (T_total, C, H, W, 3), state (T, 8), action (T, 7), stage (T,)
+                  (canonical phrase index from the expert, one-based), episode_start,
+                  episode_length, init_index (which sampled init state made each demo)
+  manifest.json   config hash, versions, per-task counts, lengths, discards, timings
+  summary.json    per task: task_id, task, expert_success_sampled, expert_success_libero_init,
+                  mean_length, discarded
+  annotations.json, norm_stats.json (first `demos_per_task` demos of every task),
+  videos/task{N}.mp4 (first demo, active stage phrase overlaid)
+and prints a table. Tasks whose file and manifest entry exist (same config hash) are skipped,
+so a killed run resumes per task.
+
+One compiled program serves every task and round: the batch (fixed size) holds sampled
+training init states and LIBERO's fixed states side by side, with a traced task id. Time runs
+in compiled chunks of `CHUNK` control steps; the host stops as soon as every env's expert is
+done (success and the final retract), so short tasks do not pay for 505 steps.
+Per-episode keys are `fold_in(task_key, index)`, so a demo never depends on the batch size.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import platform
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from stagejax import config as config_mod
+from stagejax.data import annotations as ann_lib
+from stagejax.data.dataset import NormStats, atomic_write_json
+from stagejax.data.stages import NUM_STAGES, STAGE_PHRASES
+from stagejax.errors import ConfigError, StagejaxError
+
+CHUNK = 32  # control steps per compiled scan; the host checks for completion between chunks
+FORMAT = "stagejax-demos/1"
+LIBERO_KEY_OFFSET = 1 << 20  # expert-variety keys of the LIBERO-state evaluation episodes
+
+
+class Frame(NamedTuple):
+    """What one control step records for one env."""
+
+    images: jax.Array  # u8[C, H, W, 3]
+    state: jax.Array  # f32[8]
+    action: jax.Array  # f32[7]
+    stage: jax.Array  # i32, canonical stage index of the expert's phase
+    done: jax.Array  # bool, expert finished (after this step)
+    success: jax.Array  # bool, env success after this step
+
+
+@dataclass
+class TaskRun:
+    """Host result of one task: kept demos and the success counts."""
+
+    task_id: int
+    images: list  # per demo u8[T, C, H, W, 3]
+    state: list
+    action: list
+    stage: list
+    init_index: list
+    attempted: int  # sampled episodes run until the last kept demo
+    discarded: int  # of those, not kept (failed, too long, or bad stage sequence)
+    success_sampled: float
+    success_libero: float
+    n_eval: int
+    seconds: float
+
+
+def demo_key(cfg) -> jax.Array:
+    return jax.random.key(cfg.data.demo_seed)
+
+
+def batch_size(cfg) -> int:
+    """Envs per compiled batch: the demos plus the LIBERO-state evaluation, side by side."""
+    return max(cfg.data.demos_generated, cfg.data.expert_eval_episodes) + cfg.data.expert_eval_episodes
+
+
+def demo_config_hash(cfg) -> str:
+    parts = {s: config_mod.config_hash(getattr(cfg, s)) for s in ("sim", "camera", "data")}
+    return hashlib.sha256(json.dumps(parts, sort_keys=True).encode()).hexdigest()[:12]
+
+
+def versions() -> dict:
+    import mujoco
+
+    out = {"python": platform.python_version(), "jax": jax.__version__, "numpy": np.__version__,
+           "mujoco": mujoco.__version__, "backend": jax.default_backend()}
+    try:
+        from mujoco import mjx  # noqa: F401
+        import importlib.metadata as md
+
+        out["mujoco_mjx"] = md.version("mujoco-mjx")
+    except Exception:  # pragma: no cover
+        pass
+    return out
+
+
+def fmt_s(s: float) -> str:
+    s = max(0.0, float(s))
+    return f"{s / 60:.1f} min" if s >= 90 else f"{s:.0f} s"
+
+
+# ----------------------------------------------------------------------------- the recorder
+
+
+class Recorder:
+    """Compiled reset / chunk functions over a fixed batch of envs (one compile, all tasks)."""
+
+    def __init__(self, cfg, scene=None, plans=None, render: bool = True, sim=None, experts=None):
+        if sim is None:
+            from stagejax import sim
+        if experts is None:
+            from stagejax.data import experts
+
+        self.cfg, self.sim, self.experts = cfg, sim, experts
+        self.scene = scene if scene is not None else sim.build_scene(cfg.sim)
+        self.plans = plans if plans is not None else experts.build_plans(self.scene)
+        self.render = render
+        self._start = jax.jit(self._start_impl)
+        self._chunk = jax.jit(self._chunk_impl)
+
+    # per env ------------------------------------------------------------------------
+    def _start_one(self, task_id, init, key):
+        sim, ex = self.sim, self.experts
+        env = sim.reset(self.scene, task_id, init)
+        priv = sim.privileged(self.scene, env)
+        st = ex.init(self.plans, task_id, key, priv)
+        return env, st
+
+    def _step_one(self, task_id, env, st):
+        sim, ex = self.sim, self.experts
+        if self.render:
+            obs = sim.observe(self.scene, env, self.cfg.camera)
+            images, state8 = obs["images"], obs["state"]
+        else:
+            state8 = sim.robot_state(self.scene, env)
+            res = self.cfg.camera.resolution
+            images = jnp.zeros((len(self.cfg.camera.cameras), res, res, 3), jnp.uint8)
+        priv = sim.privileged(self.scene, env)
+        action, st2, k, done = ex.act(self.plans, task_id, st, priv, state8)
+        env2 = sim.step(self.scene, env, action)
+        success = sim.success(self.scene, env2)["success"]
+        frame = Frame(images=images, state=jnp.asarray(state8, jnp.float32),
+                      action=jnp.asarray(action, jnp.float32), stage=jnp.asarray(k, jnp.int32),
+                      done=jnp.asarray(done, bool), success=jnp.asarray(success, bool))
+        return env2, st2, frame
+
+    # batched, jit'd ------------------------------------------------------------------
+    def _start_impl(self, task_ids, inits, keys):
+        return jax.vmap(self._start_one)(task_ids, inits, keys)
+
+    def _chunk_impl(self, task_ids, env, st):
+        def body(carry, _):
+            e, s = carry
+            e, s, f = jax.vmap(self._step_one)(task_ids, e, s)
+            return (e, s), f
+
+        (env, st), frames = jax.lax.scan(body, (env, st), None, length=CHUNK)
+        return env, st, frames
+
+    def run(self, task_ids: np.ndarray, inits, keys, max_steps: int, log=None) -> dict:
+        """Run a batch until every expert is done or `max_steps`; host arrays (B, T, ...)."""
+        env, st = self._start(jnp.asarray(task_ids, jnp.int32), inits, keys)
+        chunks, t0 = [], time.perf_counter()
+        n_chunks = -(-max_steps // CHUNK)
+        tid = jnp.asarray(task_ids, jnp.int32)
+        for c in range(n_chunks):
+            env, st, frames = self._chunk(tid, env, st)
+            frames = jax.device_get(frames)  # (CHUNK, B, ...)
+            chunks.append(frames)
+            done = np.concatenate([f.done for f in chunks]).any(0)
+            if log is not None and (c % 4 == 3 or done.all() or c == n_chunks - 1):
+                steps = (c + 1) * CHUNK
+                rate = steps * len(task_ids) / (time.perf_counter() - t0)
+                log(steps, int(done.sum()), rate)
+            if done.all():
+                break
+        out = {name: np.swapaxes(np.concatenate([getattr(f, name) for f in chunks]), 0, 1)
+               for name in Frame._fields}
+        return {k: v[:, :max_steps] for k, v in out.items()}
+
+
+def episode_outcomes(done: np.ndarray, success: np.ndarray, max_steps: int):
+    """(keep bool[B], length i[B], solved bool[B]). A demo ends at the first step its expert is
+    done (after the retract) and is kept if the env succeeds at that step; `solved` is
+    LIBERO's success (the goal holds at some step within `max_steps`), used for the rates."""
+    done, success = done[:, :max_steps], success[:, :max_steps]
+    any_done = done.any(1)
+    first = np.where(any_done, done.argmax(1), done.shape[1] - 1)
+    keep = any_done & success[np.arange(len(first)), first]
+    return keep, first + 1, success.any(1)
+
+
+def stage_sequence_ok(stage: np.ndarray, task_id: int) -> bool:
+    """Each of the task's stages appears, as one contiguous run."""
+    try:
+        spans = ann_lib.spans_from_sequence(stage, STAGE_PHRASES[task_id])
+    except StagejaxError:
+        return False
+    return sorted(s.canonical_index for s in spans) == list(range(1, NUM_STAGES[task_id] + 1))
+
+
+# ----------------------------------------------------------------------------- per task
+
+
+def _task_key(base_key, task_id: int):
+    return jax.random.fold_in(base_key, task_id)
+
+
+def _expert_keys(task_key, indices):
+    """Expert-variety key per global episode index."""
+    base = jax.random.fold_in(task_key, 1)
+    return jnp.stack([jax.random.fold_in(base, int(i)) for i in indices])
+
+
+def init_key(task_key):
+    return jax.random.fold_in(task_key, 0)
+
+
+def sampled_inits(sim, scene, task_key, task_id: int, start: int, stop: int):
+    """Sampled init states of global episodes start..stop-1. `sample_init_states` draws row i
+    from fold_in(key, i), so a row depends only on its index, never on how many are drawn."""
+    states = sim.sample_init_states(scene, init_key(task_key), task_id, stop)
+    return jax.tree.map(lambda a: a[start:stop], states)
+
+
+def _take(tree, idx):
+    return jax.tree.map(lambda a: a[np.asarray(idx)], tree)
+
+
+def _concat(*trees):
+    return jax.tree.map(lambda *xs: jnp.concatenate(xs), *trees)
+
+
+def run_task(rec: Recorder, task_id: int, n_keep: int, n_eval: int, base_key, *,
+             libero_eval: bool = True, max_rounds: int = 4, log=print, label: str = "demos"
+             ) -> TaskRun:
+    """Record `n_keep` successful demos from sampled init states (regenerating failures),
+    and measure expert success on the first `n_eval` sampled and LIBERO states."""
+    cfg = rec.cfg
+    B = batch_size(cfg)
+    max_steps = cfg.data.max_demo_steps
+    tkey = _task_key(base_key, task_id)
+    t0 = time.perf_counter()
+    kept = {"images": [], "state": [], "action": [], "stage": [], "init_index": []}
+    sampled_ok: list[bool] = []  # per sampled episode in index order
+    n_sampled, libero_ok, discarded_before_last, solved_all = 0, None, 0, 0
+    libero_states = rec.sim.libero_init_states(rec.scene, task_id) if libero_eval else None
+    n_lib = min(n_eval, jax.tree.leaves(libero_states)[0].shape[0]) if libero_eval else 0
+
+    for rnd in range(max_rounds):
+        need_lib = libero_eval and libero_ok is None
+        n_new = B - (n_lib if need_lib else 0)
+        idx = np.arange(n_sampled, n_sampled + n_new)
+        k_exp = _expert_keys(tkey, idx)
+        inits = sampled_inits(rec.sim, rec.scene, tkey, task_id, n_sampled, n_sampled + n_new)
+        if need_lib:
+            k_lib = _expert_keys(tkey, LIBERO_KEY_OFFSET + np.arange(n_lib))
+            inits = _concat(inits, _take(libero_states, np.arange(n_lib)))
+            k_exp = jnp.concatenate([k_exp, k_lib])
+
+        def progress(steps, n_done, rate, rnd=rnd):
+            log(f"[{label}] task {task_id} round {rnd}: step {min(steps, max_steps)}/{max_steps}, "
+                f"{n_done}/{B} experts done, {rate:.0f} env-steps/s")
+
+        out = rec.run(np.full(B, task_id), inits, k_exp, max_steps, log=progress)
+        ok, length, solved = episode_outcomes(out["done"], out["success"], max_steps)
+        if need_lib:
+            libero_ok = solved[n_new:]
+        for j in range(n_new):
+            good = bool(ok[j])
+            sampled_ok.append(bool(solved[j]))
+            if len(kept["state"]) >= n_keep:
+                continue
+            n = int(length[j])
+            if good and stage_sequence_ok(out["stage"][j, :n], task_id):
+                kept["images"].append(out["images"][j, :n])
+                kept["state"].append(out["state"][j, :n])
+                kept["action"].append(out["action"][j, :n])
+                kept["stage"].append(out["stage"][j, :n])
+                kept["init_index"].append(int(idx[j]))
+            else:
+                discarded_before_last += 1
+        n_sampled += n_new
+        solved_all += int(solved[:n_new].sum())
+        log(f"[{label}] task {task_id} round {rnd}: {int(ok[:n_new].sum())}/{n_new} sampled episodes "
+            f"kept-able, {int(solved[:n_new].sum())} solved (LIBERO), {int(out['done'][:n_new].any(1).sum())} "
+            f"experts done; {len(kept['state'])}/{n_keep} demos kept"
+            + (f"; LIBERO states {int(libero_ok.sum())}/{len(libero_ok)} solved" if need_lib else ""))
+        if len(kept["state"]) >= n_keep and n_sampled >= n_eval:
+            break
+    if len(kept["state"]) < n_keep:
+        raise StagejaxError(
+            f"[{label}] task {task_id}: only {len(kept['state'])} of {n_keep} demos succeeded after "
+            f"{n_sampled} attempts ({max_rounds} rounds; {solved_all} reached the goal at some step); "
+            f"raise data.max_attempts or fix the expert")
+    n_ev = min(n_eval, len(sampled_ok))
+    return TaskRun(
+        task_id=task_id, **kept, attempted=len(kept["state"]) + discarded_before_last,
+        discarded=discarded_before_last,
+        success_sampled=float(np.mean(sampled_ok[:n_ev])) if n_ev else float("nan"),
+        success_libero=float(np.mean(libero_ok)) if libero_ok is not None and len(libero_ok) else float("nan"),
+        n_eval=n_ev, seconds=time.perf_counter() - t0)
+
+
+# ----------------------------------------------------------------------------- files
+
+
+def atomic_savez(path: str, compress: bool = True, **arrays) -> None:
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
+    os.close(fd)
+    try:
+        with open(tmp, "wb") as f:
+            (np.savez_compressed if compress else np.savez)(f, **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def task_arrays(run: TaskRun) -> dict[str, np.ndarray]:
+    lengths = np.array([len(s) for s in run.state], np.int64)
+    return dict(
+        images=np.concatenate(run.images).astype(np.uint8),
+        state=np.concatenate(run.state).astype(np.float32),
+        action=np.concatenate(run.action).astype(np.float32),
+        stage=np.concatenate(run.stage).astype(np.int32),
+        episode_start=np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64),
+        episode_length=lengths,
+        init_index=np.asarray(run.init_index, np.int64),
+        task_id=np.int32(run.task_id),
+    )
+
+
+def _read_json(path, default):
+    try:
+        with open(path) as f:
+            return json.load(f)
+    except (FileNotFoundError, json.JSONDecodeError):
+        return default
+
+
+def task_language(task_id: int, sim=None) -> str:
+    if sim is None:
+        from stagejax import sim
+    return sim.TASKS[task_id].language
+
+
+def write_video(path: str, task_id: int, images: np.ndarray, stage: np.ndarray, fps: float,
+                task: str = "") -> str:
+    """First demo of a task as mp4 (via sim.video): both cameras, active stage phrase overlaid."""
+    from stagejax.sim import video
+
+    phrases = STAGE_PHRASES[task_id]
+    lines = [f"{int(k)}/{len(phrases)} {phrases[int(k) - 1]}" for k in stage]
+    done = np.arange(len(stage)) == len(stage) - 1  # a kept demo has succeeded by its last frame
+    return video.write_episode(path, np.asarray(images, np.uint8), task, success=done,
+                               stages=lines, fps=int(round(fps)))
+
+
+def print_table(summary: list[dict], log=print) -> None:
+    log(f"{'id':>2}  {'task':<60} {'sampled':>8} {'libero':>7} {'mean len':>8} {'discarded':>9}")
+    for r in summary:
+        log(f"{r['task_id']:>2}  {r['task'][:60]:<60} {r['expert_success_sampled']:>8.2f} "
+            f"{r['expert_success_libero_init']:>7.2f} {r['mean_length']:>8.1f} {r['discarded']:>9}")
+
+
+# ----------------------------------------------------------------------------- entry point
+
+
+def generate_demos(cfg, demos_dir, tasks=None, log=print, recorder: Recorder | None = None,
+                   videos: bool = True) -> list[dict]:
+    """Generate, store and summarise the demos of `tasks` (default all ten) in `demos_dir`."""
+    demos_dir = os.fspath(demos_dir)
+    os.makedirs(demos_dir, exist_ok=True)
+    tasks = list(range(10)) if tasks is None else [int(t) for t in tasks]
+    if cfg.data.demos_per_task > cfg.data.demos_generated:
+        raise ConfigError(f"data.demos_per_task={cfg.data.demos_per_task} exceeds "
+                          f"data.demos_generated={cfg.data.demos_generated}")
+    chash = demo_config_hash(cfg)
+    man_path = os.path.join(demos_dir, "manifest.json")
+    manifest = _read_json(man_path, None)
+    if manifest is not None and manifest.get("config_hash") != chash:
+        raise ConfigError(f"{man_path} was made by another config (hash {manifest.get('config_hash')}, "
+                          f"this one {chash}); use another --out or delete the folder")
+    if manifest is None:
+        manifest = {"format": FORMAT, "config_hash": chash,
+                    "config": {s: config_mod.to_dict(getattr(cfg, s)) for s in ("sim", "camera", "data")},
+                    "versions": versions(), "tasks": {}}
+    todo = [t for t in tasks if not _task_complete(demos_dir, manifest, t, cfg)]
+    sim_mod = recorder.sim if recorder is not None else None
+    for t in tasks:
+        if t not in todo:
+            log(f"[demos] task {t}: complete, skipped")
+    t_start = time.perf_counter()
+    if todo:
+        rec = recorder or Recorder(cfg)
+        for i, tid in enumerate(todo):
+            run = run_task(rec, tid, cfg.data.demos_generated, cfg.data.expert_eval_episodes,
+                           demo_key(cfg), max_rounds=cfg.data.max_attempts, log=log)
+            arrays = task_arrays(run)
+            atomic_savez(os.path.join(demos_dir, f"task{tid}.npz"), **arrays)
+            lengths = arrays["episode_length"].tolist()
+            manifest["tasks"][str(tid)] = {
+                "task_id": tid, "task": task_language(tid, rec.sim), "file": f"task{tid}.npz",
+                "demos": len(lengths), "frames": int(sum(lengths)), "lengths": lengths,
+                "attempted": run.attempted, "discarded": run.discarded,
+                "expert_success_sampled": run.success_sampled,
+                "expert_success_libero_init": run.success_libero, "eval_episodes": run.n_eval,
+                "seconds": round(run.seconds, 2)}
+            manifest["versions"] = versions()
+            atomic_write_json(man_path, manifest)
+            done, elapsed = i + 1, time.perf_counter() - t_start
+            log(f"[demos] task {tid}: {len(lengths)} demos, mean length {np.mean(lengths):.0f}, "
+                f"{run.discarded} discarded, expert success {run.success_sampled:.2f} sampled / "
+                f"{run.success_libero:.2f} LIBERO, {run.seconds:.0f} s; {done}/{len(todo)} tasks, "
+                f"ETA {fmt_s(elapsed / done * (len(todo) - done))}")
+    return finalize(cfg, demos_dir, tasks, manifest, log=log, videos=videos, sim=sim_mod)
+
+
+def _task_complete(demos_dir, manifest, tid, cfg) -> bool:
+    entry = manifest["tasks"].get(str(tid))
+    path = os.path.join(demos_dir, f"task{tid}.npz")
+    return bool(entry) and os.path.exists(path) and entry.get("demos") == cfg.data.demos_generated
+
+
+def finalize(cfg, demos_dir, tasks, manifest, log=print, videos: bool = True, sim=None) -> list[dict]:
+    """Annotations, norm stats, videos, summary and the table from the task files."""
+    fps = cfg.sim.control_hz
+    ann_in, states, actions, summary = {}, [], [], []
+    for tid in tasks:
+        with np.load(os.path.join(demos_dir, f"task{tid}.npz")) as f:
+            starts, lens = f["episode_start"], f["episode_length"]
+            stage, st, act = f["stage"], f["state"], f["action"]
+            seqs = [stage[s:s + n] for s, n in zip(starts, lens)]
+            ann_in[tid] = (task_language(tid, sim), STAGE_PHRASES[tid], seqs)
+            ntr = cfg.data.demos_per_task
+            end = int(starts[ntr - 1] + lens[ntr - 1])
+            states.append(st[:end])
+            actions.append(act[:end])
+            if videos:
+                n0 = int(lens[0])
+                write_video(os.path.join(demos_dir, "videos", f"task{tid}.mp4"), tid,
+                            f["images"][:n0], stage[:n0], fps, task_language(tid, sim))
+        e = manifest["tasks"][str(tid)]
+        summary.append({"task_id": tid, "task": e["task"],
+                        "expert_success_sampled": e["expert_success_sampled"],
+                        "expert_success_libero_init": e["expert_success_libero_init"],
+                        "mean_length": float(np.mean(e["lengths"])), "discarded": e["discarded"]})
+    ann_lib.save(os.path.join(demos_dir, "annotations.json"), ann_lib.build(ann_in, fps=fps, k_max=cfg.data.k_max))
+    NormStats.compute(np.concatenate(states), np.concatenate(actions)).save(
+        os.path.join(demos_dir, "norm_stats.json"))
+    manifest["counts"] = {"tasks": len(tasks), "demos": sum(manifest["tasks"][str(t)]["demos"] for t in tasks),
+                          "frames": sum(manifest["tasks"][str(t)]["frames"] for t in tasks),
+                          "training_demos_per_task": cfg.data.demos_per_task}
+    atomic_write_json(os.path.join(demos_dir, "manifest.json"), manifest)
+    atomic_write_json(os.path.join(demos_dir, "summary.json"), summary)
+    print_table(summary, log)
+    return summary

@@ -1,0 +1,757 @@
+"""The study's two arrangements as resumable steps over cached artifacts.
+
+`Runner(cfg, opts).direct()` makes, where missing: the demos, the pretraining corpus and the
+source checkpoint, then for every training seed and interface a fine-tune of
+`cfg.train.direct_steps` from the source checkpoint and its evaluation; then the shared
+progress model is used by every evaluation. `continuation()` continues each seed's Original
+direct checkpoint for `cfg.train.continuation_steps` with every interface. Each (seed,
+interface) evaluation writes its own CSV; `OUT/<arrangement>/episodes.csv` is assembled from
+them in a fixed order (seeds in config order, interfaces in the study's order), so a run killed
+at any point and started again ends with the same file as an uninterrupted run.
+
+Every step folder is built in a temp folder and published whole with its `config.json` and a
+`DONE.json` marker (experiment.artifacts), so a killed step is simply redone.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import inspect
+import io
+import json
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+from stagejax import config as config_mod
+from stagejax.config import INTERFACES, StudyConfig
+from stagejax.errors import ConfigError
+from stagejax.experiment import artifacts as art
+from stagejax.experiment.progress import Progress, Timer, fmt_seconds
+
+ARRANGEMENTS = ("direct", "continuation")
+_PARTIAL = object()  # a builder's answer: this piece is done, the artifact is not complete
+
+# Fields of the config that change each artifact. Anything not listed (rollout.n_envs, the
+# seed list itself, ...) can change without invalidating the cache; results must not depend on
+# it. Upstream artifacts enter through their own hashes.
+_OPT = ["weight_decay", "warmup_ratio", "grad_clip", "batch_size", "log_every"]
+SPECS = {
+    "demos": {"sim": None, "camera": None, "data": None},
+    "corpus": {"sim": None, "camera": None, "data": None},
+    "pretrain": {"model": None, "train": _OPT + ["pretrain_lr", "pretrain_steps", "pretrain_seed"]},
+    "progress": {"model": None, "train": _OPT + ["lr", "progress_steps", "progress_seed"]},
+    "direct": {"model": None, "train": _OPT + ["lr", "direct_steps"]},
+    "continuation": {"model": None, "train": _OPT + ["lr", "continuation_steps"]},
+    "eval": {"sim": None, "camera": None, "model": None,
+             "rollout": [f.name for f in dataclasses.fields(config_mod.RolloutConfig)
+                         if f.name != "n_envs"]},
+}
+
+
+@dataclass(frozen=True)
+class RunOptions:
+    out: Path
+    force: bool = False  # rebuild artifacts that another config made
+    devices: int | None = None  # None: all visible
+    video: str = "none"  # none | failures | all
+    only: str | None = None  # None | "train" | "eval"
+    annotations: Path | None = None  # a user's annotation file instead of the generated one
+    report: bool = True  # assemble episodes.csv and table.md at the end
+    train_group: str = "cell"  # fine-tunes trained together: cell | seed | all (vmapped)
+
+
+class Runner:
+    """Orchestrates the study for one resolved config over one output folder."""
+
+    def __init__(self, cfg: StudyConfig, opts: RunOptions, stream=None):
+        self.cfg, self.opts, self.stream = cfg, opts, stream
+        self.out = Path(opts.out)
+        self._cache: dict = {}
+        self._reported: set = set()
+
+    # ------------------------------------------------------------------ small helpers
+
+    def log(self, msg: str) -> None:
+        import sys
+
+        print(msg, file=self.stream or sys.stdout, flush=True)
+
+    def _devices(self):
+        import jax
+
+        devices = jax.devices()
+        n = self.opts.devices
+        if n is None:
+            return devices
+        if not 1 <= n <= len(devices):
+            raise ConfigError(f"--devices {n}: this machine has {len(devices)} visible "
+                              f"{devices[0].platform} device(s)")
+        return devices[:n]
+
+    def _with_devices(self, fn, kwargs: dict) -> dict:
+        """Add `devices=` / `n_devices=` when the colleague's function accepts it."""
+        try:
+            params = inspect.signature(fn).parameters
+        except (TypeError, ValueError):
+            return kwargs
+        if "devices" in params:
+            kwargs["devices"] = self._devices()
+        elif "n_devices" in params:
+            kwargs["n_devices"] = len(self._devices())
+        return kwargs
+
+    def _record_timing(self, name: str, record: dict) -> None:
+        path = self.out / "timings.json"
+        try:
+            data = json.loads(path.read_text())
+        except (FileNotFoundError, json.JSONDecodeError):
+            data = {}
+        data.setdefault("steps", {})[name] = record
+        data["preset"] = self.cfg.name
+        from stagejax.experiment.provenance import device_info
+
+        data["device"] = device_info()
+        art.atomic_write_json(path, data)
+
+    def _step(self, name: str, folder: Path, key: dict, build, in_place: bool = False):
+        """Reuse `folder` if complete for `key`, else build it. `build(dir) -> dict | None`
+        (extra timing info). Returns (folder, seconds, or None when reused).
+
+        By default `build` fills a temp folder that is published whole. `in_place` steps
+        (demos) write into `folder` itself because the builder resumes per task on its own;
+        their DONE marker is still written last.
+        """
+        folder = Path(folder)
+        art.clean_stale_temps(folder.parent)
+        if art.check_complete(folder, key, force=self.opts.force):
+            if folder not in self._reported:  # say it once per process, not per use
+                self._reported.add(folder)
+                self.log(f"[{name}] reusing {folder}")
+            return folder, None
+        self.log(f"[{name}] building {folder}")
+        with Timer() as t:
+            if in_place:
+                if self.opts.force and art.read_marker(folder) is not None:
+                    shutil.rmtree(folder)  # made by another config: start it over
+                folder.mkdir(parents=True, exist_ok=True)
+                (folder / art.DONE).unlink(missing_ok=True)
+                info = build(folder)
+                if info is _PARTIAL:
+                    return folder, None
+                art.write_config(folder, self.cfg)
+                art.mark_done(folder, key, step=name,
+                              hash_of_config=config_mod.config_hash(self.cfg))
+            else:
+                with art.building(folder) as tmp:
+                    info = build(tmp)
+                    art.write_config(tmp, self.cfg)
+                    art.mark_done(tmp, key, step=name,
+                                  hash_of_config=config_mod.config_hash(self.cfg))
+        info = info if isinstance(info, dict) else {}
+        record = {**t.record(), **info}
+        self._record_timing(name, record)
+        self.log(f"[{name}] done in {fmt_seconds(t.wall_s)} (compile {fmt_seconds(t.compile_s)})")
+        return folder, t.wall_s
+
+    # ------------------------------------------------------------------ keys (config only)
+
+    def _annotation_hash(self) -> str | None:
+        if self.opts.annotations is None:
+            return None
+        return art.hash_key({"bytes": Path(self.opts.annotations).read_bytes().hex()})
+
+    def key(self, step: str, **extra) -> dict:
+        """The artifact key of a step: selected config fields + upstream hashes + extras."""
+        cfg = self.cfg
+        if step in ("demos", "corpus"):
+            return art.artifact_key(cfg, SPECS[step])
+        up = {"demos": art.hash_key(self.key("demos"))}
+        ann = self._annotation_hash()
+        if ann:
+            up["annotations"] = ann
+        if step == "pretrain":
+            up = {"corpus": art.hash_key(self.key("corpus"))}
+            return art.artifact_key(cfg, SPECS[step], up)
+        up["pretrain"] = art.hash_key(self.key("pretrain"))
+        if step == "progress":
+            return art.artifact_key(cfg, SPECS[step], up)
+        if step in ARRANGEMENTS:
+            seed, interface = extra["seed"], extra["interface"]
+            if step == "continuation":
+                up["source"] = art.hash_key(self.key("direct", seed=seed, interface="original"))
+            more = {}
+            members = self.train_group(step, seed, interface)
+            if len(members) > 1:  # a vmapped program: its members are part of what made it
+                more["group"] = [list(m) for m in members]
+            return art.artifact_key(cfg, SPECS[step], up, seed=seed, interface=interface, **more)
+        if step == "eval":
+            arrangement = extra["arrangement"]
+            ck = self.key(arrangement, seed=extra["seed"], interface=extra["interface"])
+            up = {"ckpt": art.hash_key(ck), "progress": art.hash_key(self.key("progress"))}
+            return art.artifact_key(cfg, SPECS["eval"], up, arrangement=arrangement,
+                                    seed=extra["seed"], interface=extra["interface"])
+        raise ValueError(step)
+
+    # ------------------------------------------------------------------ folders
+
+    def folder(self, step: str, seed=None, interface=None, part=None) -> Path:
+        if step == "demos":
+            return art.step_dir(self.out, "demos")
+        if step == "corpus":
+            return art.step_dir(self.out, "pretrain", "corpus")
+        if step == "pretrain":
+            return art.step_dir(self.out, "pretrain", "ckpt")
+        if step == "progress":
+            return art.step_dir(self.out, "progress", "ckpt")
+        if step in ARRANGEMENTS:
+            return art.step_dir(self.out, step, seed, interface, part)
+        raise ValueError(step)
+
+    # ------------------------------------------------------------------ steps
+
+    def scenes(self) -> Path:
+        def build(tmp):
+            from stagejax import sim
+
+            sim.write_scene_images(tmp, self.cfg)  # writes tmp/scenes/taskN.png
+            inner = Path(tmp) / "scenes"
+            if inner.is_dir():  # the step folder is OUT/scenes itself
+                for p in inner.iterdir():
+                    p.replace(Path(tmp) / p.name)
+                inner.rmdir()
+
+        key = art.artifact_key(self.cfg, {"sim": None, "camera": None})
+        folder, _ = self._step("scenes", art.step_dir(self.out, "scenes"), key, build)
+        return folder
+
+    def demo_tasks(self) -> tuple[int, ...]:
+        """Tasks with demonstrations (and corpus episodes): all ten unless the config's data
+        section names fewer (`data.tasks`, for tiny presets)."""
+        return tuple(getattr(self.cfg.data, "tasks", None) or range(10))
+
+    def demos(self, tasks=None) -> Path:
+        """The demos of all ten tasks; `tasks` makes only those now (a resumable piece: the
+        folder is marked complete once every task is there)."""
+        def build(folder):
+            from stagejax.data import demos
+
+            if tasks is not None:
+                demos.generate_demos(self.cfg, folder, tasks=list(tasks), log=self.log)
+                missing = [t for t in self.demo_tasks()
+                           if not (folder / f"task{t}.npz").is_file()]
+                if missing:
+                    self.log(f"[demos] tasks {list(tasks)} done; still missing {missing}")
+                    return _PARTIAL
+            demos.generate_demos(self.cfg, folder, tasks=list(self.demo_tasks()), log=self.log)
+
+        folder, _ = self._step("demos", self.folder("demos"), self.key("demos"), build,
+                               in_place=True)
+        return folder
+
+    def corpus(self) -> Path:
+        def build(tmp):
+            from stagejax.data import pretrain_corpus
+
+            return pretrain_corpus.build_corpus(self.cfg, tmp, tasks=list(self.demo_tasks()),
+                                                log=self.log)
+
+        folder, _ = self._step("corpus", self.folder("corpus"), self.key("corpus"), build)
+        return folder
+
+    def pretrain(self) -> Path:
+        corpus_dir = self.corpus()
+
+        def build(tmp):
+            return _train_pretrain(self, corpus_dir, tmp)
+
+        folder, _ = self._step("pretrain", self.folder("pretrain"), self.key("pretrain"), build)
+        return folder
+
+    def progress_model(self) -> Path:
+        demos_dir, source = self.demos(), self.pretrain()
+
+        def build(tmp):
+            return _train_progress(self, demos_dir, source, tmp)
+
+        folder, _ = self._step("progress", self.folder("progress"), self.key("progress"), build)
+        return folder
+
+    def finetune(self, arrangement: str, seed: int, interface: str, prog: Progress | None = None):
+        """The checkpoint of one (arrangement, seed, interface), trained if missing."""
+        folder = self.folder(arrangement, seed, interface, "ckpt")
+        key = self.key(arrangement, seed=seed, interface=interface)
+        if self.opts.only == "eval":
+            if not art.check_complete(folder, key, force=False):
+                raise ConfigError(f"--only eval: checkpoint {folder} is missing or incomplete; "
+                                  f"run `{arrangement} --seeds {seed} --interfaces {interface} "
+                                  "--only train` first")
+            return folder, None
+        if art.check_complete(folder, key, force=self.opts.force):
+            if folder not in self._reported:
+                self._reported.add(folder)
+                self.log(f"[{arrangement}/{seed}/{interface}/train] reusing {folder}")
+            return folder, None
+        demos_dir = self.demos()
+        steps = (self.cfg.train.direct_steps if arrangement == "direct"
+                 else self.cfg.train.continuation_steps)
+        members = self.train_group(arrangement, seed, interface)
+        if len(members) > 1:
+            return self._finetune_group(arrangement, members, demos_dir, steps), None
+        init_ckpt = self._init_ckpt(arrangement, seed)
+        name = f"{arrangement}/{seed}/{interface}/train"
+
+        def build(tmp):
+            return _train_finetune(self, demos_dir, init_ckpt, tmp, interface, steps, seed)
+
+        return self._step(name, folder, key, build)
+
+    def _init_ckpt(self, arrangement: str, seed: int) -> Path:
+        if arrangement == "direct":
+            return self.pretrain()
+        return self.finetune("direct", seed, "original")[0]
+
+    def train_group(self, arrangement: str, seed: int, interface: str) -> list[tuple[int, str]]:
+        """The cells trained together with (seed, interface) as one vmapped program.
+
+        Fixed by the config and `--train-group` alone (never by which cells happen to be
+        missing), so a resumed run retrains exactly the same program."""
+        group = self.opts.train_group
+        if group == "cell":
+            return [(seed, interface)]
+        if group == "seed":
+            return [(seed, i) for i in INTERFACES if i in self.cfg.interfaces]
+        if group == "all":
+            return self._cells()
+        raise ConfigError(f"unknown train group {group!r}; choose cell, seed or all")
+
+    def _finetune_group(self, arrangement, members, demos_dir, steps) -> Path:
+        """Train `members` together (model.train.train_many) and publish each checkpoint."""
+        inits = [self._init_ckpt(arrangement, s) for s, _ in members]
+        todo = [m for m in members
+                if not art.check_complete(self.folder(arrangement, *m, "ckpt"),
+                                          self.key(arrangement, seed=m[0], interface=m[1]),
+                                          force=self.opts.force)]
+        name = f"{arrangement}/" + "+".join(f"{s}:{i}" for s, i in members) + "/train"
+        self.log(f"[{name}] training {len(members)} members as one program")
+        with Timer() as t:
+            results, tok = _train_group(self, demos_dir, inits, members, steps)
+            for j, (s, i) in enumerate(members):
+                if (s, i) not in todo:
+                    continue
+                with art.building(self.folder(arrangement, s, i, "ckpt")) as tmp:
+                    _save_checkpoint(tmp, results[j], self.cfg, tok,
+                                     {"phase": "finetune", "interface": i, "seed": s,
+                                      "init": str(inits[j]), "group": [list(m) for m in members]})
+                    art.write_config(tmp, self.cfg)
+                    art.mark_done(tmp, self.key(arrangement, seed=s, interface=i), step=name,
+                                  hash_of_config=config_mod.config_hash(self.cfg))
+        self._record_timing(name, {**t.record(), "members": len(members)})
+        self.log(f"[{name}] done in {fmt_seconds(t.wall_s)} (compile {fmt_seconds(t.compile_s)})")
+        return self.folder(arrangement, *members[0], "ckpt")
+
+    def evaluate(self, arrangement: str, seed: int, interface: str, prog: Progress | None = None):
+        ckpt, _ = self.finetune(arrangement, seed, interface)
+        progress_ckpt = self.progress_model()
+        folder = self.folder(arrangement, seed, interface, "eval")
+        key = self.key("eval", arrangement=arrangement, seed=seed, interface=interface)
+        name = f"{arrangement}/{seed}/{interface}/eval"
+
+        def build(tmp):
+            return _run_eval(self, ckpt, progress_ckpt, tmp, interface=interface,
+                             arrangement=arrangement, seed=seed)
+
+        folder, sec = self._step(name, folder, key, build)
+        if sec is None and self.opts.video != "none":  # reused: add the videos asked for now
+            _write_videos(self, ckpt, progress_ckpt, folder, interface)
+        return folder, sec
+
+    # ------------------------------------------------------------------ arrangements
+
+    def _cells(self):
+        return [(s, i) for s in self.cfg.train.seeds for i in INTERFACES if i in self.cfg.interfaces]
+
+    def run_arrangement(self, arrangement: str) -> Path:
+        cells = self._cells()
+        per_cell = 1 if self.opts.only else 2
+        prog = Progress(arrangement, total=len(cells) * per_cell, stream=self.stream)
+        prog.line(f"{len(cells)} (seed, interface) cells, preset {self.cfg.name}, out {self.out}")
+        # Shared prerequisites first, so the ETA counts only per-cell work.
+        if self.opts.only != "eval":
+            self.demos()
+            self.pretrain()
+        if self.opts.only != "train":
+            self.progress_model()
+        for seed, interface in cells:
+            label = config_mod.INTERFACE_LABELS[interface]
+            if self.opts.only != "eval":
+                _, sec = self.finetune(arrangement, seed, interface, prog)
+                prog.finish_unit(sec)
+                prog.line(f"seed {seed} {label}: checkpoint "
+                          f"{'reused' if sec is None else 'trained in ' + fmt_seconds(sec)}")
+            if self.opts.only != "train":
+                folder, sec = self.evaluate(arrangement, seed, interface, prog)
+                k, n = _success_counts(folder / "episodes.csv")
+                prog.add_success(label, k, n)
+                prog.finish_unit(sec)
+                prog.line(f"seed {seed} {label}: {k}/{n} successes "
+                          f"({'reused' if sec is None else 'evaluated in ' + fmt_seconds(sec)})")
+        out_dir = art.step_dir(self.out, arrangement)
+        if self.opts.only != "train" and self.opts.report:
+            csv_path = self.assemble(arrangement)
+            build_report(out_dir)
+            self.log(f"[{arrangement}] wrote {csv_path} and {out_dir / 'table.md'}")
+        return out_dir
+
+    def direct(self) -> Path:
+        return self.run_arrangement("direct")
+
+    def continuation(self) -> Path:
+        return self.run_arrangement("continuation")
+
+    def assemble(self, arrangement: str) -> Path:
+        """OUT/<arrangement>/episodes.csv from the per-cell CSVs, in a fixed order; `run` is
+        the seed's position (1-based) in the config's seed list."""
+        header, rows = None, []
+        for seed, interface in self._cells():
+            path = self.folder(arrangement, seed, interface, "eval") / "episodes.csv"
+            key = self.key("eval", arrangement=arrangement, seed=seed, interface=interface)
+            if not art.check_complete(path.parent, key, force=False):
+                raise ConfigError(f"cannot assemble {arrangement}: {path.parent} is incomplete")
+            with open(path, newline="") as f:
+                reader = csv.DictReader(f)
+                if header is None:
+                    header = reader.fieldnames
+                elif reader.fieldnames != header:
+                    raise ConfigError(f"{path} has columns {reader.fieldnames}, expected {header}")
+                run = self.cfg.train.seeds.index(seed) + 1
+                for row in reader:
+                    row["arrangement"], row["run"], row["train_seed"] = arrangement, str(run), str(seed)
+                    rows.append(row)
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=header, lineterminator="\n")
+        writer.writeheader()
+        writer.writerows(rows)
+        dest = art.step_dir(self.out, arrangement, "episodes.csv")
+        art.atomic_write_text(dest, buf.getvalue())
+        art.write_config(dest.parent, self.cfg)
+        return dest
+
+    # ------------------------------------------------------------------ one checkpoint
+
+    def eval_checkpoint(self, ckpt: Path, interface: str, dest: Path | None = None,
+                        arrangement: str = "eval") -> Path:
+        ckpt = Path(ckpt)
+        marker = art.read_marker(ckpt)
+        if marker is None:
+            raise ConfigError(f"--ckpt {ckpt}: no complete checkpoint there (no {art.DONE})")
+        progress_ckpt = self.progress_model() if self.opts.only != "train" else None
+        dest = Path(dest) if dest else art.step_dir(self.out, "eval", interface)
+        key = art.artifact_key(self.cfg, SPECS["eval"],
+                               {"ckpt": marker["hash"],
+                                "progress": art.hash_key(self.key("progress"))},
+                               arrangement=arrangement, interface=interface,
+                               ckpt=str(ckpt.resolve()))
+
+        def build(tmp):
+            return _run_eval(self, ckpt, progress_ckpt, tmp, interface=interface,
+                                     arrangement=arrangement, seed=marker.get("key", {})
+                                     .get("extra", {}).get("seed", -1))
+
+        folder, sec = self._step(f"eval/{interface}", dest, key, build)
+        if sec is None and self.opts.video != "none":
+            _write_videos(self, ckpt, progress_ckpt, folder, interface)
+        k, n = _success_counts(folder / "episodes.csv")
+        self.log(f"[eval] {interface}: {k}/{n} successes -> {folder / 'episodes.csv'}")
+        return folder
+
+
+def _success_counts(csv_path: Path) -> tuple[int, int]:
+    k = n = 0
+    with open(csv_path, newline="") as f:
+        for row in csv.DictReader(f):
+            n += 1
+            k += str(row["success"]).strip().lower() in ("1", "true", "yes")
+    return k, n
+
+
+def build_report(arrangement_dir: Path) -> None:
+    from stagejax.experiment import report as report_mod
+
+    report_mod.build(arrangement_dir)
+
+
+def report(out: Path) -> list[Path]:
+    """Rebuild tables and plots of every arrangement found under `out`, from CSVs alone."""
+    from stagejax.experiment import report as report_mod
+
+    return report_mod.build_report(Path(out))
+
+
+# ---------------------------------------------------------------------------------------
+# The real work: calls into sim / data / model / rollout through their public functions.
+
+TOKENIZER_FILE = "tokenizer.json"
+TRAIN_LOG = "train_log.json"
+
+
+def _cached(r: Runner, name, make):
+    if name not in r._cache:
+        r._cache[name] = make()
+    return r._cache[name]
+
+
+def _scene(r: Runner):
+    from stagejax import sim
+
+    return _cached(r, "scene", lambda: sim.build_scene(r.cfg.sim))
+
+
+def _save_tokenizer(folder: Path, tok) -> None:
+    art.atomic_write_json(Path(folder) / TOKENIZER_FILE,
+                          {"words": list(tok.words), "fingerprint": tok.fingerprint})
+
+
+def _load_tokenizer(folder: Path):
+    from stagejax.model.tokenizer import Tokenizer
+
+    path = Path(folder) / TOKENIZER_FILE
+    try:
+        words = json.loads(path.read_text())["words"]
+    except (FileNotFoundError, json.JSONDecodeError, KeyError) as e:
+        raise ConfigError(f"{path}: missing or unreadable tokenizer ({e}); rebuild the "
+                          "checkpoint (delete its folder)") from None
+    return Tokenizer(words=tuple(words))
+
+
+def _annotations_path(r: Runner, demos_dir: Path) -> Path:
+    return Path(r.opts.annotations) if r.opts.annotations else Path(demos_dir) / "annotations.json"
+
+
+def _finetune_data(r: Runner, demos_dir: Path):
+    """(Dataset, NormStats) of the fine-tuning demos (first cfg.data.demos_per_task per task)."""
+    from stagejax.data import dataset
+
+    def make():
+        return dataset.load_dataset(
+            demos_dir, annotations_path=_annotations_path(r, demos_dir),
+            demos_per_task=r.cfg.data.demos_per_task, tasks=list(r.demo_tasks()),
+            k_max=r.cfg.data.k_max, horizon=r.cfg.data.horizon)
+
+    return _cached(r, ("finetune_data", str(demos_dir)), make)
+
+
+def _task_prompts(r: Runner, tok, demos_dir: Path):
+    """One prompt row per LIBERO-10 task: its instruction and its canonical stage phrases
+    (from the annotation file in use, which may be a user's)."""
+    from stagejax.data import annotations
+    from stagejax.data.stages import STAGE_PHRASES
+    from stagejax.model.interfaces import PromptTable
+    from stagejax.model.tokenizer import task_languages
+
+    def make():
+        ann = annotations.load(_annotations_path(r, demos_dir), k_max=r.cfg.data.k_max)
+        have = set(ann.task_ids)
+        phrases = [ann.task(t).phrases if t in have else STAGE_PHRASES[t]
+                   for t in range(len(STAGE_PHRASES))]
+        return PromptTable.build(tok, r.cfg.model, list(task_languages()), phrases)
+
+    return _cached(r, ("task_prompts", tok.fingerprint, str(demos_dir)), make)
+
+
+def _load_params(ckpt: Path, cfg: StudyConfig):
+    from stagejax.model import checkpoint
+
+    return checkpoint.load(ckpt, cfg).params
+
+
+def _save_checkpoint(folder: Path, result, cfg: StudyConfig, tok, extra: dict) -> dict:
+    from stagejax.model import checkpoint, train
+
+    # checkpoint.save publishes the folder as a whole (replacing it), so the log and the
+    # tokenizer go in afterwards.
+    checkpoint.save(folder, result.params, result.opt_state, int(result.step), cfg, extra)
+    _save_tokenizer(folder, tok)
+    log = result.log
+    train.write_log(Path(folder) / TRAIN_LOG, log)
+    return {"train_steps": int(result.step),
+            "train_compile_s": round(sum(log.get("compile_s", {}).values()), 3),
+            "train_s": round(float(log.get("train_s", 0.0)), 3),
+            "train_steps_per_s": round(float(log.get("steps_per_s", 0.0)), 3)}
+
+
+def _train_pretrain(r: Runner, corpus_dir: Path, tmp: Path) -> dict:
+    import jax
+
+    from stagejax.data import pretrain_corpus
+    from stagejax.model import policy, train
+    from stagejax.model.interfaces import PromptTable
+    from stagejax.model.tokenizer import Tokenizer
+
+    cfg = r.cfg
+    corpus = pretrain_corpus.load_corpus(corpus_dir, horizon=cfg.data.horizon)
+    tok = Tokenizer.build(tuple(corpus.instructions))
+    prompts = PromptTable.build(tok, cfg.model, list(corpus.instructions), list(corpus.phrases))
+    params = policy.init(jax.random.PRNGKey(cfg.train.pretrain_seed), cfg.model)
+    mask = policy.trainable_mask(params, "pretrain")
+    result = train.train(params, mask, "flow", corpus.dataset, prompts, "original", cfg,
+                         cfg.train.pretrain_steps, cfg.train.pretrain_seed, None,
+                         lr=cfg.train.pretrain_lr, name="pretrain")
+    return _save_checkpoint(tmp, result, cfg, tok, {"phase": "pretrain"})
+
+
+def _train_progress(r: Runner, demos_dir: Path, source: Path, tmp: Path) -> dict:
+    from stagejax.model import policy, train
+
+    cfg = r.cfg
+    tok = _load_tokenizer(source)
+    dataset, _ = _finetune_data(r, demos_dir)
+    prompts = _task_prompts(r, tok, demos_dir)
+    params = _load_params(source, cfg)
+    mask = policy.trainable_mask(params, "progress")
+    result = train.train(params, mask, "progress", dataset, prompts, "original", cfg,
+                         cfg.train.progress_steps, cfg.train.progress_seed, None,
+                         name="progress")
+    return _save_checkpoint(tmp, result, cfg, tok, {"phase": "progress"})
+
+
+def _train_finetune(r: Runner, demos_dir: Path, init_ckpt: Path, tmp: Path, interface: str,
+                    steps: int, seed: int) -> dict:
+    from stagejax.model import policy, train
+
+    cfg = r.cfg
+    tok = _load_tokenizer(init_ckpt)
+    dataset, _ = _finetune_data(r, demos_dir)
+    prompts = _task_prompts(r, tok, demos_dir)
+    params = _load_params(init_ckpt, cfg)
+    mask = policy.trainable_mask(params, "finetune")
+    result = train.train(params, mask, "flow", dataset, prompts, interface, cfg, steps, seed,
+                         None, name=f"finetune {seed} {interface}")
+    return _save_checkpoint(tmp, result, cfg, tok,
+                            {"phase": "finetune", "interface": interface, "seed": seed,
+                             "init": str(init_ckpt)})
+
+
+def _train_group(r: Runner, demos_dir: Path, inits: list[Path], members, steps: int):
+    """train_many over members (seed, interface); member j starts from inits[j]."""
+    import jax
+    import jax.numpy as jnp
+
+    from stagejax.model import policy, train
+
+    cfg = r.cfg
+    toks = {_load_tokenizer(p).fingerprint: _load_tokenizer(p) for p in inits}
+    if len(toks) != 1:
+        raise ConfigError(f"checkpoints {inits} use different tokenizers")
+    tok = next(iter(toks.values()))
+    dataset, _ = _finetune_data(r, demos_dir)
+    prompts = _task_prompts(r, tok, demos_dir)
+    unique = {str(p): _load_params(p, cfg) for p in inits}
+    if len(unique) == 1:
+        params = next(iter(unique.values()))
+    else:
+        params = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs),
+                                        *[unique[str(p)] for p in inits])
+    mask = policy.trainable_mask(next(iter(unique.values())), "finetune")
+    result = train.train_many(params, mask, "flow", dataset, prompts, [i for _, i in members],
+                              cfg, steps, [s for s, _ in members], None,
+                              name=f"finetune x{len(members)}")
+    per_member = [train.TrainResult(train.member(result.params, j),
+                                    train.member(result.opt_state, j), result.step, result.log)
+                  for j in range(len(members))]
+    return per_member, tok
+
+
+def _run_eval(r: Runner, ckpt: Path, progress_ckpt: Path, tmp: Path, *, interface: str,
+              arrangement: str, seed: int) -> dict:
+    import time as _time
+
+    import numpy as np
+
+    from stagejax import rollout
+    from stagejax.data.dataset import NormStats
+    from stagejax.experiment.provenance import provenance
+    from stagejax.rollout import csv as rollout_csv
+
+    cfg = r.cfg
+    demos_dir = r.folder("demos")
+    tok = _load_tokenizer(ckpt)
+    prompts = _task_prompts(r, tok, demos_dir)
+    norm = NormStats.load(demos_dir / "norm_stats.json")
+    scene = _scene(r)
+    params, progress_params = _load_params(ckpt, cfg), _load_params(progress_ckpt, cfg)
+    kwargs = r._with_devices(rollout.evaluate, {"n_envs": cfg.rollout.n_envs, "log": r.log,
+                                                "label": f"{arrangement} {seed} {interface}"})
+    t0 = _time.perf_counter()
+    records = rollout.evaluate(scene, params, progress_params, interface, prompts, norm, cfg,
+                               cfg.rollout.tasks, cfg.rollout.episodes_per_task, **kwargs)
+    eval_s = _time.perf_counter() - t0
+    run = cfg.train.seeds.index(seed) + 1 if seed in cfg.train.seeds else 0
+    rows = rollout_csv.records_to_rows(records, arrangement=arrangement, interface=interface,
+                                       run=run, train_seed=seed)
+    rollout_csv.write_rows(tmp / "episodes.csv", rows)
+    n = len(records)
+    k = int(np.sum(records.success))
+    executed = int(np.sum(records.steps))
+    simulated = n * (cfg.rollout.max_steps + cfg.sim.wait_steps)
+    art.atomic_write_json(tmp / "provenance.json", provenance(
+        config_hash=art.hash_key(r.key("eval", arrangement=arrangement, seed=seed,
+                                       interface=interface))
+        if arrangement in ARRANGEMENTS else None,
+        study_config_hash=config_mod.config_hash(cfg), checkpoint=str(ckpt),
+        progress_checkpoint=str(progress_ckpt), interface=interface, arrangement=arrangement,
+        train_seed=seed))
+    summary = {"episodes": n, "successes": k, "success_rate": k / n if n else None,
+               "eval_s": round(eval_s, 3), "executed_env_steps": executed,
+               "executed_env_steps_per_s": round(executed / eval_s, 1),
+               "simulated_env_steps_per_s": round(simulated / eval_s, 1)}
+    art.atomic_write_json(tmp / "summary.json", summary)
+    _save_records(tmp / RECORDS_FILE, records)
+    if r.opts.video != "none":
+        _write_videos(r, ckpt, progress_ckpt, tmp, interface)
+    return summary
+
+
+RECORDS_FILE = "records.npz"
+
+
+def _save_records(path: Path, records) -> None:
+    import numpy as np
+
+    arrays = {f.name: getattr(records, f.name) for f in dataclasses.fields(records)}
+    with art.atomic_writer(path, "wb") as f:
+        np.savez_compressed(f, **{k: np.asarray(v) for k, v in arrays.items()})
+
+
+def _load_records(path: Path):
+    import numpy as np
+
+    from stagejax.rollout.evaluation import EpisodeRecords
+
+    with np.load(path) as z:
+        fields = {k: z[k] for k in z.files}
+    for name in ("interface", "rollout_seed"):
+        fields[name] = int(fields[name])
+    return EpisodeRecords(**fields)
+
+
+def _write_videos(r: Runner, ckpt: Path, progress_ckpt: Path, eval_dir: Path, interface: str):
+    """Videos of the chosen episodes (`--video failures|all`) into eval_dir/videos; a marker
+    per mode lets a later run with videos fill in a reused evaluation."""
+    from stagejax.data.dataset import NormStats
+    from stagejax.rollout import video
+
+    marker = eval_dir / "videos" / f".{r.opts.video}.done"
+    if marker.exists() or (r.opts.video == "failures"
+                           and (eval_dir / "videos" / ".all.done").exists()):
+        return
+    cfg, demos_dir = r.cfg, r.folder("demos")
+    tok = _load_tokenizer(ckpt)
+    kwargs = r._with_devices(video.save_videos, {"n_envs": cfg.rollout.n_envs, "log": r.log})
+    paths = video.save_videos(
+        _scene(r), _load_params(ckpt, cfg), _load_params(progress_ckpt, cfg), interface,
+        _task_prompts(r, tok, demos_dir), NormStats.load(demos_dir / "norm_stats.json"), cfg,
+        _load_records(eval_dir / RECORDS_FILE), eval_dir / "videos", r.opts.video, **kwargs)
+    art.atomic_write_json(marker, {"videos": [p.name for p in paths]})
+    r.log(f"[video] {len(paths)} video(s) in {eval_dir / 'videos'}")

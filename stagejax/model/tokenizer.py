@@ -1,0 +1,91 @@
+"""Deterministic word-level tokenizer over the project's own vocabulary (nothing downloaded).
+
+Ids: 0 = pad, 1 = unk, then the base vocabulary (every word of the ten LIBERO-10 instructions
+and of `STAGE_PHRASES`, sorted), then words that only occur in extra corpus strings (sorted).
+Base ids never depend on the corpus, so a tokenizer built with the pretraining instructions
+and one built without them agree on every fine-tuning prompt.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import pathlib
+import re
+from dataclasses import dataclass
+
+import numpy as np
+
+from stagejax.data.stages import STAGE_PHRASES
+from stagejax.errors import InputError
+
+PAD_ID = 0
+UNK_ID = 1
+_SPECIALS = ("<pad>", "<unk>")
+_WORD = re.compile(r"[a-z0-9]+|[^\sa-z0-9]")  # words, and each punctuation mark on its own
+_REFERENCE = pathlib.Path("/work/shared/libero10/reference.json")
+
+
+def split_words(text: str) -> list[str]:
+    """Lowercase, then split into words and single punctuation marks."""
+    return _WORD.findall(text.lower())
+
+
+def task_languages() -> tuple[str, ...]:
+    """The ten LIBERO-10 instructions: from `stagejax.sim.TASKS` when the sim package has them,
+    otherwise from the shared LIBERO reference file (the same strings)."""
+    try:
+        from stagejax.sim.tasks import TASKS  # noqa: PLC0415
+
+        return tuple(t.language for t in TASKS)
+    except (ImportError, AttributeError):
+        pass
+    if not _REFERENCE.exists():
+        raise InputError(f"no task instructions: stagejax.sim.tasks is missing and {_REFERENCE} "
+                         "does not exist")
+    tasks = json.loads(_REFERENCE.read_text())["tasks"]
+    return tuple(t["language"] for t in sorted(tasks, key=lambda t: t["index"]))
+
+
+@dataclass(frozen=True)
+class Tokenizer:
+    words: tuple[str, ...]  # id -> word, specials first
+
+    @classmethod
+    def build(cls, corpus: tuple[str, ...] | list[str] = ()) -> "Tokenizer":
+        """Vocabulary from the LIBERO-10 instructions + stage phrases, plus `corpus` strings."""
+        base_text = list(task_languages()) + [p for phrases in STAGE_PHRASES for p in phrases]
+        # "." joins task and phrase in TaskCtx / progress prompts
+        base = sorted({w for s in base_text for w in split_words(s)} | {".", ","})
+        extra = sorted({w for s in corpus for w in split_words(s)} - set(base))
+        return cls(words=_SPECIALS + tuple(base) + tuple(extra))
+
+    @property
+    def vocab_size(self) -> int:
+        return len(self.words)
+
+    @property
+    def fingerprint(self) -> str:
+        return hashlib.sha256("\n".join(self.words).encode()).hexdigest()[:12]
+
+    def _index(self) -> dict[str, int]:
+        # cached per instance; frozen dataclass, so stash on the object dict
+        idx = self.__dict__.get("_idx")
+        if idx is None:
+            idx = {w: i for i, w in enumerate(self.words)}
+            object.__setattr__(self, "_idx", idx)
+        return idx
+
+    def encode(self, text: str, max_len: int) -> np.ndarray:
+        """int32[max_len] ids, right-padded with 0. Raises InputError if the text is too long."""
+        idx = self._index()
+        ids = [idx.get(w, UNK_ID) for w in split_words(text)]
+        if len(ids) > max_len:
+            raise InputError(f"prompt {text!r} has {len(ids)} tokens > model.max_prompt_len="
+                             f"{max_len}; raise max_prompt_len in the model config")
+        out = np.zeros(max_len, np.int32)
+        out[: len(ids)] = ids
+        return out
+
+    def decode(self, ids) -> str:
+        return " ".join(self.words[int(i)] for i in ids if int(i) != PAD_ID)

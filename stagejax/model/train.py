@@ -1,0 +1,315 @@
+"""Training: one jit'd chunk of `log_every` train steps (a `lax.scan`, batches sampled on
+device from the `Dataset` with `fold_in(key, step)`), progress lines between chunks, a JSON
+log and a loss-curve PNG.
+
+Loss names: "flow" (policy, GR00T flow matching through an interface) and "progress"
+(Smooth L1 of the progress head). Frozen params (mask False) get `stop_gradient` in the loss
+(so XLA drops their backward pass) and `optax.set_to_zero` updates in the optimizer: they stay
+bit-identical. `train_many` trains several members (seeds and/or interfaces) as one vmapped
+program over a leading axis.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import sys
+import tempfile
+import time
+import json
+from typing import Callable, NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from stagejax.config import config_hash, to_dict
+from stagejax.data.stages import K_MAX
+from stagejax.errors import ConfigError, InputError
+from stagejax.model import interfaces, policy, progress
+
+LOSSES = ("flow", "progress")
+
+
+class TrainState(NamedTuple):
+    params: dict
+    opt_state: optax.OptState
+    step: jax.Array  # i32 scalar: optimizer steps taken in this run
+
+
+class TrainResult(NamedTuple):
+    params: dict
+    opt_state: optax.OptState
+    step: int
+    log: dict  # host lists: step, loss, lr, grad_norm, plus timings
+
+
+# ---------------------------------------------------------------- optimizer
+def lr_schedule(lr: float, steps: int, warmup_ratio: float):
+    """Linear warmup over `warmup_ratio * steps`, then cosine decay to 0 at `steps`."""
+    warmup = max(1, int(round(warmup_ratio * steps)))
+    return optax.warmup_cosine_decay_schedule(0.0, lr, warmup_steps=warmup,
+                                              decay_steps=max(steps, warmup + 1), end_value=0.0)
+
+
+def _decay_mask(params):
+    # no weight decay on biases and norm gains/offsets (as HF Trainer, which GR00T uses)
+    return jax.tree_util.tree_map_with_path(
+        lambda path, _: path[-1].key not in ("b", "bias", "scale"), params)
+
+
+def make_optimizer(train_cfg, mask, steps: int, lr: float | None = None):
+    """AdamW + grad-norm clip on the trainable leaves, zero updates on the frozen ones."""
+    schedule = lr_schedule(train_cfg.lr if lr is None else lr, steps, train_cfg.warmup_ratio)
+    labels = jax.tree_util.tree_map(lambda m: "train" if m else "frozen", mask)
+    train_tx = optax.chain(
+        optax.clip_by_global_norm(train_cfg.grad_clip),
+        optax.adamw(schedule, weight_decay=train_cfg.weight_decay, mask=_decay_mask),
+    )
+    return optax.multi_transform({"train": train_tx, "frozen": optax.set_to_zero()}, labels), schedule
+
+
+def stop_frozen(params, mask):
+    return jax.tree_util.tree_map(lambda p, m: p if m else jax.lax.stop_gradient(p), params, mask)
+
+
+# ---------------------------------------------------------------- losses
+def batch_loss(params, model_cfg, loss_name: str, batch, prompts, interface, key):
+    """Scalar loss of one Batch. interface: i32 scalar or (B,) codes (policy loss only)."""
+    phrase_k = getattr(batch, "phrase_stage", batch.stage)
+    if loss_name == "flow":
+        tokens, state64 = interfaces.policy_inputs(
+            interface, prompts, batch.prompt_id, batch.stage, batch.state, K_MAX,
+            model_cfg.max_state_dim, phrase_k=phrase_k)
+        return policy.flow_loss(params, model_cfg, batch.images, tokens, state64, batch.actions,
+                                batch.action_mask, key)
+    if loss_name == "progress":
+        tokens, state64 = interfaces.progress_inputs(prompts, batch.prompt_id, phrase_k,
+                                                     batch.state, model_cfg.max_state_dim)
+        return progress.loss(params, model_cfg, batch.images, tokens, state64, batch.progress)
+    raise ConfigError(f"unknown loss {loss_name!r}; choose from {list(LOSSES)}")
+
+
+def _default_sampler():
+    from stagejax.data.dataset import sample_batch  # noqa: PLC0415
+
+    return sample_batch
+
+
+def make_step(model_cfg, tx, mask, loss_name, batch_size, sample_fn):
+    """One train step (un-jitted): (TrainState, dataset, prompts, codes, base_key) -> (state, metrics).
+
+    codes: i32 (M,) interface codes; each example draws one uniformly (M = 1: a fixed interface).
+    """
+
+    def step(state: TrainState, dataset, prompts, codes, base_key):
+        key = jax.random.fold_in(base_key, state.step)
+        k_batch, k_loss, k_iface = jax.random.split(key, 3)
+        batch = sample_fn(dataset, k_batch, batch_size)
+        iface = codes[jax.random.randint(k_iface, (batch_size,), 0, codes.shape[0])]
+
+        def loss_fn(p):
+            return batch_loss(stop_frozen(p, mask), model_cfg, loss_name, batch, prompts, iface,
+                              k_loss)
+
+        loss, grads = jax.value_and_grad(loss_fn)(state.params)
+        updates, opt_state = tx.update(grads, state.opt_state, state.params)
+        params = optax.apply_updates(state.params, updates)
+        metrics = {"loss": loss, "grad_norm": optax.tree.norm(grads)}
+        return TrainState(params, opt_state, state.step + 1), metrics
+
+    return step
+
+
+def _chunk_fn(step, n: int, many: bool):
+    def run(state, dataset, prompts, codes, base_key):
+        def body(s, _):
+            return step(s, dataset, prompts, codes, base_key)
+
+        return jax.lax.scan(body, state, None, length=n)
+
+    if many:
+        run = jax.vmap(run, in_axes=(0, None, None, 0, 0))
+    # donation is a no-op (with a warning) on CPU
+    donate = (0,) if jax.default_backend() != "cpu" else ()
+    return jax.jit(run, donate_argnums=donate)
+
+
+# ---------------------------------------------------------------- host loop
+def _codes(interface) -> np.ndarray:
+    seq = interface if isinstance(interface, (list, tuple, np.ndarray)) else [interface]
+    if len(seq) == 0:
+        raise InputError("train: empty interface list")
+    return np.asarray([interfaces.interface_code(i) for i in seq], np.int32)
+
+
+def _fmt_time(s: float) -> str:
+    s = int(max(s, 0))
+    return f"{s // 60}m{s % 60:02d}s"
+
+
+def _run_loop(name, state, chunk_fns, dataset, prompts, codes, base_key, steps, chunk, schedule,
+              start_step, log_path, cfg, extra_log, out=sys.stdout):
+    log = {"step": [], "loss": [], "lr": [], "grad_norm": [], **extra_log}
+    done, t_start, t_run = 0, time.perf_counter(), 0.0
+    compile_s = {}
+    while done < steps:
+        n = min(chunk, steps - done)
+        if n not in chunk_fns:
+            t0 = time.perf_counter()
+            chunk_fns[n] = chunk_fns["make"](n).lower(state, dataset, prompts, codes, base_key).compile()
+            compile_s[n] = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        state, metrics = chunk_fns[n](state, dataset, prompts, codes, base_key)
+        loss = np.asarray(metrics["loss"])  # (n,) or (members, n): the one host sync per chunk
+        gnorm = np.asarray(metrics["grad_norm"])
+        t_run += time.perf_counter() - t0
+        done += n
+        loss_t = loss.reshape(-1, n) if loss.ndim > 1 else loss[None]
+        gn_t = gnorm.reshape(-1, n) if gnorm.ndim > 1 else gnorm[None]
+        for i in range(n):
+            g = start_step + done - n + i + 1
+            log["step"].append(g)
+            log["loss"].append(loss_t[:, i].tolist() if loss.ndim > 1 else float(loss_t[0, i]))
+            log["grad_norm"].append(gn_t[:, i].tolist() if loss.ndim > 1 else float(gn_t[0, i]))
+            log["lr"].append(float(schedule(done - n + i)))
+        rate = done / max(t_run, 1e-9)
+        print(f"[{name}] step {start_step + done}/{start_step + steps} loss {loss_t[:, -1].mean():.5f}"
+              f" lr {float(schedule(done - 1)):.2e} {rate:.1f} steps/s"
+              f" ETA {_fmt_time((steps - done) / rate)}", file=out, flush=True)
+    log["compile_s"] = {str(k): v for k, v in compile_s.items()}
+    log["train_s"] = t_run
+    log["wall_s"] = time.perf_counter() - t_start
+    log["steps_per_s"] = steps / max(t_run, 1e-9)
+    log["config_hash"] = config_hash(cfg)
+    log["config"] = to_dict(cfg)
+    if log_path is not None:
+        write_log(log_path, log)
+    return state, log
+
+
+def _prep(params, mask, loss_name, cfg, steps, lr, opt_state, batch_size, sample_fn):
+    if loss_name not in LOSSES:
+        raise ConfigError(f"unknown loss {loss_name!r}; choose from {list(LOSSES)}")
+    if steps < 1:
+        raise InputError(f"train: steps must be >= 1, got {steps}")
+    if jax.tree_util.tree_structure(mask) != jax.tree_util.tree_structure(params):
+        raise InputError("train: mask must have the same tree as params (use policy.trainable_mask)")
+    batch_size = batch_size or cfg.train.batch_size
+    tx, schedule = make_optimizer(cfg.train, mask, steps, lr)
+    step = make_step(cfg.model, tx, mask, loss_name, batch_size, sample_fn or _default_sampler())
+    return tx, schedule, step, batch_size
+
+
+def train(params, mask, loss_name: str, dataset, prompts, interface, cfg, steps: int, seed: int,
+          log_path=None, *, lr: float | None = None, opt_state=None, start_step: int = 0,
+          batch_size: int | None = None, sample_fn: Callable | None = None,
+          name: str = "train") -> TrainResult:
+    """Train `steps` steps from `params` (AdamW with warmup+cosine over these `steps`).
+
+    interface: a name/code, or a list of them (each example draws one uniformly).
+    lr: defaults to cfg.train.lr (pass cfg.train.pretrain_lr for pretraining).
+    opt_state: resume an optimizer state made by `make_optimizer` with the same mask/steps.
+    start_step: only offsets the printed/logged step numbers.
+    sample_fn: `(dataset, key, batch_size) -> Batch`, default `data.dataset.sample_batch`.
+    Writes `log_path` (JSON) and the loss curve beside it (same name, .png) when given.
+    """
+    tx, schedule, step, batch_size = _prep(params, mask, loss_name, cfg, steps, lr, opt_state,
+                                           batch_size, sample_fn)
+    params = jax.tree_util.tree_map(jnp.array, params)  # own copy: the chunk donates its state
+    opt_state = tx.init(params) if opt_state is None else opt_state
+    state = TrainState(params, opt_state, jnp.zeros((), jnp.int32))
+    fns = {"make": lambda n: _chunk_fn(step, n, many=False)}
+    codes = jnp.asarray(_codes(interface))
+    base_key = jax.random.PRNGKey(seed)
+    state, log = _run_loop(name, state, fns, dataset, prompts, codes, base_key, steps,
+                           cfg.train.log_every, schedule, start_step, log_path, cfg,
+                           {"loss_name": loss_name, "seed": seed,
+                            "interface": codes.tolist(), "batch_size": batch_size})
+    return TrainResult(state.params, state.opt_state, start_step + steps, log)
+
+
+def train_many(params, mask, loss_name: str, dataset, prompts, interfaces_: Sequence,
+               cfg, steps: int, seeds: Sequence[int], log_path=None, *, lr: float | None = None,
+               batch_size: int | None = None, sample_fn: Callable | None = None,
+               name: str = "train_many") -> TrainResult:
+    """Train N members as one vmapped program. Member i uses seeds[i] and interfaces_[i].
+
+    params: one tree (every member starts from it) or a tree stacked on a leading N axis.
+    Returns params / opt_state stacked on the leading axis; member i equals what `train`
+    with the same seed and interface gives (up to float reassociation).
+    """
+    n = len(seeds)
+    if len(interfaces_) != n:
+        raise InputError(f"train_many: {n} seeds but {len(interfaces_)} interfaces")
+    tx, schedule, step, batch_size = _prep(params, mask, loss_name, cfg, steps, lr, None,
+                                           batch_size, sample_fn)
+    lead = {np.shape(x)[0] if np.ndim(x) else None for x in jax.tree_util.tree_leaves(params)}
+    ref_shapes = jax.eval_shape(lambda: policy.init(jax.random.PRNGKey(0), cfg.model))
+    stacked = (jax.tree_util.tree_leaves(ref_shapes)[0].ndim
+               < np.ndim(jax.tree_util.tree_leaves(params)[0]))
+    if stacked and lead != {n}:
+        raise InputError(f"train_many: stacked params must have leading axis {n}")
+    if not stacked:
+        params = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), params)
+    params = jax.tree_util.tree_map(jnp.array, params)
+    opt_state = jax.vmap(tx.init)(params)
+    state = TrainState(params, opt_state, jnp.zeros((n,), jnp.int32))
+    codes = jnp.asarray(np.stack([_codes(i) for i in interfaces_]))  # (N, 1)
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    fns = {"make": lambda m: _chunk_fn(step, m, many=True)}
+    state, log = _run_loop(name, state, fns, dataset, prompts, codes, keys, steps,
+                           cfg.train.log_every, schedule, 0, log_path, cfg,
+                           {"loss_name": loss_name, "seeds": list(seeds),
+                            "interfaces": codes[:, 0].tolist(), "batch_size": batch_size})
+    return TrainResult(state.params, state.opt_state, steps, log)
+
+
+def member(tree, i: int):
+    """Member i of a tree stacked by `train_many`."""
+    return jax.tree_util.tree_map(lambda x: x[i], tree)
+
+
+# ---------------------------------------------------------------- log files
+def write_log(log_path, log: dict) -> None:
+    """JSON log and a loss-curve PNG beside it, both written atomically."""
+    log_path = os.fspath(log_path)
+    folder = os.path.dirname(os.path.abspath(log_path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".json.tmp")
+    with os.fdopen(fd, "w") as f:
+        json.dump(log, f)
+    os.replace(tmp, log_path)
+    plot_loss(log, os.path.splitext(log_path)[0] + ".png")
+
+
+def plot_loss(log: dict, png_path: str) -> None:
+    import matplotlib  # noqa: PLC0415
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt  # noqa: PLC0415
+
+    steps = np.asarray(log["step"])
+    loss = np.asarray(log["loss"], np.float64)
+    fig, ax = plt.subplots(figsize=(6, 3.5), dpi=100)
+    curves = loss[:, None] if loss.ndim == 1 else loss
+    for j in range(curves.shape[1]):
+        ax.plot(steps, curves[:, j], lw=0.6, alpha=0.35)
+        w = max(1, len(steps) // 50)
+        if len(steps) >= w:
+            smooth = np.convolve(curves[:, j], np.ones(w) / w, mode="valid")
+            ax.plot(steps[w - 1:], smooth, lw=1.5, label=f"member {j}" if curves.shape[1] > 1 else None)
+    ax.set_yscale("log")
+    ax.set_xlabel("step")
+    ax.set_ylabel(f"{log.get('loss_name', '')} loss")
+    if curves.shape[1] > 1:
+        ax.legend(fontsize=7)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    folder = os.path.dirname(os.path.abspath(png_path))
+    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".png.tmp")
+    os.close(fd)
+    fig.savefig(tmp, format="png")
+    plt.close(fig)
+    os.replace(tmp, png_path)

@@ -1,0 +1,21 @@
+"""Closed-loop evaluation: `pointer.update` (the stage pointer), `loop` (one episode as a
+`lax.scan`, vmapped over envs), `evaluate(...) -> EpisodeRecords` (in `evaluation`), `csv`
+(the episodes CSV: `records_to_rows`, `write_rows`, `read_rows`, `write_provenance`) and
+`video.save_videos`.
+
+Submodules load lazily so that CSV readers (the report) never import JAX. (The module is
+`evaluation`, not `evaluate`, so that `rollout.evaluate` is always the function.)
+"""
+
+import importlib
+
+_SUBMODULES = ("pointer", "loop", "evaluation", "csv", "video")
+_NAMES = {"evaluate": "evaluation", "EpisodeRecords": "evaluation", "save_videos": "video"}
+
+
+def __getattr__(name):
+    if name in _SUBMODULES:
+        return importlib.import_module(f"stagejax.rollout.{name}")
+    if name in _NAMES:
+        return getattr(importlib.import_module(f"stagejax.rollout.{_NAMES[name]}"), name)
+    raise AttributeError(f"module 'stagejax.rollout' has no attribute {name!r}")

@@ -1,0 +1,389 @@
+"""Batched closed-loop evaluation of one checkpoint with one interface.
+
+All (task, episode) pairs of a run form one flat list, sorted by (task, episode), cut into
+batches of `n_envs` (the last one padded with copies of its final pair, dropped on the
+host). The scene has one MJX structure for all ten tasks with the task id traced, so a batch
+may mix tasks. Episode e of a task starts from LIBERO's fixed evaluation state e mod 50, and
+its key is `fold_in(key(rollout_seed), task_id * EPISODE_STRIDE + e)`: every episode's result
+depends only on (seed, task, episode), never on `n_envs`, on the batch it landed in, on the
+device count or on which other tasks were run.
+
+One jit serves every batch, interface and checkpoint of a process (params, prompts, norm stats
+and the interface code are traced arguments). With several devices the env batch is sharded
+along a 1-D `jax.sharding.Mesh` (NamedSharding); the per-episode computation is unchanged.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import sys
+import time
+from dataclasses import dataclass
+from typing import Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+from stagejax.config import INTERFACES
+from stagejax.data.stages import K_MAX
+from stagejax.errors import ConfigError, InputError, UnknownTaskError
+from stagejax.experiment.progress import fmt_seconds
+from stagejax.rollout import loop
+
+EPISODE_STRIDE = 10_000  # global episode index = task_id * EPISODE_STRIDE + episode
+NUM_INIT_STATES = 50  # LIBERO's fixed evaluation states per task
+
+
+@dataclass(frozen=True)
+class EpisodeRecords:
+    """Host numpy records of N episodes, sorted by (task_id, episode)."""
+
+    task_id: np.ndarray  # i32[N]
+    episode: np.ndarray  # i32[N]
+    init_state: np.ndarray  # i32[N] row of LIBERO's 50 evaluation states
+    success: np.ndarray  # bool[N]
+    steps: np.ndarray  # i32[N] control steps used (wait steps excluded)
+    final_stage: np.ndarray  # i32[N] one-based pointer at the end
+    num_stages: np.ndarray  # i32[N] K_tau
+    advance_steps: np.ndarray  # i32[N, K_MAX - 1] control step of each advance, -1 padded
+    progress: np.ndarray  # f32[N, R] p_hat at each request (nan: not queried / ended)
+    stage: np.ndarray  # i32[N, R] pointer that conditioned each request (0: ended)
+    interface: int
+    rollout_seed: int
+
+    def __len__(self) -> int:
+        return int(self.task_id.shape[0])
+
+    def advances(self, i: int) -> list[int]:
+        return [int(s) for s in self.advance_steps[i] if s >= 0]
+
+    def select(self, idx) -> "EpisodeRecords":
+        idx = np.asarray(idx)
+        arrays = {f.name: getattr(self, f.name)[idx] for f in dataclasses.fields(self)
+                  if isinstance(getattr(self, f.name), np.ndarray)}
+        return dataclasses.replace(self, **arrays)
+
+
+def episode_plan(tasks: Sequence[int], episodes) -> tuple[np.ndarray, np.ndarray]:
+    """The flat, sorted list of (task_id, episode) pairs of a run.
+
+    `episodes` is a count per task (0..n-1) or an explicit sequence of episode indices."""
+    tasks = sorted({_check_task(t) for t in tasks})
+    if not tasks:
+        raise InputError("evaluate: no tasks given")
+    if isinstance(episodes, (int, np.integer)):
+        if episodes < 1:
+            raise InputError(f"evaluate: episodes must be >= 1, got {episodes}")
+        eps = list(range(int(episodes)))
+    else:
+        eps = sorted({int(e) for e in episodes})
+        if not eps or eps[0] < 0:
+            raise InputError(f"evaluate: episode indices must be >= 0 and non-empty, got {episodes}")
+    if eps[-1] >= EPISODE_STRIDE:
+        raise InputError(f"evaluate: at most {EPISODE_STRIDE} episodes per task, got index {eps[-1]}")
+    t = np.repeat(np.asarray(tasks, np.int32), len(eps))
+    e = np.tile(np.asarray(eps, np.int32), len(tasks))
+    return t, e
+
+
+def episode_keys(rollout_seed: int, task_ids, episodes):
+    """Per-episode keys fold_in(key(seed), task_id * EPISODE_STRIDE + episode)."""
+    base = jax.random.key(int(rollout_seed))
+    idx = jnp.asarray(np.asarray(task_ids, np.int64) * EPISODE_STRIDE + np.asarray(episodes),
+                      jnp.int32)
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(idx)
+
+
+def _check_task(t) -> int:
+    from stagejax.data.stages import NUM_STAGES
+
+    try:
+        t = int(t)
+    except (TypeError, ValueError):
+        raise UnknownTaskError(f"task id {t!r} is not an integer 0..{len(NUM_STAGES) - 1}") from None
+    if not 0 <= t < len(NUM_STAGES):
+        raise UnknownTaskError(f"task id {t} is not one of LIBERO-10's tasks 0..{len(NUM_STAGES) - 1}")
+    return t
+
+
+# ----------------------------------------------------------------------------- the agent
+
+
+def binarize_gripper(actions):
+    """Env-ready actions: translation/rotation clipped to [-1, 1], gripper -1 (open) unless
+    the policy's value is > 0 (close), as LIBERO evaluators binarise by sign."""
+    arm = jnp.clip(actions[..., :6], -1.0, 1.0)
+    grip = jnp.where(actions[..., 6:7] > 0, 1.0, -1.0)
+    return jnp.concatenate([arm, grip], axis=-1).astype(jnp.float32)
+
+
+def make_agent(cfg, policy_params, progress_params, interface, prompts, norm_stats) -> loop.AgentFns:
+    """Per-env policy and progress functions over the VLA and the shared progress model.
+
+    Inputs are traced values (the caller passes them through jit). The policy sees the
+    pointer only through `interfaces.policy_inputs`; the progress estimate is never an input.
+    """
+    from stagejax.model import interfaces, policy, progress
+
+    mcfg, stride, k_max = cfg.model, cfg.rollout.action_stride, cfg.data.k_max
+
+    def _one(obs, task_id):
+        images = obs["images"][None]  # (1, C, H, W, 3) uint8
+        state8 = norm_stats.normalize_state(obs["state"][None].astype(jnp.float32))
+        return images, state8, jnp.asarray(task_id, jnp.int32)[None]
+
+    def act(obs, task_id, k, key):
+        images, state8, pid = _one(obs, task_id)
+        tokens, state64 = interfaces.policy_inputs(interface, prompts, pid, jnp.asarray(k)[None],
+                                                   state8, k_max, mcfg.max_state_dim)
+        chunk = policy.sample_actions(policy_params, mcfg, images, tokens, state64, key[None])
+        actions = norm_stats.denormalize_action(chunk[0, :stride])  # (stride, 7)
+        return binarize_gripper(actions)
+
+    def progress_fn(obs, task_id, k):
+        images, state8, pid = _one(obs, task_id)
+        tokens, state64 = interfaces.progress_inputs(prompts, pid, jnp.asarray(k)[None], state8,
+                                                     mcfg.max_state_dim)
+        return progress.predict(progress_params, mcfg, images, tokens, state64)[0]
+
+    return loop.AgentFns(act, progress_fn)
+
+
+def make_env(scene, cfg) -> loop.EnvFns:
+    from stagejax import sim
+
+    return loop.EnvFns(
+        reset=lambda task_id, init: sim.reset(scene, task_id, init),
+        step=lambda state, action: sim.step(scene, state, action),
+        observe=lambda state: sim.observe(scene, state, cfg.camera),
+        success=lambda state: sim.success(scene, state)["success"],
+    )
+
+
+# ----------------------------------------------------------------------------- batches
+
+_JIT_CACHE: dict = {}
+
+
+def _batch_fn(scene, cfg, spec: loop.LoopSpec, mesh):
+    """The one jit'd entry point, cached per (scene, sim/camera/model config, spec, mesh)."""
+    key = (id(scene), cfg.sim, cfg.camera, cfg.model, cfg.data.k_max, cfg.rollout.action_stride,
+           spec, None if mesh is None else tuple(d.id for d in mesh.devices.flat))
+    hit = _JIT_CACHE.get(key)
+    if hit is not None and hit[0] is scene:
+        return hit[1]
+
+    def run(policy_params, progress_params, interface, prompts, norm_stats, task_ids, inits, keys):
+        agent = make_agent(cfg, policy_params, progress_params, interface, prompts, norm_stats)
+        return loop.run_batch(make_env(scene, cfg), agent, spec, prompts.num_stages,
+                              task_ids, inits, keys)
+
+    fn = jax.jit(shard_batch(run, mesh, n_consts=5))
+    _JIT_CACHE[key] = (scene, fn)
+    return fn
+
+
+def shard_batch(fn, mesh, n_consts: int):
+    """`fn(*consts, *batch)` split along the env axis over `mesh` with `shard_map`: each
+    device runs the same per-device program on its slice (consts replicated), so with fixed
+    lanes the records are bitwise those of one device. Identity when mesh is None."""
+    if mesh is None:
+        return fn
+    rep, env = PartitionSpec(), PartitionSpec("env")
+
+    def wrapped(*args):
+        specs = (rep,) * n_consts + (env,) * (len(args) - n_consts)
+        return jax.shard_map(fn, mesh=mesh, in_specs=specs, out_specs=env,
+                             check_vma=False)(*args)
+
+    return wrapped
+
+
+def _mesh(devices):
+    if devices is None:
+        return None
+    if isinstance(devices, int):
+        avail = jax.devices()
+        if not 1 <= devices <= len(avail):
+            raise ConfigError(f"--devices {devices}: {len(avail)} device(s) visible")
+        devices = avail[:devices]
+    devices = list(devices)
+    return None if len(devices) == 1 else Mesh(np.asarray(devices), ("env",))
+
+
+def _init_rows(scene, task_ids, init_idx):
+    from stagejax import sim
+
+    per_task = {}
+    for t in sorted(set(task_ids.tolist())):
+        states = sim.libero_init_states(scene, int(t))
+        n = jax.tree_util.tree_leaves(states)[0].shape[0]
+        if n < NUM_INIT_STATES:
+            raise InputError(f"task {t}: sim.libero_init_states gave {n} states, expected "
+                             f"{NUM_INIT_STATES}")
+        per_task[t] = jax.tree_util.tree_map(np.asarray, states)
+    rows = [jax.tree_util.tree_map(lambda a: a[i], per_task[int(t)])
+            for t, i in zip(task_ids, init_idx)]
+    return jax.tree_util.tree_map(lambda *xs: np.stack(xs), *rows)
+
+
+def run_episodes(scene, policy_params, progress_params, interface, prompts, norm_stats, cfg,
+                 task_ids, episodes, *, n_envs=None, devices=None, record_frames=False,
+                 log=None, label=""):
+    """Run explicit (task_ids[i], episodes[i]) pairs; returns (EpisodeResult as numpy, wall s).
+
+    Used by `evaluate` and by the video pass (`record_frames=True`)."""
+    code = _interface_code(interface)
+    task_ids = np.asarray(task_ids, np.int32)
+    episodes = np.asarray(episodes, np.int32)
+    mesh = _mesh(devices)
+    spec = loop.LoopSpec.from_config(cfg, record_frames=record_frames)
+    fn = _batch_fn(scene, cfg, spec, mesh)
+    inits = _init_rows(scene, task_ids, episodes % NUM_INIT_STATES)
+    keys = episode_keys(cfg.rollout.rollout_seed, task_ids, episodes)
+    consts = (policy_params, progress_params, jnp.int32(code), prompts, norm_stats)
+    return drive(fn, consts, task_ids, inits, keys, n_envs=int(n_envs or cfg.rollout.n_envs),
+                 lanes=spec.lanes, mesh=mesh, log=log, label=label)
+
+
+def drive(fn, consts, task_ids, inits, keys, *, n_envs: int, lanes: int = 0, mesh=None, log=None,
+          label=""):
+    """Host driver: cut the flat episode list into batches of `n_envs` (rounded up to whole
+    groups of `lanes` on every device; the last batch padded with
+    its final episode, dropped again here), shard each batch along `mesh` (if any), dispatch
+    batch b+1 before reading batch b, print progress lines. `fn(*consts, task_ids, inits,
+    keys)` is the jitted batch function. Returns (results as numpy, wall seconds)."""
+    n = len(task_ids)
+    if n_envs < 1:
+        raise ConfigError(f"rollout.n_envs must be >= 1, got {n_envs}")
+    shard = None
+    unit = max(1, lanes) * (mesh.size if mesh is not None else 1)
+    n_envs = -(-n_envs // unit) * unit  # whole lane groups on every device
+    if mesh is not None:
+        shard = NamedSharding(mesh, PartitionSpec("env"))
+        consts = jax.device_put(consts, NamedSharding(mesh, PartitionSpec()))
+
+    def batch_inputs(lo):
+        idx = np.minimum(np.arange(lo, lo + n_envs), n - 1)
+        args = (jnp.asarray(np.asarray(task_ids)[idx]),
+                jax.tree_util.tree_map(lambda a: np.asarray(a)[idx], inits), keys[idx])
+        return jax.device_put(args, shard) if shard is not None else args
+
+    outs, t0 = [], time.perf_counter()
+    starts = list(range(0, n, n_envs))
+    pending = fn(*consts, *batch_inputs(starts[0]))
+    done = succ = 0
+    for b, lo in enumerate(starts):
+        nxt = fn(*consts, *batch_inputs(starts[b + 1])) if b + 1 < len(starts) else None
+        m = min(n_envs, n - lo)
+        res = jax.tree_util.tree_map(lambda a: np.asarray(a)[:m], pending)
+        outs.append(res)
+        done += m
+        succ += int(res.success.sum())
+        el = time.perf_counter() - t0
+        if b == 0:  # the first batch carries the compile: rate and ETA start after it
+            first_done, first_el = done, el
+        if log is not None:
+            if done > first_done and el > first_el:
+                rate = (done - first_done) / (el - first_el)
+                speed = f"{rate:.2f} ep/s, ETA {fmt_seconds((n - done) / rate)}"
+            else:
+                speed = f"first batch (incl. compile) {fmt_seconds(el)}"
+            log(f"[eval{(' ' + label) if label else ''}] {done}/{n} episodes | {speed} | "
+                f"{fmt_seconds(el)} elapsed | success {succ}/{done}")
+        pending = nxt
+    result = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
+    return result, time.perf_counter() - t0
+
+
+def _interface_code(interface) -> int:
+    if isinstance(interface, str):
+        if interface not in INTERFACES:
+            raise InputError(f"unknown interface {interface!r}; choose from {list(INTERFACES)}")
+        return INTERFACES.index(interface)
+    code = int(interface)
+    if not 0 <= code < len(INTERFACES):
+        raise InputError(f"interface code {code} out of range 0..{len(INTERFACES) - 1}")
+    return code
+
+
+def evaluate(scene, policy_params, progress_params, interface, prompts, norm_stats, cfg,
+             tasks=None, episodes=None, *, n_envs=None, devices=None, log=None,
+             label="") -> EpisodeRecords:
+    """Closed-loop evaluation of tasks x episodes -> EpisodeRecords (host numpy, sorted).
+
+    tasks: task ids (default cfg.rollout.tasks); episodes: count per task (default
+    cfg.rollout.episodes_per_task) or explicit indices; interface: name or code;
+    n_envs: batch size (default cfg.rollout.n_envs; results do not depend on it);
+    devices: None (default device), an int N (the first N of jax.devices()) or a device list;
+    log: callable for progress lines (e.g. print).
+    """
+    tasks = cfg.rollout.tasks if tasks is None else tasks
+    episodes = cfg.rollout.episodes_per_task if episodes is None else episodes
+    code = _interface_code(interface)
+    task_ids, eps = episode_plan(tasks, episodes)
+    _check_prompts(prompts, task_ids)
+    res, _ = run_episodes(scene, policy_params, progress_params, code, prompts, norm_stats,
+                          cfg, task_ids, eps, n_envs=n_envs, devices=devices, log=log,
+                          label=label or INTERFACES[code])
+    return EpisodeRecords(
+        task_id=task_ids, episode=eps, init_state=eps % NUM_INIT_STATES,
+        success=res.success.astype(bool), steps=res.steps.astype(np.int32),
+        final_stage=res.final_stage.astype(np.int32), num_stages=res.num_stages.astype(np.int32),
+        advance_steps=res.advance_steps.astype(np.int32), progress=res.progress,
+        stage=res.stage.astype(np.int32), interface=code,
+        rollout_seed=int(cfg.rollout.rollout_seed))
+
+
+def _check_prompts(prompts, task_ids):
+    num = np.asarray(prompts.num_stages)
+    if num.ndim != 1 or num.shape[0] <= int(task_ids.max()):
+        raise InputError(f"prompts.num_stages has shape {num.shape}; the prompt table must have "
+                         f"one row per LIBERO-10 task (prompt_id == task_id at evaluation)")
+    bad = [int(t) for t in np.unique(task_ids) if not 1 <= num[t] <= K_MAX]
+    if bad:
+        raise InputError(f"prompts.num_stages must be in 1..{K_MAX} for evaluated tasks; bad tasks {bad}")
+
+
+def log_to_stderr(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
+
+
+def evaluate_to_dir(out_dir, scene, policy_params, progress_params, interface, prompts,
+                    norm_stats, cfg, *, arrangement: str, run: int, train_seed: int, tasks=None,
+                    episodes=None, n_envs=None, devices=None, video: str = "none",
+                    log=None) -> dict:
+    """`evaluate`, then write `out_dir/episodes.csv`, `out_dir/provenance.json` and (with
+    `video` failures|all) `out_dir/videos/*.mp4`. Returns {records, csv, provenance, videos,
+    wall_s}. The runner's one call per (arrangement, seed, interface) evaluation."""
+    from pathlib import Path
+
+    from stagejax.rollout import csv as ecsv
+    from stagejax.rollout import video as video_mod
+
+    if video not in video_mod.VIDEO_MODES:
+        raise ConfigError(f"--video {video!r}: choose from {list(video_mod.VIDEO_MODES)}")
+    out = Path(out_dir)
+    t0 = time.perf_counter()
+    records = evaluate(scene, policy_params, progress_params, interface, prompts, norm_stats,
+                       cfg, tasks, episodes, n_envs=n_envs, devices=devices, log=log)
+    wall = time.perf_counter() - t0
+    rows = ecsv.records_to_rows(records, arrangement=arrangement, run=run, train_seed=train_seed)
+    csv_path = ecsv.write_rows(out / "episodes.csv", rows)
+    n_dev = 1 if devices is None else (devices if isinstance(devices, int) else len(devices))
+    prov = ecsv.write_provenance(
+        out / "provenance.json", cfg, arrangement=arrangement, interface=INTERFACES[records.interface],
+        run=run, train_seed=train_seed, episodes=len(records), successes=int(records.success.sum()),
+        n_envs=int(n_envs or cfg.rollout.n_envs), lanes=cfg.rollout.lanes, eval_devices=n_dev,
+        eval_wall_s=round(wall, 3),
+        env_steps_per_s=round(float(records.steps.sum() + len(records) * cfg.sim.wait_steps)
+                              / max(wall, 1e-9), 1))
+    videos = []
+    if video != "none":
+        videos = video_mod.save_videos(scene, policy_params, progress_params, interface, prompts,
+                                       norm_stats, cfg, records, out / "videos", which=video,
+                                       n_envs=n_envs, devices=devices, log=log)
+    return {"records": records, "csv": csv_path, "provenance": prov, "videos": videos,
+            "wall_s": wall}

@@ -1,0 +1,389 @@
+"""The batched functional LIBERO-10 env: reset / step / robot_state / privileged / success.
+
+Everything here is pure and works under jit and vmap (task_id may be traced). The public
+wrappers in `stagejax.sim` check inputs on the host and then call these.
+
+Grasping uses a documented assist: MJX has no noslip, and a kinematic hand moving up to 5 cm
+per control step makes friction grasps of 5-30 g LIBERO objects unreliable. While the
+gripper command is "close" (> 0) and both finger pads touch the same object (pad centre
+within the object's box inflated by 1 cm), the object is attached: it follows the hand
+rigidly (its free-joint pose is rewritten after every physics substep, velocity zeroed). It is
+released as soon as the command is "open" (<= 0). `Privileged.attached` tells which slot.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from mujoco import mjx
+
+from stagejax.sim import robot
+from stagejax.sim.scene import FINGER_OPEN, Scene, model_for_task, park_pose, task_params_for
+from stagejax.sim.tasks import (BASKET_SLOT, FIXTURE_JOINTS, FIXTURES, N_SLOTS, REGIONS, TASKS)
+
+PAD_MARGIN = 0.01  # m; a pad "touches" a box when its centre is within the box grown by this
+CONTACT_TOL = 0.002  # m; contact distance counted as touching (LIBERO: any MuJoCo contact)
+IN_BOTTOM_LOWER = 0.01  # LIBERO In: region bottom lowered by 1 cm
+ON_OBJ_XY = 0.03  # LIBERO On(object, object): xy distance
+ON_REGION_Z_LO, ON_REGION_Z_HI = 0.005, 0.10
+MICROWAVE_OPEN, MICROWAVE_CLOSED = -1.3, -0.005
+DRAWER_OPEN, DRAWER_CLOSED = -0.14, 0.0
+STOVE_ON = 0.5
+
+
+@jax.tree_util.register_dataclass
+@dataclass
+class InitState:
+    """One initial state (or a batch with leading axes): object slot poses + fixture joints."""
+
+    slot_pos: jax.Array  # f32[S,3] root-body positions (unused slots: their park pose)
+    slot_quat: jax.Array  # f32[S,4] w,x,y,z
+    fixture_q: jax.Array  # f32[5] FIXTURE_JOINTS order
+
+
+@jax.tree_util.register_dataclass
+@dataclass
+class EnvState:
+    data: mjx.Data
+    task_id: jax.Array  # i32[]
+    t: jax.Array  # i32[] control steps taken since reset (settling not counted)
+    arm_q: jax.Array  # f32[7] Panda joint angles (kinematic arm)
+    gripper_cmd: jax.Array  # f32[] last gripper action
+    attached: jax.Array  # i32[] slot following the hand (grasp assist), -1 none
+    attach_pos: jax.Array  # f32[3] object pose in the hand frame while attached
+    attach_mat: jax.Array  # f32[3,3]
+
+
+@jax.tree_util.register_dataclass
+@dataclass
+class Privileged:
+    """Ground truth for scripted experts and predicates (world frame, metres, w-x-y-z quats)."""
+
+    eef_pos: jax.Array  # f32[3] grip site (between the pads)
+    eef_mat: jax.Array  # f32[3,3] grip-site rotation (columns: hand axes; z points out of the palm)
+    eef_quat: jax.Array  # f32[4]
+    arm_q: jax.Array  # f32[7]
+    finger_q: jax.Array  # f32[2] (left in [0, .04], right in [-.04, 0])
+    gripper_gap: jax.Array  # f32[] finger0 - finger1 (0.08 fully open)
+    slot_pos: jax.Array  # f32[S,3] root-body position of each slot (LIBERO's body origin)
+    slot_quat: jax.Array  # f32[S,4]
+    slot_mat: jax.Array  # f32[S,3,3]
+    slot_center: jax.Array  # f32[S,3] world centre of the slot's collision box (basket: AABB)
+    slot_half: jax.Array  # f32[S,3] half-extents in the slot's body frame
+    slot_in_use: jax.Array  # bool[S]
+    slot_vel: jax.Array  # f32[S,6] free-joint velocity (linear world, angular)
+    fixture_q: jax.Array  # f32[5] drawer_top, drawer_middle, drawer_bottom, stove_knob, microwave_door
+    fixture_pos: jax.Array  # f32[F,3] cabinet, stove, microwave, caddy, rack body positions
+    region_lo: jax.Array  # f32[R,3] world AABB of each named region (REGIONS order) ...
+    region_hi: jax.Array  # f32[R,3]
+    region_valid: jax.Array  # bool[R] ... valid in this task
+    attached: jax.Array  # i32[] slot held by the grasp assist, -1 none
+    pads_touch: jax.Array  # bool[S] both pads touch this slot now
+    table_top: jax.Array  # f32[]
+    robot_base: jax.Array  # f32[3]
+    task_id: jax.Array
+    t: jax.Array
+
+
+def _contacts(d):
+    c = getattr(d, "contact", None)
+    if c is None:
+        c = d._impl.contact
+    return c
+
+
+def _hand_from_q(q, base):
+    p, r = robot.fk(q, base)
+    return p, r
+
+
+def _slot_indices(scene):
+    ids = scene.ids
+    qi = ids.slot_qadr[:, None] + np.arange(7)[None]
+    vi = ids.slot_vadr[:, None] + np.arange(6)[None]
+    return qi, vi
+
+
+def _override_slots(scene, d, mask, pos, quat):
+    """Rewrite the free-joint pose of masked slots (pinned / attached), zero their velocity."""
+    qi, vi = _slot_indices(scene)
+    cur = d.qpos[qi]
+    new = jnp.where(mask[:, None], jnp.concatenate([pos, quat], -1), cur)
+    qpos = d.qpos.at[qi].set(new)
+    qvel = d.qvel.at[vi].set(jnp.where(mask[:, None], 0.0, d.qvel[vi]))
+    return d.replace(qpos=qpos, qvel=qvel)
+
+
+def _park_arrays():
+    p = np.stack([park_pose(s)[0] for s in range(N_SLOTS)]).astype(np.float32)
+    q = np.stack([park_pose(s)[1] for s in range(N_SLOTS)]).astype(np.float32)
+    return jnp.asarray(p), jnp.asarray(q)
+
+
+def _set_mocap(scene, d, link_p, link_r, hand_p, hand_q):
+    ids = scene.ids
+    lq = jax.vmap(robot.mat_to_quat)(link_r[:8])
+    mp = d.mocap_pos.at[ids.link_mocap].set(link_p[:8]).at[ids.hand_mocap].set(hand_p)
+    mq = d.mocap_quat.at[ids.link_mocap].set(lq).at[ids.hand_mocap].set(hand_q)
+    return d.replace(mocap_pos=mp, mocap_quat=mq)
+
+
+def _slot_targets(scene, state_attached, rel_p, rel_r, hand_p, hand_r, in_use):
+    park_p, park_q = _park_arrays()
+    att_p = hand_p + hand_r @ rel_p
+    att_q = robot.mat_to_quat(hand_r @ rel_r)
+    is_att = jnp.arange(N_SLOTS) == state_attached
+    pos = jnp.where(is_att[:, None], att_p[None], park_p)
+    quat = jnp.where(is_att[:, None], att_q[None], park_q)
+    return (~in_use) | is_att, pos, quat
+
+
+def reset(scene: Scene, task_id, init: InitState) -> EnvState:
+    m = model_for_task(scene, task_id)
+    tp = task_params_for(scene, task_id)
+    ids = scene.ids
+    d = scene.data0
+    q_home = jnp.asarray(robot.PANDA.init_qpos)
+    park_p, park_q = _park_arrays()
+    pos = jnp.where(tp.slot_in_use[:, None], init.slot_pos, park_p)
+    quat = jnp.where(tp.slot_in_use[:, None], init.slot_quat, park_q)
+    qi, _ = _slot_indices(scene)
+    qpos = d.qpos.at[qi].set(jnp.concatenate([pos, quat], -1))
+    qpos = qpos.at[ids.fixture_qadr].set(init.fixture_q)
+    qpos = qpos.at[ids.finger_qadr].set(jnp.array([FINGER_OPEN, -FINGER_OPEN]))
+    d = d.replace(qpos=qpos, qvel=jnp.zeros_like(d.qvel), ctrl=jnp.array([FINGER_OPEN, -FINGER_OPEN]))
+    lp, lr = _hand_from_q(q_home, tp.robot_base)
+    d = _set_mocap(scene, d, lp, lr, lp[9], robot.mat_to_quat(lr[9]))
+    d = mjx.forward(m, d)
+    state = EnvState(d, jnp.asarray(task_id, jnp.int32), jnp.int32(0), q_home, jnp.float32(-1.0),
+                     jnp.int32(-1), jnp.zeros(3), jnp.eye(3))
+    settle = jnp.array([0, 0, 0, 0, 0, 0, -1.0], jnp.float32)
+
+    def body(s, _):
+        return step(scene, s, settle), None
+
+    state, _ = jax.lax.scan(body, state, None, length=scene.cfg.settle_steps)
+    return EnvState(state.data, state.task_id, jnp.int32(0), state.arm_q, state.gripper_cmd,
+                    state.attached, state.attach_pos, state.attach_mat)
+
+
+def step(scene: Scene, state: EnvState, action) -> EnvState:
+    cfg = scene.cfg
+    m = model_for_task(scene, state.task_id)
+    tp = task_params_for(scene, state.task_id)
+    a = jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
+    # --- controller: delta eef pose (OSC_POSE semantics) -> IK -> new joint angles
+    lp0, lr0 = _hand_from_q(state.arm_q, tp.robot_base)
+    p_eef, r_eef = lp0[10], lr0[10]
+    p_goal = jnp.clip(p_eef + cfg.pos_scale * a[:3], tp.ws_lo, tp.ws_hi)
+    r_goal = robot.axis_angle_to_mat(cfg.rot_scale * a[3:6]) @ r_eef
+    moving = jnp.any(a[:6] != 0)
+    q_new = jnp.where(moving, robot.ik(state.arm_q, tp.robot_base, p_goal, r_goal), state.arm_q)
+    lp1, lr1 = _hand_from_q(q_new, tp.robot_base)
+    h0p, h1p = lp0[9], lp1[9]
+    h0q, h1q = robot.mat_to_quat(lr0[9]), robot.mat_to_quat(lr1[9])
+    h1q = h1q * jnp.sign(jnp.dot(h0q, h1q) + 1e-12)
+    g = a[6]
+    open_frac = (1.0 - g) / 2.0
+    ctrl = jnp.array([FINGER_OPEN, -FINGER_OPEN]) * open_frac
+    n = cfg.substeps
+    attached = state.attached
+
+    def sub(d, i):
+        alpha = (i + 1.0) / n
+        hp = h0p + alpha * (h1p - h0p)
+        hq = h0q + alpha * (h1q - h0q)
+        hq = hq / jnp.linalg.norm(hq)
+        lp = lp0 + alpha * (lp1 - lp0)
+        d = _set_mocap(scene, d, lp, lr1, hp, hq)  # link visuals: end orientation is fine
+        d = d.replace(ctrl=ctrl)
+        d = mjx.step(m, d)
+        mask, pos, quat = _slot_targets(scene, attached, state.attach_pos, state.attach_mat, hp,
+                                        robot.quat_to_mat(hq), tp.slot_in_use)
+        return _override_slots(scene, d, mask, pos, quat), None
+
+    d, _ = jax.lax.scan(sub, state.data, jnp.arange(n, dtype=jnp.float32))
+    # --- grasp assist: attach on close when both pads touch one object, release on open
+    touch = pads_touch(scene, m, d) & tp.slot_in_use
+    gap = d.qpos[scene.ids.finger_qadr[0]] - d.qpos[scene.ids.finger_qadr[1]]
+    closing = g > 0
+    can = touch & (gap < 2 * FINGER_OPEN - 0.002)
+    first = jnp.argmax(can).astype(jnp.int32)
+    new_att = jnp.where(closing, jnp.where(attached >= 0, attached, jnp.where(jnp.any(can), first, -1)), -1)
+    hand_p, hand_r = lp1[9], lr1[9]
+    qi, _ = _slot_indices(scene)
+    obj = d.qpos[jnp.asarray(qi)[jnp.maximum(new_att, 0)]]
+    obj_r = robot.quat_to_mat(obj[3:7])
+    fresh = (new_att >= 0) & (attached < 0)
+    rel_p = jnp.where(fresh, hand_r.T @ (obj[:3] - hand_p), state.attach_pos)
+    rel_r = jnp.where(fresh, hand_r.T @ obj_r, state.attach_mat)
+    return EnvState(d, state.task_id, state.t + 1, q_new, g, new_att, rel_p, rel_r)
+
+
+def pads_touch(scene, m, d):
+    ids = scene.ids
+    pads = d.geom_xpos[ids.pad_geoms]
+    out = []
+    for s in range(N_SLOTS):
+        gs = np.array(ids.slot_geoms[s])
+        xp, xm, sz = d.geom_xpos[gs], d.geom_xmat[gs], m.geom_size[gs]
+        local = jnp.einsum("gji,pgj->pgi", xm, pads[:, None, :] - xp[None])  # [2,G,3]
+        inside = jnp.all(jnp.abs(local) <= sz[None] + PAD_MARGIN, -1)  # [2,G]
+        out.append(jnp.all(jnp.any(inside, -1)))
+    return jnp.stack(out)
+
+
+def robot_state(scene: Scene, state: EnvState) -> jax.Array:
+    tp = task_params_for(scene, state.task_id)
+    p, r = robot.eef_pose(state.arm_q, tp.robot_base)
+    aa = robot.quat_to_axis_angle(robot.mat_to_quat(r))
+    f = state.data.qpos[scene.ids.finger_qadr]
+    return jnp.concatenate([p, aa, f]).astype(jnp.float32)
+
+
+def _regions(scene, d, tp):
+    body_p = d.xpos[tp.region_body]
+    body_r = d.xmat[tp.region_body]
+    c = body_p + jnp.einsum("rij,rj->ri", body_r, tp.region_pos)
+    ext = jnp.einsum("rij,rj->ri", jnp.abs(body_r), tp.region_size)
+    return c, ext, body_r
+
+
+def privileged(scene: Scene, state: EnvState) -> Privileged:
+    d = state.data
+    m = model_for_task(scene, state.task_id)
+    tp = task_params_for(scene, state.task_id)
+    ids = scene.ids
+    p, r = robot.eef_pose(state.arm_q, tp.robot_base)
+    qi, vi = _slot_indices(scene)
+    sq = d.qpos[qi]
+    smat = jax.vmap(robot.quat_to_mat)(sq[:, 3:7])
+    c, ext, _ = _regions(scene, d, tp)
+    f = d.qpos[ids.finger_qadr]
+    return Privileged(
+        eef_pos=p, eef_mat=r, eef_quat=robot.mat_to_quat(r), arm_q=state.arm_q, finger_q=f,
+        gripper_gap=f[0] - f[1], slot_pos=sq[:, :3], slot_quat=sq[:, 3:7], slot_mat=smat,
+        slot_center=sq[:, :3] + jnp.einsum("sij,sj->si", smat, tp.slot_center), slot_half=tp.slot_half,
+        slot_in_use=tp.slot_in_use, slot_vel=d.qvel[vi], fixture_q=d.qpos[ids.fixture_qadr],
+        fixture_pos=tp.fixture_pos, region_lo=c - ext, region_hi=c + ext, region_valid=tp.region_valid,
+        attached=state.attached, pads_touch=pads_touch(scene, m, d) & tp.slot_in_use,
+        table_top=tp.table_top, robot_base=tp.robot_base, task_id=state.task_id, t=state.t)
+
+
+def touching(scene, d, geoms_a, geoms_b):
+    """Any MuJoCo contact (dist < CONTACT_TOL) between geom masks a and b (bool[G])."""
+    c = _contacts(d)
+    g1, g2 = c.geom1, c.geom2
+    hit = (geoms_a[g1] & geoms_b[g2]) | (geoms_a[g2] & geoms_b[g1])
+    return jnp.any(hit & (c.dist < CONTACT_TOL))
+
+
+# --- LIBERO predicates on plain arrays (tests drive these directly) ----------------------
+def pred_in(p_obj, region_c, region_ext):
+    lo = region_c - region_ext
+    lo = lo.at[2].add(-IN_BOTTOM_LOWER)
+    hi = region_c + region_ext
+    return jnp.all((p_obj > lo) & (p_obj < hi))
+
+
+def pred_on_object(p_obj, p_plate, in_contact):
+    return (p_plate[2] <= p_obj[2]) & in_contact & (jnp.linalg.norm(p_obj[:2] - p_plate[:2]) < ON_OBJ_XY)
+
+
+def pred_on_region(p_obj, site_c, site_r, site_size, in_contact):
+    dl = site_r.T @ (p_obj - site_c)
+    z_ok = (dl[2] > site_size[2] - ON_REGION_Z_LO) & (dl[2] < site_size[2] + ON_REGION_Z_HI)
+    xy_ok = jnp.all(jnp.abs(dl[:2]) < site_size[:2])
+    return z_ok & xy_ok & in_contact
+
+
+def pred_joint(kind, joint, q):
+    if joint == "microwave_door":
+        return q < MICROWAVE_OPEN if kind == "Open" else q > MICROWAVE_CLOSED
+    if joint.startswith("drawer"):
+        return q < DRAWER_OPEN if kind == "Open" else q > DRAWER_CLOSED
+    return q >= STOVE_ON  # TurnOn(stove)
+
+
+def _task_success(scene, state, ti):
+    d = state.data
+    tp = task_params_for(scene, ti)
+    ids = scene.ids
+    qi, _ = _slot_indices(scene)
+    sq = d.qpos[qi]
+    c, ext, body_r = _regions(scene, d, tp)
+    terms = {}
+    for term in TASKS[ti].goal:
+        kind = term[0]
+        key = _term_key(term)
+        if kind == "In":
+            r = REGIONS.index(term[2])
+            terms[key] = pred_in(sq[term[1], :3], c[r], ext[r])
+        elif kind == "OnObj":
+            a = jnp.asarray(ids.geom_slot == term[1])
+            b = jnp.asarray(ids.geom_slot == term[2])
+            terms[key] = pred_on_object(sq[term[1], :3], sq[term[2], :3], touching(scene, d, a, b))
+        elif kind == "OnRegion":
+            r = REGIONS.index(term[2])
+            a = jnp.asarray(ids.geom_slot == term[1])
+            gid = ids.burner_geom if term[2] == "stove_cook" else ids.table_geom
+            b = jnp.asarray(np.arange(len(ids.geom_slot)) == gid)
+            terms[key] = pred_on_region(sq[term[1], :3], c[r], body_r[r], tp.region_size[r],
+                                        touching(scene, d, a, b))
+        else:
+            q = d.qpos[ids.fixture_qadr[FIXTURE_JOINTS.index(term[1])]]
+            terms[key] = pred_joint(kind, term[1], q)
+    return terms
+
+
+def _term_key(term):
+    kind = term[0]
+    if kind in ("Open", "Close", "TurnOn"):
+        return f"{kind}({term[1]})"
+    return f"{kind}(slot{term[1]},{term[2]})"
+
+
+def success(scene: Scene, state: EnvState, task_id: int | None = None) -> dict:
+    """Named goal terms + "success". With a static task_id the keys are that task's terms;
+    with task_id None (traced task) the terms are "goal_0".."goal_2" in TASKS[i].goal order
+    (padded with True) plus "success" (a lax.switch over tasks)."""
+    if task_id is not None:
+        terms = _task_success(scene, state, task_id)
+        terms["success"] = jnp.all(jnp.stack(list(terms.values())))
+        return terms
+    def branch(i):
+        def f(s):
+            vals = list(_task_success(scene, s, i).values())
+            vals = vals + [jnp.bool_(True)] * (MAX_TERMS - len(vals))
+            return jnp.stack(vals)
+        return f
+
+    v = jax.lax.switch(jnp.clip(state.task_id, 0, 9), [branch(i) for i in range(len(TASKS))], state)
+    out = {f"goal_{k}": v[k] for k in range(MAX_TERMS)}
+    out["success"] = jnp.all(v)
+    return out
+
+
+MAX_TERMS = 3
+
+
+def render_inputs(scene: Scene, state: EnvState):
+    """Geoms + the agentview (LIBERO pose per scene) and robot0_eye_in_hand cameras."""
+    from stagejax.sim.camera import RenderInputs
+
+    m = model_for_task(scene, state.task_id)
+    tp = task_params_for(scene, state.task_id)
+    d = state.data
+    lp, lr = robot.fk(state.arm_q, tp.robot_base)
+    eye_p = lp[8] + lr[8] @ robot.PANDA.eye_pos
+    eye_r = lr[8] @ robot.PANDA.eye_rot
+    return RenderInputs(
+        geom_type=jnp.asarray(scene.mj_model.geom_type, jnp.int32), geom_size=m.geom_size.astype(jnp.float32),
+        geom_rgba=m.geom_rgba.astype(jnp.float32), geom_xpos=d.geom_xpos.astype(jnp.float32),
+        geom_xmat=d.geom_xmat.reshape(-1, 3, 3).astype(jnp.float32), geom_visible=tp.geom_visible,
+        cam_pos=jnp.stack([tp.agent_cam_pos, eye_p]).astype(jnp.float32),
+        cam_xmat=jnp.stack([tp.agent_cam_xmat, eye_r]).astype(jnp.float32),
+        cam_fovy=jnp.stack([tp.agent_cam_fovy, jnp.float32(robot.PANDA.eye_fovy)]))

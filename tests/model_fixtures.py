@@ -1,0 +1,56 @@
+"""Shared tiny configs and synthetic data for the model tests (not a test file)."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from stagejax import config
+from stagejax.data.stages import STAGE_PHRASES
+from stagejax.model import interfaces, tokenizer
+
+
+def tiny_cfg(**model_kw):
+    cfg = config.get_preset("smoke")
+    model = dataclasses.replace(cfg.model, width=32, heads=2, encoder_layers=1, top_layers=1,
+                                dit_layers=4, **model_kw)
+    train = dataclasses.replace(cfg.train, batch_size=8, log_every=5)
+    return dataclasses.replace(cfg, model=model, train=train)
+
+
+def prompt_table(cfg):
+    tok = tokenizer.Tokenizer.build()
+    return tok, interfaces.PromptTable.build(tok, cfg.model, tokenizer.task_languages(),
+                                             STAGE_PHRASES)
+
+
+
+def synthetic_dataset(n=8, res=16, seed=0):
+    rng = np.random.default_rng(seed)
+    return {
+        "images": jnp.asarray(rng.integers(0, 256, (n, 2, res, res, 3), dtype=np.uint8)),
+        "state": jnp.asarray(rng.uniform(-1, 1, (n, 8)).astype(np.float32)),
+        "actions": jnp.asarray(rng.uniform(-1, 1, (n, 16, 7)).astype(np.float32)),
+        "action_mask": jnp.ones((n, 16), jnp.float32).at[0, 10:].set(0.0),
+        "task_id": jnp.asarray(np.arange(n) % 10, jnp.int32),
+        "stage": jnp.asarray(np.arange(n) % 3 + 1, jnp.int32),
+        "progress": jnp.asarray(rng.uniform(0, 1, n).astype(np.float32)),
+        "prompt_id": jnp.asarray(np.arange(n) % 10, jnp.int32),
+        "phrase_stage": jnp.asarray(np.arange(n) % 3 + 1, jnp.int32),
+    }
+
+
+def sample_all(dataset, key, batch_size):
+    """Batch = the first `batch_size` examples, in order (a fixed batch to overfit)."""
+    from stagejax.data.dataset import Batch
+
+    return Batch(**{k: v[:batch_size] for k, v in dataset.items()})
+
+
+def sample_uniform(dataset, key, batch_size):
+    from stagejax.data.dataset import Batch
+
+    n = dataset["state"].shape[0]
+    idx = jax.random.randint(key, (batch_size,), 0, n)
+    return Batch(**{k: v[idx] for k, v in dataset.items()})

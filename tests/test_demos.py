@@ -1,0 +1,299 @@
+"""Contract: data.demos — recorded demos, discards, files, annotations, resume.
+
+The pipeline is tested against a tiny pure-JAX stand-in for the sim and the experts (a point
+that visits one waypoint per stage), whose facts are known exactly: init states with x > 0.03
+are stuck (the expert never finishes), every stage takes a known path. The real-sim `smoke`
+run is the slow test at the end.
+"""
+
+import dataclasses
+import json
+import os
+import time
+import types
+from typing import NamedTuple
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from stagejax.config import get_preset
+from stagejax.data import annotations as A
+from stagejax.data import dataset as D
+from stagejax.data import demos
+from stagejax.data.stages import NUM_STAGES, STAGE_PHRASES
+
+from test_annotations import LIBERO10
+
+STUCK_X = 0.03
+
+
+# ----------------------------------------------------------------------------- stand-ins
+class FakeInit(NamedTuple):
+    p0: jax.Array  # f32[2]
+
+
+@jax.tree_util.register_dataclass
+@dataclasses.dataclass
+class FakeEnv:
+    p: jax.Array
+    t: jax.Array
+    task_id: jax.Array
+    reached: jax.Array
+    stuck: jax.Array
+
+
+def _waypoints(task_id):
+    k = jnp.arange(1, 7, dtype=jnp.float32)
+    return jnp.stack([0.04 * k, 0.01 * task_id + 0.0 * k], -1)  # (6, 2)
+
+
+def _make_fake_sim():
+    sim = types.SimpleNamespace()
+    sim.TASKS = tuple(types.SimpleNamespace(language=s) for s in LIBERO10)
+
+    def reset(scene, task_id, init):
+        return FakeEnv(p=init.p0, t=jnp.int32(0), task_id=jnp.asarray(task_id, jnp.int32),
+                       reached=jnp.bool_(False), stuck=init.p0[0] > STUCK_X)
+
+    def step(scene, st, action):
+        p = st.p + jnp.where(st.stuck, 0.0, 0.05 * action[:2])
+        goal = _waypoints(st.task_id)[jnp.asarray(NUM_STAGES)[st.task_id] - 2]
+        return FakeEnv(p=p, t=st.t + 1, task_id=st.task_id,
+                       reached=st.reached | (jnp.linalg.norm(p - goal) < 0.01), stuck=st.stuck)
+
+    sim.reset, sim.step = reset, step
+    sim.robot_state = lambda scene, st: jnp.concatenate([st.p, jnp.zeros(4), jnp.full(2, 0.04)])
+    sim.privileged = lambda scene, st: st.p
+    sim.success = lambda scene, st: {"success": st.reached}
+
+    def observe(scene, st, cam_cfg):
+        r = cam_cfg.resolution
+        v = jnp.clip(st.p[0] * 1000, 0, 255).astype(jnp.uint8)
+        img = jnp.broadcast_to(v, (len(cam_cfg.cameras), r, r, 3))
+        return {"images": img, "state": sim.robot_state(scene, st)}
+
+    sim.observe = observe
+    sim.sample_init_states = lambda scene, key, task_id, n: FakeInit(jnp.stack([  # row i: fold_in(key, i)
+        jax.random.uniform(jax.random.fold_in(key, i), (2,), minval=-0.05, maxval=0.05)
+        for i in range(n)]))
+    lib = np.stack([np.linspace(-0.02, 0.04, 50), np.zeros(50)], -1).astype(np.float32)
+    sim.libero_init_states = lambda scene, task_id: FakeInit(jnp.asarray(lib))
+    return sim
+
+
+class FakeExpert(NamedTuple):
+    k: jax.Array
+    speed: jax.Array
+    done: jax.Array
+
+
+def _make_fake_experts():
+    ex = types.SimpleNamespace()
+    ex.init = lambda plans, task_id, key, priv: FakeExpert(
+        jnp.int32(1), jax.random.uniform(key, (), minval=0.2, maxval=0.4), jnp.bool_(False))
+
+    def act(plans, task_id, st, priv, rs):
+        target = _waypoints(task_id)[st.k - 1]
+        err = target - priv
+        a2 = jnp.clip(err / 0.05, -st.speed, st.speed)
+        action = jnp.concatenate([a2, jnp.zeros(4), jnp.ones(1)]).astype(jnp.float32)
+        nxt = jnp.where(jnp.linalg.norm(err) < 0.006, st.k + 1, st.k)
+        done = st.done | (nxt > jnp.asarray(NUM_STAGES)[task_id])
+        return action, FakeExpert(jnp.minimum(nxt, jnp.asarray(NUM_STAGES)[task_id]), st.speed, done), st.k, done
+
+    ex.act = act
+    return ex
+
+
+def _cfg(demos_generated=3, eval_episodes=4):
+    cfg = get_preset("smoke")
+    return dataclasses.replace(cfg, data=dataclasses.replace(
+        cfg.data, demos_generated=demos_generated, demos_per_task=2,
+        expert_eval_episodes=eval_episodes, max_demo_steps=120))
+
+
+def _recorder(cfg):
+    return demos.Recorder(cfg, scene=object(), plans={}, sim=_make_fake_sim(),
+                          experts=_make_fake_experts())
+
+
+@pytest.fixture(scope="module")
+def generated(tmp_path_factory):
+    cfg = _cfg()
+    out = tmp_path_factory.mktemp("demos")
+    logs = []
+    summary = demos.generate_demos(cfg, out, tasks=[5, 9], recorder=_recorder(cfg), log=logs.append)
+    return cfg, out, summary, logs
+
+
+def _stuck(p0):
+    return p0[0] > STUCK_X
+
+
+def test_files_follow_the_contract(generated):
+    cfg, out, summary, logs = generated
+    for name in ("task5.npz", "task9.npz", "manifest.json", "summary.json", "annotations.json",
+                 "norm_stats.json", "videos/task5.mp4", "videos/task9.mp4"):
+        assert (out / name).exists(), name
+    with np.load(out / "task9.npz") as f:
+        assert f["images"].dtype == np.uint8 and f["images"].shape[1:] == (2, 16, 16, 3)
+        assert f["state"].shape[1] == 8 and f["action"].shape[1] == 7
+        n = f["episode_length"]
+        assert len(n) == 3 and f["state"].shape[0] == n.sum() == f["stage"].shape[0]
+        np.testing.assert_array_equal(f["episode_start"], np.concatenate([[0], np.cumsum(n)[:-1]]))
+        assert np.all(n <= cfg.data.max_demo_steps)
+        # each demo ends at the expert's retract (stage K) and visits stages 1..K in order
+        for s, m in zip(f["episode_start"], n):
+            seq = f["stage"][s:s + m]
+            runs = seq[np.concatenate([[0], np.flatnonzero(np.diff(seq)) + 1])]
+            np.testing.assert_array_equal(runs, np.arange(1, NUM_STAGES[9] + 1))
+            assert not _stuck(f["state"][s, :2])
+    man = json.loads((out / "manifest.json").read_text())
+    assert man["config_hash"] == demos.demo_config_hash(cfg)
+    assert {"jax", "mujoco"} <= set(man["versions"])
+    assert man["tasks"]["9"]["lengths"] == n.tolist()
+    assert [r["task_id"] for r in summary] == [5, 9]
+    assert set(summary[0]) == {"task_id", "task", "expert_success_sampled",
+                               "expert_success_libero_init", "mean_length", "discarded"}
+    assert summary[0]["task"] == LIBERO10[5]
+    assert any("ETA" in line for line in logs) and any("env-steps/s" in line for line in logs)
+    import cv2
+
+    cap, frames = cv2.VideoCapture(str(out / "videos" / "task9.mp4")), 0
+    while cap.read()[0]:
+        frames += 1
+    assert frames == n[0]  # the first demo, every frame
+
+
+def test_failures_are_discarded_and_counted(generated):
+    cfg, out, summary, _ = generated
+    task_key = jax.random.fold_in(demos.demo_key(cfg), 9)
+    man = json.loads((out / "manifest.json").read_text())["tasks"]["9"]
+    # recompute which sampled init states are stuck, from the same per-episode keys
+    p0 = np.asarray(demos.sampled_inits(_make_fake_sim(), None, task_key, 9, 0,
+                                        man["attempted"] + 8).p0)
+    stuck = [bool(_stuck(x)) for x in p0]
+    good = np.flatnonzero(~np.asarray(stuck))[:3]
+    with np.load(out / "task9.npz") as f:
+        np.testing.assert_array_equal(f["init_index"], good)
+        np.testing.assert_allclose(f["state"][f["episode_start"], :2], p0[good], atol=1e-6)
+    assert man["discarded"] == int(good[-1] + 1 - 3) == sum(stuck[:good[-1] + 1])
+    # LIBERO stand-in states: x = linspace(-0.02, 0.04, 50); the first 4 are all below 0.03
+    assert summary[1]["expert_success_libero_init"] == 1.0
+    n_ev = cfg.data.expert_eval_episodes
+    assert summary[1]["expert_success_sampled"] == pytest.approx(1 - np.mean(stuck[:n_ev]))
+
+
+def test_annotations_and_dataset_from_generated_demos(generated):
+    cfg, out, _, _ = generated
+    ann = A.load(out / "annotations.json")
+    assert ann.fps == cfg.sim.control_hz and ann.task_ids == (5, 9)
+    t9 = ann.task(9)
+    assert t9.phrases == STAGE_PHRASES[9] and t9.task == LIBERO10[9]
+    with np.load(out / "task9.npz") as f:
+        for d in t9.demos:
+            s, n = f["episode_start"][d.demo], f["episode_length"][d.demo]
+            k, c = A.frame_stages(d.stages, int(n))
+            np.testing.assert_array_equal(c, f["stage"][s:s + n])
+    ds, ns = D.load_dataset(out, demos_per_task=cfg.data.demos_per_task)
+    assert ds.num_frames == sum(sum(t.demo(i).length for i in range(2)) for t in ann.tasks)
+    # norm stats are over the first demos_per_task demos only
+    with np.load(out / "task5.npz") as f5, np.load(out / "task9.npz") as f9:
+        end5 = f5["episode_start"][1] + f5["episode_length"][1]
+        end9 = f9["episode_start"][1] + f9["episode_length"][1]
+        st = np.concatenate([f5["state"][:end5], f9["state"][:end9]])
+    np.testing.assert_allclose(np.asarray(ns.state_min), st.min(0))
+
+
+def test_resume_skips_complete_tasks(generated):
+    cfg, out, summary, _ = generated
+    before = os.stat(out / "task5.npz").st_mtime_ns
+    logs = []
+    again = demos.generate_demos(cfg, out, tasks=[5, 9], recorder=_recorder(cfg), log=logs.append)
+    assert os.stat(out / "task5.npz").st_mtime_ns == before
+    assert sum("skipped" in line for line in logs) == 2
+    assert again == summary
+    other = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, demo_seed=5))
+    with pytest.raises(Exception, match="another config"):
+        demos.generate_demos(other, out, tasks=[5], recorder=_recorder(other), log=logs.append)
+
+
+def test_demos_do_not_depend_on_the_batch_size(generated, tmp_path):
+    cfg, out, _, _ = generated
+    cfg2 = _cfg(eval_episodes=6)  # another batch size (9 envs instead of 7)
+    assert demos.batch_size(cfg2) != demos.batch_size(cfg)
+    demos.generate_demos(cfg2, tmp_path, tasks=[5], recorder=_recorder(cfg2), log=lambda s: None,
+                         videos=False)
+    with np.load(out / "task5.npz") as a, np.load(tmp_path / "task5.npz") as b:
+        for k in ("state", "action", "stage", "episode_length", "init_index"):
+            np.testing.assert_array_equal(a[k], b[k])
+
+
+def test_episode_outcomes_reference():
+    done = np.array([[0, 0, 1, 1], [0, 0, 0, 0], [0, 1, 1, 1]], bool)
+    success = np.array([[0, 0, 1, 1], [1, 1, 1, 1], [0, 0, 1, 1]], bool)
+    keep, length, solved = demos.episode_outcomes(done, success, 4)
+    np.testing.assert_array_equal(keep, [True, False, False])  # 3rd: done before success
+    np.testing.assert_array_equal(length[[0, 2]], [3, 2])
+    np.testing.assert_array_equal(solved, [True, True, True])  # LIBERO: goal held at some step
+    keep, length, solved = demos.episode_outcomes(done, success, 2)  # cut at 2 steps
+    np.testing.assert_array_equal(keep, [False, False, False])
+    np.testing.assert_array_equal(solved, [False, True, False])
+    assert not demos.stage_sequence_ok(np.array([1, 1, 2, 1, 3]), 5)  # revisits stage 1
+    assert not demos.stage_sequence_ok(np.array([1, 1, 3]), 5)  # skips stage 2
+    assert demos.stage_sequence_ok(np.array([1, 2, 2, 3]), 5)
+
+
+@pytest.mark.slow
+def test_smoke_preset_demos_on_the_real_sim(tmp_path):
+    sim = pytest.importorskip("stagejax.sim")
+    if not hasattr(sim, "build_scene"):
+        pytest.skip("sim not built yet")
+    cfg = get_preset("smoke")
+    t0 = time.perf_counter()
+    summary = demos.generate_demos(cfg, tmp_path)
+    elapsed = time.perf_counter() - t0
+    print(f"smoke demos: {elapsed:.1f} s")
+    assert len(summary) == 10
+    A.load(tmp_path / "annotations.json")
+    D.load_dataset(tmp_path, demos_per_task=cfg.data.demos_per_task)
+    assert elapsed < 300
+
+
+# ----------------------------------------------------------------------------- pretraining corpus
+def test_pretrain_corpus_is_single_stage_subtasks(generated, tmp_path):
+    from stagejax.data import pretrain_corpus as P
+
+    cfg, demos_out, _, _ = generated
+    cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, pretrain_demos_per_stage=2))
+    info = P.build_corpus(cfg, tmp_path, tasks=[5, 9], recorder=_recorder(cfg), log=lambda s: None)
+    assert info["episodes"] == 2 * (NUM_STAGES[5] + NUM_STAGES[9])
+    meta = json.loads((tmp_path / "corpus.json").read_text())
+    instr = meta["instructions"]
+    # own instructions: the stage phrases lowercased, never a LIBERO-10 long-horizon instruction
+    assert "pick up the book" in instr and "retract arms" in instr
+    assert not set(instr) & set(LIBERO10)
+    expected = {p.lower() for t in (5, 9) for p in STAGE_PHRASES[t]}
+    assert set(instr) == expected
+    per = {}
+    for r in meta["episodes"]:
+        per[(r["task_id"], r["stage"])] = per.get((r["task_id"], r["stage"]), 0) + 1
+        assert instr[r["instruction_id"]] == STAGE_PHRASES[r["task_id"]][r["stage"] - 1].lower()
+    assert set(per.values()) == {2} and len(per) == NUM_STAGES[5] + NUM_STAGES[9]
+    with np.load(tmp_path / "task9.npz") as f, np.load(demos_out / "task9.npz") as d:
+        for s, n, k in zip(f["episode_start"], f["episode_length"], f["segment_stage"]):
+            assert np.all(f["stage"][s:s + n] == k)  # one stage per episode
+        # fresh init states: no corpus source demo starts where a fine-tuning demo starts
+        firsts = f["state"][f["episode_start"][f["segment_stage"] == 1]]
+        for x in firsts:
+            assert not np.any(np.all(np.isclose(d["state"][d["episode_start"]], x), axis=1))
+    corpus = P.load_corpus(tmp_path)
+    ds = corpus.dataset
+    assert corpus.instructions == tuple(instr) and len(corpus.phrases) == len(instr)
+    assert np.all(np.asarray(ds.stage) == 1) and np.all(np.asarray(ds.phrase_stage) == 1)
+    starts = np.flatnonzero(np.diff(np.concatenate([[-1], np.asarray(ds.episode_end)])))
+    assert len(starts) == info["episodes"]
+    np.testing.assert_array_equal(np.asarray(ds.progress)[starts], 0.0)
+    assert np.asarray(ds.prompt_id).max() == len(instr) - 1

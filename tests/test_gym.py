@@ -1,0 +1,141 @@
+"""Contract: gymnasium API (stagejax/sim/gym.py).
+
+Fast tests run the wrappers on a toy backend (a 1-D "reach x >= 1" task with LIBERO's
+shapes) so that gymnasium's rules — spaces, NEXT_STEP autoreset, truncation at the horizon,
+LIBERO success as `terminated`, seeding — are checked in seconds. The slow test runs
+gymnasium's own checker on the real MJX scene.
+"""
+
+import gymnasium
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+from stagejax.errors import InputError, UnknownTaskError
+from stagejax.sim import gym as sgym
+
+RES = 8
+
+
+def _toy_backend(sim_cfg, resolution):
+    """x moves by 0.25 * action[0] per step; success when x >= 1; init i starts at x = i/100."""
+
+    def obs(x):
+        level = jnp.clip(x * 100, 0, 255).astype(jnp.uint8)
+        return {"images": jnp.broadcast_to(level, (2, resolution, resolution, 3)),
+                "state": jnp.full((8,), x, jnp.float32)}
+
+    def reset_one(task_id, init):
+        x = init["x"] + 0.0 * task_id
+        return {"x": x}, obs(x)
+
+    def step_one(s, a):
+        x = s["x"] + 0.25 * a[0]
+        return {"x": x}, obs(x), x >= 1.0
+
+    def select(mask, a, b):
+        return jax.tree.map(lambda u, v: jnp.where(mask.reshape(mask.shape + (1,) * (u.ndim - 1)), u, v), a, b)
+
+    inits = {"x": np.arange(50, dtype=np.float32) / 100.0}
+    return sgym.Backend(None, jax.jit(jax.vmap(reset_one)), jax.jit(jax.vmap(step_one)),
+                        jax.jit(select), lambda task_id: inits)
+
+
+@pytest.fixture
+def toy(monkeypatch):
+    monkeypatch.setattr(sgym, "backend", _toy_backend)
+
+
+def test_registered_ids_make_the_right_classes(toy):
+    for i in range(10):
+        assert sgym.ENV_ID.format(i) in gymnasium.registry
+    from stagejax.sim.tasks import TASKS
+
+    env = gymnasium.make(f"stagejax/{TASKS[3].name}-v0", preset="smoke", resolution=RES)
+    assert isinstance(env.unwrapped, sgym.LiberoEnv) and env.unwrapped.task_id == 3
+    venv = gymnasium.make_vec("stagejax/LIBERO10-Task7-v0", num_envs=3, preset="smoke", resolution=RES)
+    assert isinstance(venv, sgym.LiberoVectorEnv)
+    assert venv.num_envs == 3 and list(venv.task_ids) == [7, 7, 7]
+
+
+def test_vector_spaces_shapes_and_dtypes(toy):
+    env = sgym.LiberoVectorEnv(4, task=2, preset="smoke", resolution=RES)
+    assert env.single_action_space == gymnasium.spaces.Box(-1, 1, (7,), np.float32)
+    assert env.observation_space["images"].shape == (4, 2, RES, RES, 3)
+    assert env.observation_space["images"].dtype == np.uint8
+    assert env.observation_space["state"].shape == (4, 8)
+    obs, info = env.reset(seed=0)
+    assert obs in env.observation_space
+    obs, rew, term, trunc, info = env.step(env.action_space.sample())
+    assert obs in env.observation_space
+    assert rew.shape == term.shape == trunc.shape == (4,)
+    assert term.dtype == trunc.dtype == np.bool_
+    assert env.metadata["autoreset_mode"] == gymnasium.vector.AutoresetMode.NEXT_STEP
+
+
+def test_init_state_option_and_seed_determinism(toy):
+    env = sgym.LiberoVectorEnv(3, preset="smoke", resolution=RES)
+    obs, info = env.reset(options={"init_state": [5, 0, 49]})
+    np.testing.assert_allclose(obs["state"][:, 0], [0.05, 0.0, 0.49], atol=1e-6)
+    np.testing.assert_array_equal(info["init_state"], [5, 0, 49])
+    a, _ = env.reset(seed=123)
+    b, _ = env.reset(seed=123)
+    c, _ = env.reset(seed=124)
+    np.testing.assert_array_equal(a["state"], b["state"])
+    assert not np.array_equal(a["state"], c["state"])
+    with pytest.raises(InputError, match="init_state"):
+        env.reset(options={"init_state": 50})
+    with pytest.raises(InputError, match="shape"):
+        env.step(np.zeros((2, 7)))
+    with pytest.raises(UnknownTaskError):
+        sgym.LiberoVectorEnv(1, task=10, preset="smoke")
+
+
+def test_success_terminates_and_next_step_autoresets(toy):
+    env = sgym.LiberoVectorEnv(2, preset="smoke", resolution=RES)
+    env.reset(options={"init_state": [40, 0]})  # x = 0.4 and 0.0
+    push = np.zeros((2, 7), np.float32)
+    push[:, 0] = 1.0
+    terms = []
+    for _ in range(3):  # env 0 reaches x = 1.15 >= 1 on its third step
+        obs, rew, term, trunc, info = env.step(push)
+        terms.append(term.copy())
+    assert [t[0] for t in terms] == [False, False, True] and not any(t[1] for t in terms)
+    assert rew[0] == 1.0 and rew[1] == 0.0
+    # NEXT_STEP: the following step resets env 0 (its action is ignored), reward 0
+    obs, rew, term, trunc, info = env.step(push)
+    assert info["step"][0] == 0 and info["step"][1] == 4
+    assert obs["state"][0, 0] == pytest.approx(info["init_state"][0] / 100.0)
+    assert rew[0] == 0.0 and not term[0] and not trunc[0]
+
+
+def test_truncation_at_max_episode_steps(toy):
+    env = sgym.LiberoVectorEnv(1, preset="smoke", resolution=RES, max_episode_steps=5)
+    env.reset(options={"init_state": 0})
+    still = np.zeros((1, 7), np.float32)
+    flags = [env.step(still)[3][0] for _ in range(6)]
+    assert flags == [False, False, False, False, True, False]  # 6th step: the autoreset
+
+
+def test_default_horizon_is_libero_520(toy):
+    env = sgym.LiberoVectorEnv(1, preset="paper", resolution=RES)
+    assert env.max_episode_steps == 520
+
+
+def test_single_env_passes_gymnasium_checker_toy(toy):
+    check_env(sgym.LiberoEnv(preset="smoke", resolution=RES), skip_render_check=True)
+
+
+@pytest.mark.slow
+def test_real_scene_check_env_and_vector_env():
+    env = sgym.LiberoEnv(task=0, preset="smoke", resolution=16)
+    check_env(env, skip_render_check=True)
+    obs, info = env.reset(seed=0, options={"init_state": 0})
+    assert obs in env.observation_space and np.all(np.isfinite(obs["state"]))
+    venv = sgym.LiberoVectorEnv(1, task=0, preset="smoke", resolution=16)  # same programs
+    o1, _ = venv.reset(options={"init_state": 0})
+    np.testing.assert_array_equal(o1["images"][0], obs["images"])
+    o, r, te, tr, i = venv.step(np.zeros((1, 7), np.float32))
+    assert o in venv.observation_space and not te[0] and not tr[0]

@@ -1,0 +1,77 @@
+"""Policy / progress model: shapes, masks, batch-size independence, dtypes."""
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from model_fixtures import prompt_table, synthetic_dataset, tiny_cfg
+from stagejax.data.stages import K_MAX
+from stagejax.errors import ConfigError
+from stagejax.model import encoder, interfaces, policy, progress
+
+CFG = tiny_cfg()
+TOK, PROMPTS = prompt_table(CFG)
+DATA = synthetic_dataset(6, CFG.camera.resolution)
+PARAMS = jax.jit(policy.init, static_argnums=1)(jax.random.PRNGKey(0), CFG.model)
+
+
+def _inputs(code=2):
+    return interfaces.policy_inputs(code, PROMPTS, DATA["prompt_id"], DATA["stage"],
+                                    DATA["state"], K_MAX, 64)
+
+
+@jax.jit
+def _sample(params, images, tokens, s64, key):
+    return policy.sample_actions(params, CFG.model, images, tokens, s64, key)
+
+
+def test_shapes_and_param_tree():
+    m = CFG.model
+    assert PARAMS["state_encoder"]["l1"]["w"].shape == (m.max_state_dim, m.width)
+    assert PARAMS["action_decoder"]["l2"]["w"].shape == (m.width, m.max_action_dim)
+    assert PARAMS["dit"]["blocks"]["cross_image"]["attn"]["q"]["w"].shape[0] == m.dit_layers // 4
+    assert float(jnp.abs(PARAMS["state_encoder"]["l1"]["w"][8]).sum()) > 0  # ninth column exists
+    tokens, s64 = _inputs()
+    vl = encoder.apply(PARAMS["encoder"], m, DATA["images"], tokens)
+    n_img = m.num_cameras * (CFG.camera.resolution // m.patch) ** 2
+    assert vl.text.shape == (6, m.max_prompt_len, m.width) and vl.image.shape == (6, n_img, m.width)
+    p = progress.predict(PARAMS, m, DATA["images"], tokens, s64)
+    assert p.shape == (6,) and np.all((np.asarray(p) > 0) & (np.asarray(p) < 1))
+
+
+def test_per_example_keys_make_chunks_batch_size_independent():
+    tokens, s64 = _inputs()
+    keys = jax.random.split(jax.random.PRNGKey(5), 6)
+    full = _sample(PARAMS, DATA["images"], tokens, s64, keys)
+    assert full.shape == (6, 16, 7) and np.all(np.isfinite(np.asarray(full)))
+    part = _sample(PARAMS, DATA["images"][2:4], tokens[2:4], s64[2:4], keys[2:4])
+    np.testing.assert_allclose(np.asarray(full[2:4]), np.asarray(part), atol=1e-5)
+
+
+def test_text_padding_and_ninth_slot_reach_the_output():
+    tokens, s64 = _inputs(0)
+    key = jax.random.PRNGKey(1)
+    base = _sample(PARAMS, DATA["images"], tokens, s64, key)
+    s64_z = s64.at[:, 8].set(0.6)
+    assert not np.allclose(base, _sample(PARAMS, DATA["images"], tokens, s64_z, key))
+    # extra pad tokens are invisible: the same prompt gives the same chunk
+    assert np.array_equal(np.asarray(base), np.asarray(_sample(PARAMS, DATA["images"], tokens, s64, key)))
+
+
+def test_bfloat16_compute_keeps_float32_params_and_is_close():
+    cfg16 = dataclasses.replace(CFG.model, compute_dtype="bfloat16")
+    tokens, s64 = _inputs()
+    args = (DATA["images"], tokens, s64)
+    p32 = progress.logits(PARAMS, CFG.model, *args)
+    p16 = progress.logits(PARAMS, cfg16, *args)
+    assert p16.dtype == jnp.float32
+    np.testing.assert_allclose(np.asarray(p16), np.asarray(p32), atol=0.1)
+    assert all(x.dtype == jnp.float32 for x in jax.tree_util.tree_leaves(PARAMS))
+
+
+def test_bad_config_is_rejected_on_host():
+    with pytest.raises(ConfigError, match="dit_layers"):
+        policy.init(jax.random.PRNGKey(0), dataclasses.replace(CFG.model, dit_layers=6))

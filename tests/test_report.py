@@ -1,0 +1,180 @@
+"""Contract: experiment.report (tables, Wilson, paired bootstrap, README block from CSVs only)."""
+
+import json
+import math
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from stagejax.experiment import report
+from stagejax.rollout.csv import COLUMNS, write_rows
+
+SEEDS = (101, 202, 303)
+IFACES = ("original", "taskctx", "stage_state")
+
+
+def _rows(arrangement, successes, tasks=(0, 1), per_task=10):
+    """successes[interface][run] = set of flat episode positions that succeed."""
+    rows = []
+    for iface in IFACES:
+        for r, seed in enumerate(SEEDS):
+            # Shuffle the row order: the report must not depend on it.
+            for pos in np.random.default_rng(r).permutation(len(tasks) * per_task):
+                t, e = tasks[pos // per_task], int(pos % per_task)
+                rows.append({"arrangement": arrangement, "interface": iface, "run": r + 1,
+                             "train_seed": seed, "task_id": t, "task": f"task {t} text",
+                             "episode": e, "init_state": e % 50,
+                             "success": int(pos in successes[iface][r]), "steps": 100,
+                             "final_stage": 1, "K": 3, "advance_steps": "", "rollout_seed": 7001})
+    return rows
+
+
+def _first(n):
+    return set(range(n))
+
+
+def test_paper_mean_std_from_its_per_run_numbers():
+    # Table 2 of the paper: 64.80, 58.96, 48.60 -> 57.45 ± 8.20 (sample std, ddof 1).
+    for arrangement, table in report.PUBLISHED.items():
+        for iface, (runs, m, s) in table.items():
+            mean, std = report.mean_std(runs)
+            assert report.fmt(mean) == m
+            # direct TaskCtx: the paper's 6.32 comes from unrounded rates (6.326 here).
+            assert abs(std - float(s)) <= 0.0065, (arrangement, iface)
+    mean, std = report.mean_std([64.80, 58.96, 48.60])
+    assert f"{mean:.2f} ± {std:.2f}" == "57.45 ± 8.20"
+    # ddof 1, not 0: population std would be 6.70.
+    assert abs(np.std([64.80, 58.96, 48.60]) - 6.70) < 0.01
+
+
+def test_wilson_interval_known_values():
+    # Newcombe (1998), Stat. Med. 17:857, Table I: 81/263 -> 0.2553 to 0.3662,
+    # 15/148 -> 0.0624 to 0.1605; and 0/n has upper limit z^2 / (n + z^2).
+    lo, hi = report.wilson_interval(81, 263)
+    assert (round(lo, 4), round(hi, 4)) == (0.2553, 0.3662)
+    lo, hi = report.wilson_interval(15, 148)
+    assert (round(lo, 4), round(hi, 4)) == (0.0624, 0.1605)
+    lo, hi = report.wilson_interval(0, 10)
+    assert lo == 0.0 and math.isclose(hi, 1.959963984540054 ** 2 / (10 + 1.959963984540054 ** 2))
+    lo2, hi2 = report.wilson_interval(10, 10)
+    assert math.isclose(lo2, 1 - hi) and hi2 == 1.0
+
+
+def test_table_of_a_hand_made_csv(tmp_path):
+    # 20 episodes per cell. Original: 12, 10, 8 successes -> 60, 50, 40 -> 50.00 ± 10.00.
+    # TaskCtx: 5, 5, 5 -> 25 ± 0. Stage-State: 20, 0, 10 -> 100, 0, 50 -> 50.00 ± 50.00.
+    succ = {"original": [_first(12), _first(10), _first(8)],
+            "taskctx": [_first(5)] * 3,
+            "stage_state": [_first(20), set(), _first(10)]}
+    d = tmp_path / "direct"
+    write_rows(d / "episodes.csv", _rows("direct", succ))
+    written = report.build(d, resamples=500)
+    md = (d / "table.md").read_text()
+    assert "| Original | 60.00 | 50.00 | 40.00 | **50.00 ± 10.00** |" in md
+    assert "| TaskCtx | 25.00 | 25.00 | 25.00 | 25.00 ± 0.00 |" in md
+    assert "| Ordinal Stage-State | 100.00 | 0.00 | 50.00 | **50.00 ± 50.00** |" in md
+    assert "20 episodes per cell" in md
+    lines = (d / "table.csv").read_text().splitlines()
+    assert lines[0] == "method,interface,run_1,run_2,run_3,mean,std,episodes"
+    assert lines[1] == "Original,original,60.00,50.00,40.00,50.00,10.00,20;20;20"
+    # Differences per run: TaskCtx - Original = -35, -25, -15 -> mean -25, 0 wins.
+    diff = (d / "differences.csv").read_text().splitlines()
+    assert diff[1].startswith("taskctx,original,-35.00,-25.00,-15.00,-25.00,")
+    assert diff[1].endswith(",0")
+    # Cells: k/n and Wilson per cell (12/20 -> Wilson 38.66..78.12).
+    cells = (d / "cells.csv").read_text().splitlines()
+    assert cells[1] == "Original,original,1,101,12,20,60.00,38.66,78.12"
+    # Per-task: Original task 0 (positions 0-9) succeeded 10+10+8 of 30.
+    per_task = (d / "per_task.csv").read_text().splitlines()
+    assert per_task[1].startswith("0,task 0 text,28,30,93.33,")
+    assert {"report.md", "per_task.png", "pointer.png"} <= set(written)
+    assert (d / "per_task.png").read_bytes()[:4] == b"\x89PNG"
+    rep = (d / "report.md").read_text()
+    assert "| Original | 64.80 | 58.96 | 48.60 | **57.45 ± 8.20** |" in rep  # published table
+
+
+def test_runs_are_ordered_by_train_seed_and_counts_read_from_rows(tmp_path):
+    succ = {i: [_first(2), _first(4), _first(6)] for i in IFACES}
+    rows = _rows("continuation", succ)
+    # Drop 5 Original rows of seed 202: that cell's count must become 15.
+    dropped = [r for r in rows if r["interface"] == "original" and r["train_seed"] == 202][:5]
+    rows = [r for r in rows if r not in dropped]
+    rows.reverse()
+    d = tmp_path / "continuation"
+    write_rows(d / "episodes.csv", rows)
+    report.build(d, resamples=200, plots=False)
+    csv_line = (d / "table.csv").read_text().splitlines()[1]
+    k = sum(1 for r in rows if r["interface"] == "original" and r["train_seed"] == 202
+            and r["success"])
+    assert csv_line.split(",")[3] == f"{100 * k / 15:.2f}"
+    assert csv_line.endswith(",20;15;20")
+
+
+def test_bootstrap_is_seeded_and_brackets_a_clear_difference(tmp_path):
+    succ = {"original": [_first(4)] * 3, "taskctx": [_first(16)] * 3,
+            "stage_state": [_first(10), _first(12), _first(8)]}
+    res = report.Results(_rows("direct", succ))
+    a = report.paired_bootstrap(res, "taskctx", "original", resamples=2000, seed=3)
+    b = report.paired_bootstrap(res, "taskctx", "original", resamples=2000, seed=3)
+    c = report.paired_bootstrap(res, "stage_state", "original", resamples=2000, seed=4)
+    assert a == b
+    assert a["mean"] == pytest.approx(60.0) and a["n_pairs"] == 20
+    assert 0 < a["low"] < 60 < a["high"] <= 100
+    # Identical runs: run resampling adds nothing; the interval comes from episodes only.
+    # Stage-State differs between runs: its interval is wider than from one run's episodes.
+    assert c["low"] < c["mean"] < c["high"]
+    d = report.paired_bootstrap(res, "taskctx", "taskctx", resamples=100, seed=0)
+    assert d["low"] == d["high"] == 0.0
+
+
+def test_report_reads_only_csvs_and_imports_no_jax(tmp_path):
+    succ = {i: [_first(5), _first(6), _first(7)] for i in IFACES}
+    for arr in ("direct", "continuation"):
+        write_rows(tmp_path / arr / "episodes.csv", _rows(arr, succ))
+    (tmp_path / "demos").mkdir()
+    (tmp_path / "demos" / "annotations.json").write_text(json.dumps({
+        "format": "stagejax-annotations/1", "k_max": 6, "fps": 20,
+        "tasks": [{"task_id": 0, "task": "t", "phrases": [], "demos": [{"demo": 0, "length": 90,
+                   "stages": [{"index": 1, "phrase": "a", "frames": [0, 40]},
+                              {"index": 2, "phrase": "b", "frames": [40, 90]}]}]}]}))
+    code = ("import sys; from stagejax.experiment import report; "
+            f"report.build_report({str(tmp_path)!r}, resamples=100); "
+            "assert 'jax' not in sys.modules, 'report imported jax'; print('ok')")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    block = (tmp_path / "README_tables.md").read_text()
+    assert block == report.readme_block(tmp_path, resamples=100)
+    assert block.startswith(report.README_BEGIN) and block.rstrip().endswith(report.README_END)
+    assert "### Direct fine-tuning" in block and "### Baseline-first continuation" in block
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\n{report.README_BEGIN}\nold\n{report.README_END}\n\ntail\n")
+    assert report.update_readme(readme, tmp_path, resamples=100)
+    assert report.readme_matches(readme, tmp_path, resamples=100)
+    assert readme.read_text().endswith("\ntail\n")
+    assert not report.update_readme(readme, tmp_path, resamples=100)  # idempotent
+
+
+def test_missing_csvs_raise_a_clear_error(tmp_path):
+    from stagejax.errors import InputError
+
+    with pytest.raises(InputError, match="episodes.csv"):
+        report.build_report(tmp_path)
+    bad = tmp_path / "direct"
+    bad.mkdir()
+    (bad / "episodes.csv").write_text("a,b\n1,2\n")
+    with pytest.raises(InputError, match="columns"):
+        report.build(bad)
+    assert COLUMNS[0] == "arrangement"
+
+
+def test_pointer_trace_steps_at_advances():
+    from stagejax.experiment.plots import pointer_trace
+
+    t, k = pointer_trace([16, 40], 100)
+    assert t.tolist() == [0, 16, 16, 40, 40, 100] and k.tolist() == [1, 1, 2, 2, 3, 3]
+    t, k = pointer_trace([], 7)
+    assert t.tolist() == [0, 7] and k.tolist() == [1, 1]

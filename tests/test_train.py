@@ -1,0 +1,110 @@
+"""Training: learning ability (overfit a fixed batch), freezing by optimizer mask, logs."""
+
+import json
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from model_fixtures import prompt_table, sample_all, sample_uniform, synthetic_dataset, tiny_cfg
+from stagejax.data.stages import K_MAX
+from stagejax.model import interfaces, policy, train
+
+CFG = tiny_cfg()
+TOK, PROMPTS = prompt_table(CFG)
+DATA = synthetic_dataset(8, CFG.camera.resolution)
+
+
+def test_tiny_model_overfits_eight_examples():
+    # A fixed batch (frames, noise and flow times all fixed): the loss must fall by 100x.
+    import dataclasses
+    cfg = dataclasses.replace(CFG, train=dataclasses.replace(CFG.train, lr=3e-3, warmup_ratio=0.02))
+    params = policy.init(jax.random.PRNGKey(0), cfg.model)
+    mask = policy.trainable_mask(params, "pretrain")
+    steps = 150
+    tx, _ = train.make_optimizer(cfg.train, mask, steps)
+    batch = sample_all(DATA, None, 8)
+    tokens, s64 = interfaces.policy_inputs(2, PROMPTS, batch.prompt_id, batch.stage, batch.state,
+                                           K_MAX, 64)
+    key = jax.random.PRNGKey(1)
+
+    def loss_fn(p):
+        return policy.flow_loss(p, cfg.model, batch.images, tokens, s64, batch.actions,
+                                batch.action_mask, key)
+
+    @jax.jit
+    def run(p, s):
+        def body(c, _):
+            p, s = c
+            loss, g = jax.value_and_grad(loss_fn)(p)
+            u, s = tx.update(g, s, p)
+            return (jax.tree_util.tree_map(jnp.add, p, u), s), loss
+        return jax.lax.scan(body, (p, s), None, length=steps)
+
+    (_, _), losses = run(params, tx.init(params))
+    losses = np.asarray(losses)
+    assert np.all(np.isfinite(losses))
+    assert losses[-10:].mean() < losses[0] / 100, (losses[0], losses[-10:].mean())
+
+
+def _moved(a, b):
+    return jax.tree_util.tree_map(lambda x, y: bool(np.any(np.asarray(x) != np.asarray(y))), a, b)
+
+
+@pytest.mark.parametrize("phase,loss", [("finetune", "flow"), ("progress", "progress")])
+def test_frozen_params_bit_identical_trainable_moved(phase, loss, tmp_path):
+    params = policy.init(jax.random.PRNGKey(0), CFG.model)
+    mask = policy.trainable_mask(params, phase)
+    res = train.train(params, mask, loss, DATA, PROMPTS, [0, 1, 2], CFG, 3, 101,
+                      tmp_path / "log.json", sample_fn=sample_uniform)
+    moved = _moved(params, res.params)
+    flat_m = jax.tree_util.tree_leaves_with_path(mask)
+    flat_moved = jax.tree_util.tree_leaves(moved)
+    for (path, m), mv in zip(flat_m, flat_moved):
+        name = jax.tree_util.keystr(path)
+        if not m:
+            assert not mv, f"frozen {name} changed"
+        elif loss == "flow" or "action" not in name:
+            # (the progress loss never reads the action encoder/decoder: no gradient there)
+            assert mv, f"trainable {name} did not move"
+    assert not any(jax.tree_util.tree_leaves(_moved(params["encoder"]["stub"],
+                                                    res.params["encoder"]["stub"])))
+    log = json.loads((tmp_path / "log.json").read_text())
+    assert log["step"] == [1, 2, 3] and len(log["loss"]) == 3 and log["lr"][0] == 0.0 < log["lr"][1]
+    assert (tmp_path / "log.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_pretrain_mask_trains_the_encoder_stub():
+    params = policy.init(jax.random.PRNGKey(0), CFG.model)
+    mask = policy.trainable_mask(params, "pretrain")
+    assert all(jax.tree_util.tree_leaves(mask))
+    ft = policy.trainable_mask(params, "finetune")
+    assert not any(jax.tree_util.tree_leaves(ft["encoder"]["stub"]))
+    assert all(jax.tree_util.tree_leaves(ft["encoder"]["top"])) and all(
+        jax.tree_util.tree_leaves(ft["dit"]))
+    pr = policy.trainable_mask(params, "progress")
+    assert all(jax.tree_util.tree_leaves(pr["progress_head"]))
+    assert not any(jax.tree_util.tree_leaves(ft["progress_head"]))
+
+
+def test_lr_schedule_warmup_then_cosine():
+    s = train.lr_schedule(1e-4, 1000, 0.05)
+    assert float(s(0)) == 0.0 and float(s(50)) == pytest.approx(1e-4)
+    assert float(s(25)) == pytest.approx(0.5e-4)
+    assert float(s(525)) == pytest.approx(0.5e-4, rel=1e-3)  # cosine half-way after warmup
+    assert float(s(1000)) == pytest.approx(0.0, abs=1e-12)
+
+
+@pytest.mark.slow
+def test_train_many_matches_separate_runs():
+    params = policy.init(jax.random.PRNGKey(0), CFG.model)
+    mask = policy.trainable_mask(params, "finetune")
+    many = train.train_many(params, mask, "flow", DATA, PROMPTS, [0, 2], CFG, 2, [101, 202],
+                            sample_fn=sample_uniform)
+    one = train.train(params, mask, "flow", DATA, PROMPTS, 2, CFG, 2, 202,
+                      sample_fn=sample_uniform)
+    np.testing.assert_allclose(np.asarray(many.log["loss"])[:, 1], one.log["loss"], rtol=2e-4)
+    a = train.member(many.params, 1)["dit"]["blocks"]["self_a"]["attn"]["q"]["w"]
+    np.testing.assert_allclose(a, one.params["dit"]["blocks"]["self_a"]["attn"]["q"]["w"],
+                               atol=1e-5)
