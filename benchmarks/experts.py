@@ -29,6 +29,9 @@ def main(argv=None):
     ap.add_argument("--preset", default="auto")
     ap.add_argument("--steps", type=int, default=0)
     ap.add_argument("--trace", action="store_true")
+    ap.add_argument("--batch", type=int, default=0,
+                    help="episodes per call (0: all at once). On a 2-core CPU use <= 4: jaxlib's "
+                         "batched LAPACK Cholesky (MJX implicitfast) can deadlock XLA's CPU pool")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
                                                   "experts.json"))
     args = ap.parse_args(argv)
@@ -64,7 +67,14 @@ def main(argv=None):
     tids = jnp.asarray(tids, jnp.int32)
     run = jax.jit(X.rollout_fn(scene, plans, steps))
     t1 = time.perf_counter()
-    r = jax.device_get(run(tids, inits, keys))
+    B = len(sets)
+    bs = args.batch or B
+    parts = []
+    for a in range(0, B, bs):  # fixed chunk shape (last one padded): one compile
+        idx = np.minimum(np.arange(a, a + bs), B - 1)
+        parts.append(jax.device_get(run(tids[idx], jax.tree.map(lambda x: x[idx], inits), keys[idx])))
+        print(f"  {min(a + bs, B)}/{B} episodes, {time.perf_counter() - t1:.0f} s", flush=True)
+    r = jax.tree.map(lambda *x: np.concatenate(x)[:B], *parts)
     t2 = time.perf_counter()
     B = len(sets)
     print(f"{B} episodes x {steps} steps: build {t1 - t0:.0f} s, compile+run {t2 - t1:.0f} s "

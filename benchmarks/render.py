@@ -129,17 +129,23 @@ def run(scene, n_envs_list, resolutions, reps, chunk_resolution, save=lambda row
         if not chunk:
             continue
         actions = jax.random.uniform(jax.random.PRNGKey(0), (CHUNK, n, 7), minval=-1, maxval=1)
-        vstep = jax.vmap(scene["step"])
+        # One jit'd batched control step called 8 times, then one jit'd render: the same work
+        # as a rollout's scanned chunk. (Compiling a lax.scan over the full env step took
+        # over 9 minutes on the shared 2-core CPU, so the chunk is driven from the host.)
+        step_fn = jax.jit(jax.vmap(scene["step"]))
+        render_fn = jax.jit(jax.vmap(lambda x: camera.render(scene["inputs"](x), chunk_resolution)))
 
         def steps_only(s, a):
-            return jax.lax.scan(lambda s, a_t: (vstep(s, a_t), None), s, a)[0]
+            for t in range(CHUNK):
+                s = step_fn(s, a[t])
+            return s
 
         def steps_and_render(s, a):
             s = steps_only(s, a)
-            return s, jax.vmap(lambda x: camera.render(scene["inputs"](x), chunk_resolution))(s)
+            return s, render_fn(s)
 
-        c8, t8 = _timed(jax.jit(steps_only), states, actions, reps=reps)
-        cc, tc = _timed(jax.jit(steps_and_render), states, actions, reps=reps)
+        c8, t8 = _timed(steps_only, states, actions, reps=reps)
+        cc, tc = _timed(steps_and_render, states, actions, reps=reps)
         render_t = next(r["run_s"] for r in rows if r["kind"] == "render" and r["n_envs"] == n
                         and r["resolution"] == chunk_resolution) if chunk_resolution in resolutions else None
         row = {"kind": "rollout_chunk", "n_envs": n, "resolution": chunk_resolution,

@@ -14,6 +14,8 @@ import jax
 import jax.numpy as jnp
 
 from stagejax import sim
+
+jax.config.update("jax_cpu_enable_async_dispatch", False)  # CPU async dispatch hangs: jax-ml/jax#25861
 from stagejax.config import SimConfig
 
 

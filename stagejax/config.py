@@ -31,6 +31,11 @@ class SimConfig:
     physics_dt: float = 0.005  # s; MJX Panda setups use 5 ms (mjx-notes)
     control_hz: float = 20.0  # LIBERO's OSC_POSE runs at 20 Hz
     solver: str = "CG"  # Newton is pathological under vmap on CPU (mjx-notes)
+    # Euler + sparse keeps LAPACK's Cholesky out of the step: implicitfast and the dense mass
+    # matrix call jax.scipy cho_factor, whose batched CPU kernel deadlocks jaxlib 0.10's
+    # thread pool once the vmapped batch is large (seen at 40 envs on 2 cores).
+    integrator: str = "Euler"
+    jacobian: str = "sparse"
     iterations: int = 30  # CG at 5 iterations lets resting 5-30 g boxes slide cm (measured)
     ls_iterations: int = 8
     max_geom_pairs: int = 32  # MJX collision caps per collision function (mjx-notes)
@@ -68,6 +73,7 @@ class DataConfig:
     max_attempts: int = 4  # regeneration rounds for failed demos before giving up
     expert_eval_episodes: int = 50  # init states per set (sampled, LIBERO's) for expert success
     corpus_seed: int = 1  # key for the pretraining corpus's sampled init states (not demo_seed)
+    tasks: tuple[int, ...] = tuple(range(10))  # tasks with demos (all ten but in tiny presets)
 
 
 @dataclass(frozen=True)
@@ -182,7 +188,7 @@ def _smoke() -> StudyConfig:
         name="smoke",
         sim=SimConfig(max_episode_steps=48),
         camera=CameraConfig(resolution=16),
-        data=DataConfig(demos_generated=2, demos_per_task=2, pretrain_demos_per_stage=1,
+        data=DataConfig(demos_generated=2, demos_per_task=2, pretrain_demos_per_stage=1, tasks=(0, 2),
                         expert_eval_episodes=2),
         model=ModelConfig(width=32, heads=2, encoder_layers=1, top_layers=4, dit_layers=4,
                           patch=8, max_prompt_len=32),

@@ -13,6 +13,11 @@ from stagejax import sim
 from stagejax.config import SimConfig
 from stagejax.errors import InputError, UnknownTaskError
 
+# JAX's CPU async dispatch deadlocks on programs with while loops (MJX's CG solver) when many
+# calls are queued: jax-ml/jax#25861; seen here three times (main thread stuck in
+# xla::Semaphore::Acquire, all workers idle). Synchronous dispatch avoids it.
+jax.config.update("jax_cpu_enable_async_dispatch", False)
+
 REF = os.path.join(os.path.dirname(sim.__file__), "data", "libero10.json")
 
 
@@ -139,3 +144,38 @@ def test_random_actions_short(scene, fns):
 @pytest.mark.slow
 def test_random_actions_520(scene, fns):
     assert _random_rollout(scene, fns, 520) > -0.005
+
+
+def test_grasp_assist_picks_and_lifts_a_can(scene, fns):
+    """A scripted top-down pick of the alphabet soup (task 1) in 10 envs (init rows 0..9):
+    hover, descend, close, lift 15 cm. The grasp assist must attach the can to the hand, and
+    the can must rise with it; opening must release it (it then falls back)."""
+    reset, step, priv = fns
+    t, slot = 1, sim.TASKS[1].slot_of("alphabet_soup_1")
+    init = jax.tree_util.tree_map(lambda x: x[:10], sim.libero_init_states(scene, t))
+    s = reset(jnp.full(10, t), init)
+    p = priv(s)
+    obj0 = np.asarray(p.slot_center[:, slot])
+
+    def go(s, target, grip, n):
+        for _ in range(n):
+            e = np.asarray(priv(s).eef_pos)
+            a = np.zeros((10, 7), np.float32)
+            a[:, :3] = np.clip((target - e) / 0.05, -1, 1)
+            a[:, 6] = grip
+            s = step(s, jnp.asarray(a))
+        return s
+
+    s = go(s, obj0 + [0, 0, 0.10], -1.0, 14)
+    s = go(s, obj0, -1.0, 10)
+    s = go(s, obj0, 1.0, 6)
+    p = priv(s)
+    assert np.all(np.asarray(p.attached) == slot), np.asarray(p.attached)
+    s = go(s, obj0 + [0, 0, 0.15], 1.0, 8)
+    p = priv(s)
+    lift = np.asarray(p.slot_center[:, slot, 2]) - obj0[:, 2]
+    assert np.all(lift > 0.10), lift
+    s = go(s, obj0 + [0, 0, 0.15], -1.0, 12)
+    p = priv(s)
+    assert np.all(np.asarray(p.attached) == -1)
+    assert np.all(np.asarray(p.slot_center[:, slot, 2]) - obj0[:, 2] < 0.03)  # fell back down

@@ -129,12 +129,13 @@ class Phase:
     yaw_axis: int = 0  # which body axis of the yaw_ref slot the closing axis aligns with
     q_idx: int = -1  # advance only once fixture joint q[q_idx] >= q_thr (-1: no condition)
     q_thr: float = 0.0
+    tilt: float = 0.0  # rad about world x on top of the yaw: +tilt swings the palm towards -y
     name: str = ""
 
 
 _FIELDS_I = ("stage", "mode", "ref", "carry", "min_steps", "max_steps", "pause_max",
              "yaw_mode", "yaw_ref", "check", "retry", "q_idx", "yaw_axis")
-_FIELDS_F = ("grip", "speed", "tol", "yaw_val", "q_thr")
+_FIELDS_F = ("grip", "speed", "tol", "yaw_val", "q_thr", "tilt")
 _FIELDS_B = ("zabs", "terminal")
 
 
@@ -157,6 +158,7 @@ class PlanTable:
     q_idx: jax.Array
     yaw_axis: jax.Array
     q_thr: jax.Array
+    tilt: jax.Array
     grip: jax.Array
     speed: jax.Array
     tol: jax.Array
@@ -324,7 +326,8 @@ def step_expert(plans: PlanTable, task_id, st: ExpertState, view: View,
     norm = jnp.linalg.norm(a_pos)
     a_pos = a_pos * jnp.minimum(1.0, vmax / jnp.maximum(norm, 1e-9))
     # rotation: world-frame axis-angle error to (yaw about z) x home orientation
-    q_t = quat_mul(yaw_quat(yaw), st.home_quat)
+    tilt = jnp.stack([jnp.cos(ph["tilt"] / 2), jnp.sin(ph["tilt"] / 2), 0.0, 0.0])
+    q_t = quat_mul(tilt, quat_mul(yaw_quat(yaw), st.home_quat))
     rot_err = quat_to_axis_angle(quat_mul(q_t, quat_conj(view.eef_quat)))
     a_rot = jnp.clip(rot_err / prm.rot_scale * prm.rot_gain, -prm.rot_speed, prm.rot_speed)
     action = jnp.concatenate([a_pos, a_rot, ph["grip"][None]]).astype(jnp.float32)
@@ -385,7 +388,8 @@ KNOB_Z = 0.0195  # grip-site height over the stove origin: pads just above the k
 KNOB_LEAD = 0.35  # rad the push point runs ahead of the lever
 PAD_HALF = 0.008  # closed pads: half size of the pad block
 DRAWER_HANDLE = (-0.0028, -0.1093, 0.039)  # front face of the bottom-drawer handle at q = 0
-DRAWER_LEAD = 0.04
+DRAWER_LEAD = 0.02
+DRAWER_TILT = 0.8  # rad: palm (6 cm above the pads, 2.5 cm thick) kept behind the pads so it clears the middle handle
 DOOR_HINGE = (-0.1725, -0.0865, 0.0)  # microwave frame
 DOOR_R = 0.17  # push point distance along the door from the hinge
 DOOR_FACE = -0.025  # outer face of the door (door-frame y)
@@ -688,15 +692,18 @@ def knob_on(stage) -> list[Phase]:
 
 
 def drawer_close(stage) -> list[Phase]:
+    """Pads against the bottom-drawer handle, pushed shut. The hand is pitched back (tilt)
+    so the palm, 5-10 cm above the pads, clears the middle drawer's handle, which sits right
+    above and flush with the closed bottom handle (else the palm stalls on it)."""
     return [
         Phase(stage, ABS, P_DRAWER_APPROACH, offset=(0, 0, 0.09), noise=(0.01, 0.005, 0.02, 0.1), speed=1.0,
-              tol=0.015, max_steps=60, grip=1.0, yaw_mode=YAW_HOME, name="drawer_above"),
+              tol=0.015, max_steps=60, grip=1.0, yaw_mode=YAW_HOME, tilt=DRAWER_TILT, name="drawer_above"),
         Phase(stage, ABS, P_DRAWER_APPROACH, noise=(0.01, 0.0, 0.004, 0), speed=0.4, tol=0.005, max_steps=40,
-              grip=1.0, yaw_mode=YAW_KEEP, name="drawer_descend"),
+              grip=1.0, yaw_mode=YAW_KEEP, tilt=DRAWER_TILT, name="drawer_descend"),
         Phase(stage, ABS, P_DRAWER_PUSH, speed=0.5, tol=0.0, max_steps=110, grip=1.0, yaw_mode=YAW_KEEP,
-              q_idx=Q_DRAWER_BOTTOM, q_thr=0.004, name="drawer_push"),
+              q_idx=Q_DRAWER_BOTTOM, q_thr=0.004, tilt=DRAWER_TILT, name="drawer_push"),
         Phase(stage, LATCH, offset=(0, -0.05, 0.03), speed=0.5, tol=0.015, max_steps=30, grip=1.0,
-              yaw_mode=YAW_KEEP, name="drawer_back"),
+              yaw_mode=YAW_KEEP, tilt=DRAWER_TILT, name="drawer_back"),
     ]
 
 

@@ -123,6 +123,21 @@ def _park_arrays():
     return jnp.asarray(p), jnp.asarray(q)
 
 
+def _hand_model(scene, m, hand_p, hand_q):
+    """The model with the hand's body pose set to its mocap pose.
+
+    MJX places children of a mocap body from the model's `body_pos`, not from the mocap pose
+    (unlike MuJoCo's C `mj_kinematics`), so without this the fingers and pads would stay at
+    the hand's parking pose. The hand hangs off the world, so its body pose is world pose.
+    """
+    b = _hand_body(scene)
+    return m.replace(body_pos=m.body_pos.at[b].set(hand_p), body_quat=m.body_quat.at[b].set(hand_q))
+
+
+def _hand_body(scene) -> int:
+    return int(np.flatnonzero(np.asarray(scene.mj_model.body_mocapid) == scene.ids.hand_mocap)[0])
+
+
 def _set_mocap(scene, d, link_p, link_r, hand_p, hand_q):
     ids = scene.ids
     lq = jax.vmap(robot.mat_to_quat)(link_r[:8])
@@ -156,8 +171,9 @@ def reset(scene: Scene, task_id, init: InitState) -> EnvState:
     qpos = qpos.at[ids.finger_qadr].set(jnp.array([FINGER_OPEN, -FINGER_OPEN]))
     d = d.replace(qpos=qpos, qvel=jnp.zeros_like(d.qvel), ctrl=jnp.array([FINGER_OPEN, -FINGER_OPEN]))
     lp, lr = _hand_from_q(q_home, tp.robot_base)
-    d = _set_mocap(scene, d, lp, lr, lp[9], robot.mat_to_quat(lr[9]))
-    d = mjx.forward(m, d)
+    hq0 = robot.mat_to_quat(lr[9])
+    d = _set_mocap(scene, d, lp, lr, lp[9], hq0)
+    d = mjx.forward(_hand_model(scene, m, lp[9], hq0), d)
     state = EnvState(d, jnp.asarray(task_id, jnp.int32), jnp.int32(0), q_home, jnp.float32(-1.0),
                      jnp.int32(-1), jnp.zeros(3), jnp.eye(3))
     settle = jnp.array([0, 0, 0, 0, 0, 0, -1.0], jnp.float32)
@@ -200,7 +216,7 @@ def step(scene: Scene, state: EnvState, action) -> EnvState:
         lp = lp0 + alpha * (lp1 - lp0)
         d = _set_mocap(scene, d, lp, lr1, hp, hq)  # link visuals: end orientation is fine
         d = d.replace(ctrl=ctrl)
-        d = mjx.step(m, d)
+        d = mjx.step(_hand_model(scene, m, hp, hq), d)
         mask, pos, quat = _slot_targets(scene, attached, state.attach_pos, state.attach_mat, hp,
                                         robot.quat_to_mat(hq), tp.slot_in_use)
         return _override_slots(scene, d, mask, pos, quat), None

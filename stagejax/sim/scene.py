@@ -95,6 +95,16 @@ def boxes_aabb(geoms):
     return (lo + hi) / 2, (hi - lo) / 2
 
 
+def _collision_boxes(obj, body):
+    """The LIBERO collision boxes a slot's single box is fitted to. The frypan drops its long
+    handle (boxes beyond local x 0.105): the pan+handle AABB fills the empty corner beside the
+    handle, where task 2 places the moka pot (40 mm overlap at init -> the pot is shoved)."""
+    gs = body["collision_geoms"]
+    if obj.startswith("chefmate_8_frypan"):
+        gs = [g for g in gs if g["local_pos"][0] < 0.105]
+    return gs
+
+
 def _body(task_json, name):
     return next(b for b in task_json["bodies"] if b["body"] == name)
 
@@ -174,9 +184,13 @@ def task_layout(data, ti) -> TaskLayout:
     tb = _body(t, table_name)
     c, h = boxes_aabb(tb["collision_geoms"])
     c = c + np.array(tb["pos"])
-    # table top height: the BDDL init regions sit on it
+    # table top: kitchen and study tables are one top slab in LIBERO, whose top is the surface
+    # (kitchen 0.900: the moka pots' rows rest at 0.9038; the BDDL sites sit at the body origin
+    # 0.875). The living-room table's slab boxes top out at 0.437, but LIBERO's rows put
+    # objects' collision boxes down to 0.4076 (ketchup), so there the surface is the BDDL
+    # region sites' height (0.41).
     tops = [s["pos"][2] for s in t["sites"] if "init_region" in s["name"] and s["body"] == table_name]
-    top = float(np.median(tops)) if tops else float(c[2] + h[2])
+    top = float(np.median(tops)) if task.scene == "living_room" and tops else float(c[2] + h[2])
     lo = np.array([c[0] - h[0], c[1] - h[1], 0.0])
     hi = np.array([c[0] + h[0], c[1] + h[1], top])
     fpos, fquat = {}, {}
@@ -193,7 +207,7 @@ def task_layout(data, ti) -> TaskLayout:
     for s in range(N_OBJECT_SLOTS):
         if s in objs:
             b = _body(t, objs[s] + "_main")
-            cc, hh = boxes_aabb(b["collision_geoms"])
+            cc, hh = boxes_aabb(_collision_boxes(objs[s], b))
             kind = objs[s].rsplit("_", 1)[0]
             slot_geom.append((cc, hh, PALETTE[kind], max(b["subtree_mass"], 0.02)))
             in_use[s] = True
@@ -213,7 +227,7 @@ def _mjcf(cfg, lay: TaskLayout, fx, scene_kind) -> str:
     a = X.append
     a('<mujoco model="stagejax_libero10"><compiler angle="radian" autolimits="true"/>')
     a(f'<option timestep="{cfg.physics_dt}" iterations="{cfg.iterations}" ls_iterations="{cfg.ls_iterations}" '
-      f'solver="{cfg.solver}" integrator="implicitfast" cone="pyramidal"/>')
+      f'solver="{cfg.solver}" integrator="{cfg.integrator}" jacobian="{cfg.jacobian}" cone="pyramidal"/>')
     a(f'<custom><numeric name="max_geom_pairs" data="{cfg.max_geom_pairs}"/>'
       f'<numeric name="max_contact_points" data="{cfg.max_contact_points}"/></custom>')
     a('<default><geom condim="3" friction="1 0.005 0.0001" solref="0.02 1"/></default>')
@@ -391,6 +405,13 @@ def _region_table(data, lay_list, ids, mj):
             else:
                 local = quat_to_mat_np(lay.fixture_quat[on]).T @ (world - lay.fixture_pos[on])
             body[ti, r], pos[ti, r], size[ti, r], valid[ti, r] = body_ids[on], local, s["size"], True
+            if rname == "caddy_back":
+                # Deliberate deviation (data/experts engineer): in LIBERO's own geometry a book
+                # resting on this compartment's floor (top 0.9008) has its root 2.2 mm under its
+                # box, z 0.8986, below In's bottom (0.9121 - 0.01), so In holds only while the
+                # book is lowered in. Extend the region 6 mm down so a resting book counts.
+                pos[ti, r, 2] -= 0.003
+                size[ti, r, 2] += 0.003
     return body, pos, size, valid
 
 
