@@ -6,3 +6,4 @@ evaluation), `experiment` (presets, runner, report). The CLI is `python -m stage
 """
 
 __version__ = "0.1.0"
+

@@ -175,10 +175,12 @@ def _cpu() -> StudyConfig:
                         expert_eval_episodes=12),
         model=ModelConfig(width=64, heads=4, encoder_layers=1, patch=8),
         train=TrainConfig(
-            batch_size=32, pretrain_steps=400, progress_steps=300, direct_steps=200,
-            continuation_steps=40, log_every=20,
+            batch_size=32, pretrain_steps=300, progress_steps=200, direct_steps=150,
+            continuation_steps=30, log_every=10,
         ),
-        rollout=RolloutConfig(episodes_per_task=2, n_envs=20, lanes=1),
+        # One episode per task, all ten tasks side by side in one vmapped lane group: the
+        # 2-core budget goes to the 18 evaluations' 520 control steps, not to more episodes.
+        rollout=RolloutConfig(episodes_per_task=1, n_envs=10, lanes=10),
     )
 
 

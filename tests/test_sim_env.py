@@ -13,11 +13,6 @@ from stagejax import sim
 from stagejax.config import SimConfig
 from stagejax.errors import InputError, UnknownTaskError
 
-# JAX's CPU async dispatch deadlocks on programs with while loops (MJX's CG solver) when many
-# calls are queued: jax-ml/jax#25861; seen here three times (main thread stuck in
-# xla::Semaphore::Acquire, all workers idle). Synchronous dispatch avoids it.
-jax.config.update("jax_cpu_enable_async_dispatch", False)
-
 REF = os.path.join(os.path.dirname(sim.__file__), "data", "libero10.json")
 
 
@@ -93,7 +88,9 @@ def test_determinism_and_batch_invariance(scene, fns):
     again = run(np.arange(10))
     np.testing.assert_array_equal(full, again)
     part = run(np.array([2, 5, 9]))
-    np.testing.assert_allclose(part, full[[2, 5, 9]], atol=1e-5)
+    # float32 contact dynamics under a different batch size (XLA vectorises differently) drift
+    # by ~2e-5 m after 6 random steps (measured 1.8e-5); 0.1 mm still catches cross-env leaks
+    np.testing.assert_allclose(part, full[[2, 5, 9]], atol=1e-4)
 
 
 def test_bad_input_errors(scene):

@@ -389,7 +389,7 @@ KNOB_LEAD = 0.35  # rad the push point runs ahead of the lever
 PAD_HALF = 0.008  # closed pads: half size of the pad block
 DRAWER_HANDLE = (-0.0028, -0.1093, 0.039)  # front face of the bottom-drawer handle at q = 0
 DRAWER_LEAD = 0.02
-DRAWER_TILT = 0.8  # rad: palm (6 cm above the pads, 2.5 cm thick) kept behind the pads so it clears the middle handle
+DRAWER_TILT = 0.0  # rad; 0.4 / 0.8 push the drawer further (q stalls at -0.030 / -0.018 vs -0.068) but still stall: see the report
 DOOR_HINGE = (-0.1725, -0.0865, 0.0)  # microwave frame
 DOOR_R = 0.17  # push point distance along the door from the hinge
 DOOR_FACE = -0.025  # outer face of the door (door-frame y)

@@ -92,3 +92,18 @@ def write_scene_images(out_dir, cfg):
     from stagejax.sim.images import write_scene_images as _w
 
     return _w(out_dir, cfg)
+
+
+def _avoid_cpu_async_dispatch_hang() -> None:
+    # MJX's solver while-loops can hang jaxlib's CPU backend under asynchronous dispatch
+    # (jax-ml/jax#25861; seen here as every XLA thread idle in Execute). Synchronous
+    # dispatch costs little on CPU and nothing on GPU, where this flag does not apply.
+    import jax
+
+    try:
+        jax.config.update("jax_cpu_enable_async_dispatch", False)
+    except (AttributeError, KeyError):  # a JAX without the flag has no such hang to avoid
+        pass
+
+
+_avoid_cpu_async_dispatch_hang()

@@ -47,7 +47,8 @@ def _regions_for(data, ti):
     """object -> (lo_xy, hi_xy) from the BDDL :init On(obj, region) and the region sites."""
     t = data["tasks"][ti]
     sites = {s["name"]: s for s in t["sites"]}
-    init = t["bddl"][t["bddl"].index("(:init"):]
+    b = t["bddl"]
+    init = b[b.index("(:init"):b.index("(:goal")]  # the goal's On(...) clauses are not init regions
     out = {}
     for obj, reg in re.findall(r"\(On (\S+) (\S+)\)", init):
         if reg in sites:
