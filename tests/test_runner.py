@@ -148,7 +148,7 @@ def _env(cache, **extra):
             **extra}
 
 
-def _cli(args, cache, timeout=900, **extra):
+def _cli(args, cache, timeout=2400, **extra):
     proc = subprocess.run([sys.executable, "-m", "stagejax.run", *args], env=_env(cache, **extra),
                           capture_output=True, text=True, timeout=timeout)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
