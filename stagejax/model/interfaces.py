@@ -19,6 +19,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from stagejax.config import INTERFACES
+from stagejax.data import dataset
 from stagejax.data.stages import K_MAX
 from stagejax.errors import InputError
 
@@ -39,9 +40,8 @@ def interface_code(name_or_code) -> int:
 
 def z_value(k, k_max: int = K_MAX):
     """Ordinal stage value of the one-based pointer k: 2 (k-1)/(K_max-1) - 1, clipped to [-1, 1]
-    (the same formula as `data.dataset.z_value`, traced here)."""
-    k = jnp.asarray(k, jnp.float32)
-    return jnp.clip(2.0 * (k - 1.0) / (k_max - 1) - 1.0, -1.0, 1.0)
+    (`data.dataset.z_value`, always as an array so it can be traced)."""
+    return dataset.z_value(jnp.asarray(k), k_max)
 
 
 def stage_prompt(task: str, phrase: str) -> str:

@@ -30,6 +30,7 @@ from stagejax.config import INTERFACES
 from stagejax.data.stages import K_MAX
 from stagejax.errors import ConfigError, InputError, UnknownTaskError
 from stagejax.experiment.progress import fmt_seconds
+from stagejax.model.interfaces import interface_code
 from stagejax.rollout import loop
 
 EPISODE_STRIDE = 10_000  # global episode index = task_id * EPISODE_STRIDE + episode
@@ -235,7 +236,7 @@ def run_episodes(scene, policy_params, progress_params, interface, prompts, norm
     """Run explicit (task_ids[i], episodes[i]) pairs; returns (EpisodeResult as numpy, wall s).
 
     Used by `evaluate` and by the video pass (`record_frames=True`)."""
-    code = _interface_code(interface)
+    code = interface_code(interface)
     task_ids = np.asarray(task_ids, np.int32)
     episodes = np.asarray(episodes, np.int32)
     mesh = _mesh(devices)
@@ -298,17 +299,6 @@ def drive(fn, consts, task_ids, inits, keys, *, n_envs: int, lanes: int = 0, mes
     return result, time.perf_counter() - t0
 
 
-def _interface_code(interface) -> int:
-    if isinstance(interface, str):
-        if interface not in INTERFACES:
-            raise InputError(f"unknown interface {interface!r}; choose from {list(INTERFACES)}")
-        return INTERFACES.index(interface)
-    code = int(interface)
-    if not 0 <= code < len(INTERFACES):
-        raise InputError(f"interface code {code} out of range 0..{len(INTERFACES) - 1}")
-    return code
-
-
 def evaluate(scene, policy_params, progress_params, interface, prompts, norm_stats, cfg,
              tasks=None, episodes=None, *, n_envs=None, devices=None, log=None,
              label="") -> EpisodeRecords:
@@ -322,7 +312,7 @@ def evaluate(scene, policy_params, progress_params, interface, prompts, norm_sta
     """
     tasks = cfg.rollout.tasks if tasks is None else tasks
     episodes = cfg.rollout.episodes_per_task if episodes is None else episodes
-    code = _interface_code(interface)
+    code = interface_code(interface)
     task_ids, eps = episode_plan(tasks, episodes)
     _check_prompts(prompts, task_ids)
     res, _ = run_episodes(scene, policy_params, progress_params, code, prompts, norm_stats,
