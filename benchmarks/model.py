@@ -93,7 +93,9 @@ def bench(preset: str, train_steps: int, reps: int, width: int | None = None) ->
     chunk = min(train_steps, cfg.train.log_every)
     codes = jnp.asarray([2], jnp.int32)
     fn = train._chunk_fn(step, chunk, many=False)
-    state = train.TrainState(params, tx.init(params), jnp.zeros((), jnp.int32))
+    # The chunk donates its state on GPU: give it a copy, `params` is used again below.
+    own = jax.tree_util.tree_map(jnp.array, params)
+    state = train.TrainState(own, tx.init(own), jnp.zeros((), jnp.int32))
     key = jax.random.PRNGKey(101)
     t0 = time.perf_counter()
     compiled = fn.lower(state, data, prompts, codes, key).compile()

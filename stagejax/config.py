@@ -74,6 +74,10 @@ class DataConfig:
     expert_eval_episodes: int = 50  # init states per set (sampled, LIBERO's) for expert success
     corpus_seed: int = 1  # key for the pretraining corpus's sampled init states (not demo_seed)
     tasks: tuple[int, ...] = tuple(range(10))  # tasks with demos (all ten but in tiny presets)
+    # Tasks whose experts step side by side in one batch (a killed run resumes per group). A
+    # GPU is latency-bound, so ten tasks cost about one; a CPU is throughput-bound and a shared
+    # batch runs until its longest task ends, so CPU presets take one task at a time.
+    tasks_per_batch: int = 10
 
 
 @dataclass(frozen=True)
@@ -117,6 +121,9 @@ class TrainConfig:
     pretrain_seed: int = 0
     progress_seed: int = 1
     log_every: int = 100  # steps per compiled training chunk / progress line
+    # Fine-tunes trained together as one vmapped program: each (seed, interface) alone
+    # ("cell"), the interfaces of a seed ("seed"), or every cell of the arrangement ("all").
+    group: str = "cell"
 
 
 @dataclass(frozen=True)
@@ -163,7 +170,11 @@ class StudyConfig:
 
 
 def _paper() -> StudyConfig:
-    return StudyConfig(name="paper", model=ModelConfig(compute_dtype="bfloat16"))
+    # GPU-sized: all 500 episodes of an evaluation step as one vmapped batch, and the nine
+    # fine-tunes of an arrangement as one vmapped program (the GPU is latency-bound at these widths).
+    return StudyConfig(name="paper", model=ModelConfig(compute_dtype="bfloat16"),
+                       train=TrainConfig(group="all"),
+                       rollout=RolloutConfig(n_envs=500, lanes=500))
 
 
 def _cpu() -> StudyConfig:
@@ -172,6 +183,7 @@ def _cpu() -> StudyConfig:
         name="cpu",
         camera=CameraConfig(resolution=32),
         data=DataConfig(demos_generated=12, demos_per_task=10, pretrain_demos_per_stage=2,
+                        tasks_per_batch=1,
                         expert_eval_episodes=12),
         model=ModelConfig(width=64, heads=4, encoder_layers=1, patch=8),
         train=TrainConfig(
@@ -191,6 +203,7 @@ def _smoke() -> StudyConfig:
         sim=SimConfig(max_episode_steps=48),
         camera=CameraConfig(resolution=16),
         data=DataConfig(demos_generated=2, demos_per_task=2, pretrain_demos_per_stage=1, tasks=(0, 2),
+                        tasks_per_batch=1,
                         expert_eval_episodes=2),
         model=ModelConfig(width=32, heads=2, encoder_layers=1, top_layers=4, dit_layers=4,
                           patch=8, max_prompt_len=32),
@@ -256,3 +269,54 @@ def from_dict(d: dict) -> StudyConfig:
         else:
             raise ConfigError(f"config has unknown field {key!r}")
     return StudyConfig(**kw)
+
+
+def _parse_value(text: str, current, where: str):
+    """`text` parsed as the type of the field's current value."""
+    try:
+        if isinstance(current, bool):
+            low = text.strip().lower()
+            if low not in ("true", "false", "1", "0", "yes", "no"):
+                raise ValueError
+            return low in ("true", "1", "yes")
+        if isinstance(current, tuple):
+            items = [t.strip() for t in text.split(",") if t.strip()]
+            kind = type(current[0]) if current else str
+            return tuple(kind(t) for t in items)
+        if isinstance(current, int):
+            return int(text)
+        if isinstance(current, float):
+            return float(text)
+        return text
+    except ValueError:
+        raise ConfigError(f"--set {where}={text}: expected a value of type "
+                          f"{type(current).__name__} (now {current!r})") from None
+
+
+def override(cfg: StudyConfig, assignments) -> StudyConfig:
+    """Apply `section.field=value` assignments (the CLI's `--set`), validated by name and type."""
+    for item in assignments or ():
+        if "=" not in item:
+            raise ConfigError(f"--set {item!r}: expected section.field=value, e.g. "
+                              "train.direct_steps=2000")
+        where, text = item.split("=", 1)
+        where = where.strip()
+        if where == "interfaces":
+            cfg = dataclasses.replace(cfg, interfaces=_parse_value(text, cfg.interfaces, where))
+            continue
+        section, _, name = where.partition(".")
+        sections = {f.name for f in dataclasses.fields(cfg)} - {"name", "interfaces"}
+        if section not in sections:
+            close = difflib.get_close_matches(section, sorted(sections), n=1)
+            hint = f" Did you mean {close[0]!r}?" if close else ""
+            raise ConfigError(f"--set {where}: unknown config section {section!r}; sections are "
+                              f"{sorted(sections)}.{hint}")
+        sub = getattr(cfg, section)
+        names = [f.name for f in dataclasses.fields(sub)]
+        if name not in names:
+            close = difflib.get_close_matches(name, names, n=1)
+            hint = f" Did you mean {section}.{close[0]}?" if close else ""
+            raise ConfigError(f"--set {where}: {section} has no field {name!r}.{hint}")
+        value = _parse_value(text, getattr(sub, name), where)
+        cfg = dataclasses.replace(cfg, **{section: dataclasses.replace(sub, **{name: value})})
+    return cfg

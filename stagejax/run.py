@@ -91,10 +91,12 @@ def _positive(name: str, value: int | None) -> int | None:
 
 def resolve_config(args) -> config_mod.StudyConfig:
     """The preset with the command-line overrides applied (validated on the host)."""
-    cfg = config_mod.get_preset(args.preset)
+    cfg = config_mod.override(config_mod.get_preset(args.preset), getattr(args, "overrides", ()))
     train, rollout = {}, {}
     if getattr(args, "seeds", None):
         train["seeds"] = parse_seeds(args.seeds)
+    if getattr(args, "train_group", None):
+        train["group"] = args.train_group
     if getattr(args, "tasks", None):
         rollout["tasks"] = parse_tasks(args.tasks)
     if _positive("--episodes", getattr(args, "episodes", None)) is not None:
@@ -168,6 +170,10 @@ def build_parser() -> argparse.ArgumentParser:
                         help="rebuild artifacts in --out that another config made")
         sp.add_argument("--devices", type=int, default=None,
                         help="number of devices to use (default: all visible)")
+        sp.add_argument("--set", dest="overrides", action="append", default=[],
+                        metavar="SECTION.FIELD=VALUE",
+                        help="override one config field, e.g. --set train.direct_steps=2000 "
+                             "(repeatable; written into the run's resolved config)")
         return sp
 
     add("scenes", "Write a picture of every task from both cameras (OUT/scenes/taskN.png).")
@@ -213,9 +219,10 @@ def build_parser() -> argparse.ArgumentParser:
             sp.add_argument("--only", choices=("train", "eval"), default=None,
                             help="run only the fine-tunes, or only the evaluations of "
                                  "existing checkpoints (to split a run into short pieces)")
-            sp.add_argument("--train-group", choices=("cell", "seed", "all"), default="cell",
+            sp.add_argument("--train-group", choices=("cell", "seed", "all"), default=None,
                             help="fine-tunes trained together as one vmapped program: each "
-                                 "(seed, interface) alone, the interfaces of a seed, or all")
+                                 "(seed, interface) alone, the interfaces of a seed, or all "
+                                 "(default: the preset's train.group)")
             sp.add_argument("--no-report", action="store_true",
                             help="skip assembling episodes.csv and table.md")
 
@@ -264,8 +271,7 @@ def _dispatch(args) -> int:
         out=Path(out), force=args.force, devices=args.devices,
         video=getattr(args, "video", "none"), only=getattr(args, "only", None),
         annotations=getattr(args, "annotations", None),
-        report=not getattr(args, "no_report", False),
-        train_group=getattr(args, "train_group", "cell"))
+        report=not getattr(args, "no_report", False))
     r = runner.Runner(cfg, opts)
     if args.command == "scenes":
         r.scenes()

@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import re
 import os
 import subprocess
 import sys
@@ -104,3 +105,18 @@ def test_paper_preset_carries_the_study_protocol():
     assert cfg.model.horizon == 16 and cfg.rollout.action_stride == 8
     assert cfg.data.k_max == 6 and cfg.data.demos_per_task == 30
     assert cfg.interfaces == ("original", "taskctx", "stage_state")
+
+
+def test_set_overrides_one_field_by_type_and_names_bad_ones():
+    from stagejax import config as C
+
+    base = C.get_preset("smoke")
+    cfg = C.override(base, ["train.direct_steps=7", "rollout.tasks=3,4", "sim.physics_dt=0.01",
+                            "model.compute_dtype=bfloat16"])
+    assert cfg.train.direct_steps == 7 and cfg.rollout.tasks == (3, 4)
+    assert cfg.sim.physics_dt == 0.01 and cfg.model.compute_dtype == "bfloat16"
+    assert cfg.data == base.data and C.config_hash(cfg) != C.config_hash(base)
+    for bad, named in (("train.direct_step=5", "train.direct_steps"), ("trian.lr=1", "'train'"),
+                       ("train.direct_steps=five", "int"), ("direct_steps", "section.field=value")):
+        with pytest.raises(ConfigError, match=re.escape(named)):
+            C.override(base, [bad])

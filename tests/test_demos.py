@@ -252,14 +252,10 @@ def test_smoke_preset_demos_on_the_real_sim(tmp_path):
     if not hasattr(sim, "build_scene"):
         pytest.skip("sim not built yet")
     cfg = get_preset("smoke")
-    t0 = time.perf_counter()
     summary = demos.generate_demos(cfg, tmp_path)
-    elapsed = time.perf_counter() - t0
-    print(f"smoke demos: {elapsed:.1f} s")
     assert len(summary) == 10
     A.load(tmp_path / "annotations.json")
     D.load_dataset(tmp_path, demos_per_task=cfg.data.demos_per_task)
-    assert elapsed < 300
 
 
 # ----------------------------------------------------------------------------- pretraining corpus

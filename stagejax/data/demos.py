@@ -220,7 +220,7 @@ def _task_key(base_key, task_id: int):
 def _expert_keys(task_key, indices):
     """Expert-variety key per global episode index."""
     base = jax.random.fold_in(task_key, 1)
-    return jnp.stack([jax.random.fold_in(base, int(i)) for i in indices])
+    return jax.vmap(lambda i: jax.random.fold_in(base, i))(jnp.asarray(indices, jnp.uint32))
 
 
 def init_key(task_key):
@@ -242,75 +242,123 @@ def _concat(*trees):
     return jax.tree.map(lambda *xs: jnp.concatenate(xs), *trees)
 
 
-def run_task(rec: Recorder, task_id: int, n_keep: int, n_eval: int, base_key, *,
-             libero_eval: bool = True, max_rounds: int = 4, log=print, label: str = "demos"
-             ) -> TaskRun:
-    """Record `n_keep` successful demos from sampled init states (regenerating failures),
-    and measure expert success on the first `n_eval` sampled and LIBERO states."""
+def run_task(rec: Recorder, task_id: int, n_keep: int, n_eval: int, base_key, **kw) -> TaskRun:
+    """`run_tasks` for one task."""
+    return run_tasks(rec, [task_id], n_keep, n_eval, base_key, **kw)[0]
+
+
+@dataclass
+class _TaskTally:
+    """Host bookkeeping of one task across rounds."""
+
+    task_id: int
+    key: jax.Array
+    kept: dict
+    sampled_ok: list  # per sampled episode, in index order
+    n_sampled: int = 0
+    libero_ok: np.ndarray | None = None
+    discarded: int = 0
+    solved_all: int = 0
+    seconds: float = 0.0
+
+    def needs(self, n_keep: int, n_eval: int) -> bool:
+        return len(self.kept["state"]) < n_keep or self.n_sampled < n_eval
+
+
+def run_tasks(rec: Recorder, task_ids, n_keep: int, n_eval: int, base_key, *,
+              libero_eval: bool = True, max_rounds: int = 4, log=print, label: str = "demos"
+              ) -> list[TaskRun]:
+    """Record `n_keep` successful demos per task from sampled init states (regenerating
+    failures), and measure expert success on the first `n_eval` sampled and LIBERO states.
+
+    All tasks step side by side in one batch of `len(task_ids) * batch_size(cfg)` envs (the
+    scene's task id is traced), so ten tasks cost about one task's wall time on a GPU. Later
+    rounds share the same slots among the tasks that still need demos, so the batch shape and
+    its compile never change. Episode i of a task always has the same init state and expert
+    key, and demos are kept in index order, so the kept demos are the first `n_keep` successes
+    whatever the batch size."""
     cfg = rec.cfg
     B = batch_size(cfg)
+    slots = B * len(task_ids)
     max_steps = cfg.data.max_demo_steps
-    tkey = _task_key(base_key, task_id)
     t0 = time.perf_counter()
-    kept = {"images": [], "state": [], "action": [], "stage": [], "init_index": []}
-    sampled_ok: list[bool] = []  # per sampled episode in index order
-    n_sampled, libero_ok, discarded_before_last, solved_all = 0, None, 0, 0
-    libero_states = rec.sim.libero_init_states(rec.scene, task_id) if libero_eval else None
-    n_lib = min(n_eval, jax.tree.leaves(libero_states)[0].shape[0]) if libero_eval else 0
+    tallies = [_TaskTally(int(t), _task_key(base_key, int(t)),
+                          {"images": [], "state": [], "action": [], "stage": [], "init_index": []},
+                          []) for t in task_ids]
+    lib_states = {t.task_id: rec.sim.libero_init_states(rec.scene, t.task_id)
+                  for t in tallies} if libero_eval else {}
+    n_lib = {t: min(n_eval, jax.tree.leaves(s)[0].shape[0]) for t, s in lib_states.items()}
 
     for rnd in range(max_rounds):
-        need_lib = libero_eval and libero_ok is None
-        n_new = B - (n_lib if need_lib else 0)
-        idx = np.arange(n_sampled, n_sampled + n_new)
-        k_exp = _expert_keys(tkey, idx)
-        inits = sampled_inits(rec.sim, rec.scene, tkey, task_id, n_sampled, n_sampled + n_new)
-        if need_lib:
-            k_lib = _expert_keys(tkey, LIBERO_KEY_OFFSET + np.arange(n_lib))
-            inits = _concat(inits, _take(libero_states, np.arange(n_lib)))
-            k_exp = jnp.concatenate([k_exp, k_lib])
-
-        def progress(steps, n_done, rate, rnd=rnd):
-            log(f"[{label}] task {task_id} round {rnd}: step {min(steps, max_steps)}/{max_steps}, "
-                f"{n_done}/{B} experts done, {rate:.0f} env-steps/s")
-
-        out = rec.run(np.full(B, task_id), inits, k_exp, max_steps, log=progress)
-        ok, length, solved = episode_outcomes(out["done"], out["success"], max_steps)
-        if need_lib:
-            libero_ok = solved[n_new:]
-        for j in range(n_new):
-            good = bool(ok[j])
-            sampled_ok.append(bool(solved[j]))
-            if len(kept["state"]) >= n_keep:
-                continue
-            n = int(length[j])
-            if good and stage_sequence_ok(out["stage"][j, :n], task_id):
-                kept["images"].append(out["images"][j, :n])
-                kept["state"].append(out["state"][j, :n])
-                kept["action"].append(out["action"][j, :n])
-                kept["stage"].append(out["stage"][j, :n])
-                kept["init_index"].append(int(idx[j]))
-            else:
-                discarded_before_last += 1
-        n_sampled += n_new
-        solved_all += int(solved[:n_new].sum())
-        log(f"[{label}] task {task_id} round {rnd}: {int(ok[:n_new].sum())}/{n_new} sampled episodes "
-            f"kept-able, {int(solved[:n_new].sum())} solved (LIBERO), {int(out['done'][:n_new].any(1).sum())} "
-            f"experts done; {len(kept['state'])}/{n_keep} demos kept"
-            + (f"; LIBERO states {int(libero_ok.sum())}/{len(libero_ok)} solved" if need_lib else ""))
-        if len(kept["state"]) >= n_keep and n_sampled >= n_eval:
+        active = [t for t in tallies if t.needs(n_keep, n_eval) or (libero_eval and t.libero_ok is None)]
+        if not active:
             break
-    if len(kept["state"]) < n_keep:
-        raise StagejaxError(
-            f"[{label}] task {task_id}: only {len(kept['state'])} of {n_keep} demos succeeded after "
-            f"{n_sampled} attempts ({max_rounds} rounds; {solved_all} reached the goal at some step); "
-            f"raise data.max_attempts or fix the expert")
-    n_ev = min(n_eval, len(sampled_ok))
-    return TaskRun(
-        task_id=task_id, **kept, attempted=len(kept["state"]) + discarded_before_last,
-        discarded=discarded_before_last,
-        success_sampled=float(np.mean(sampled_ok[:n_ev])) if n_ev else float("nan"),
-        success_libero=float(np.mean(libero_ok)) if libero_ok is not None and len(libero_ok) else float("nan"),
-        n_eval=n_ev, seconds=time.perf_counter() - t0)
+        share = [slots // len(active) + (j < slots % len(active)) for j in range(len(active))]
+        parts, plan = [], []  # plan: (tally, first sampled index, n sampled, n libero)
+        for t, n_slots in zip(active, share):
+            need_lib = libero_eval and t.libero_ok is None
+            nl = n_lib[t.task_id] if need_lib else 0
+            n_new = n_slots - nl
+            idx = np.arange(t.n_sampled, t.n_sampled + n_new)
+            k_exp = _expert_keys(t.key, idx)
+            inits = sampled_inits(rec.sim, rec.scene, t.key, t.task_id, t.n_sampled, t.n_sampled + n_new)
+            if nl:
+                k_exp = jnp.concatenate([k_exp, _expert_keys(t.key, LIBERO_KEY_OFFSET + np.arange(nl))])
+                inits = _concat(inits, _take(lib_states[t.task_id], np.arange(nl)))
+            parts.append((np.full(n_slots, t.task_id), inits, k_exp))
+            plan.append((t, n_new, nl))
+        tids = np.concatenate([p[0] for p in parts])
+        inits = _concat(*[p[1] for p in parts])
+        keys = jnp.concatenate([p[2] for p in parts])
+        names = ",".join(str(t.task_id) for t in active)
+
+        def progress(steps, n_done, rate, rnd=rnd, names=names):
+            log(f"[{label}] tasks {names} round {rnd}: step {min(steps, max_steps)}/{max_steps}, "
+                f"{n_done}/{len(tids)} experts done, {rate:.0f} env-steps/s")
+
+        out = rec.run(tids, inits, keys, max_steps, log=progress)
+        ok, length, solved = episode_outcomes(out["done"], out["success"], max_steps)
+        lo = 0
+        for t, n_new, nl in plan:
+            sl = slice(lo, lo + n_new)
+            if nl:
+                t.libero_ok = solved[lo + n_new: lo + n_new + nl]
+            for j in range(lo, lo + n_new):
+                t.sampled_ok.append(bool(solved[j]))
+                if len(t.kept["state"]) >= n_keep:
+                    continue
+                n = int(length[j])
+                if ok[j] and stage_sequence_ok(out["stage"][j, :n], t.task_id):
+                    for name in ("images", "state", "action", "stage"):
+                        t.kept[name].append(out[name][j, :n])
+                    t.kept["init_index"].append(t.n_sampled + j - lo)
+                else:
+                    t.discarded += 1
+            t.n_sampled += n_new
+            t.solved_all += int(solved[sl].sum())
+            t.seconds = time.perf_counter() - t0
+            log(f"[{label}] task {t.task_id} round {rnd}: {int(ok[sl].sum())}/{n_new} sampled "
+                f"episodes kept-able, {int(solved[sl].sum())} solved (LIBERO); "
+                f"{len(t.kept['state'])}/{n_keep} demos kept"
+                + (f"; LIBERO states {int(t.libero_ok.sum())}/{len(t.libero_ok)} solved" if nl else ""))
+            lo += n_new + nl
+
+    runs = []
+    for t in tallies:
+        if len(t.kept["state"]) < n_keep:
+            raise StagejaxError(
+                f"[{label}] task {t.task_id}: only {len(t.kept['state'])} of {n_keep} demos "
+                f"succeeded after {t.n_sampled} attempts ({max_rounds} rounds; {t.solved_all} "
+                f"reached the goal at some step); raise data.max_attempts or fix the expert")
+        n_ev = min(n_eval, len(t.sampled_ok))
+        runs.append(TaskRun(
+            task_id=t.task_id, **t.kept, attempted=len(t.kept["state"]) + t.discarded,
+            discarded=t.discarded,
+            success_sampled=float(np.mean(t.sampled_ok[:n_ev])) if n_ev else float("nan"),
+            success_libero=(float(np.mean(t.libero_ok)) if t.libero_ok is not None
+                            and len(t.libero_ok) else float("nan")),
+            n_eval=n_ev, seconds=t.seconds))
+    return runs
 
 
 # ----------------------------------------------------------------------------- files
@@ -408,25 +456,30 @@ def generate_demos(cfg, demos_dir, tasks=None, log=print, recorder: Recorder | N
     t_start = time.perf_counter()
     if todo:
         rec = recorder or Recorder(cfg)
-        for i, tid in enumerate(todo):
-            run = run_task(rec, tid, cfg.data.demos_generated, cfg.data.expert_eval_episodes,
-                           demo_key(cfg), max_rounds=cfg.data.max_attempts, log=log)
-            arrays = task_arrays(run)
-            atomic_savez(os.path.join(demos_dir, f"task{tid}.npz"), **arrays)
-            lengths = arrays["episode_length"].tolist()
-            manifest["tasks"][str(tid)] = {
-                "task_id": tid, "task": task_language(tid, rec.sim), "file": f"task{tid}.npz",
-                "demos": len(lengths), "frames": int(sum(lengths)), "lengths": lengths,
-                "attempted": run.attempted, "discarded": run.discarded,
-                "expert_success_sampled": run.success_sampled,
-                "expert_success_libero_init": run.success_libero, "eval_episodes": run.n_eval,
-                "seconds": round(run.seconds, 2)}
-            manifest["versions"] = versions()
-            atomic_write_json(man_path, manifest)
-            done, elapsed = i + 1, time.perf_counter() - t_start
-            log(f"[demos] task {tid}: {len(lengths)} demos, mean length {np.mean(lengths):.0f}, "
-                f"{run.discarded} discarded, expert success {run.success_sampled:.2f} sampled / "
-                f"{run.success_libero:.2f} LIBERO, {run.seconds:.0f} s; {done}/{len(todo)} tasks, "
+        per = max(1, int(cfg.data.tasks_per_batch))
+        for g in range(0, len(todo), per):
+            group = todo[g:g + per]
+            runs = run_tasks(rec, group, cfg.data.demos_generated, cfg.data.expert_eval_episodes,
+                             demo_key(cfg), max_rounds=cfg.data.max_attempts, log=log)
+            for run in runs:
+                tid = run.task_id
+                arrays = task_arrays(run)
+                atomic_savez(os.path.join(demos_dir, f"task{tid}.npz"), **arrays)
+                lengths = arrays["episode_length"].tolist()
+                manifest["tasks"][str(tid)] = {
+                    "task_id": tid, "task": task_language(tid, rec.sim), "file": f"task{tid}.npz",
+                    "demos": len(lengths), "frames": int(sum(lengths)), "lengths": lengths,
+                    "attempted": run.attempted, "discarded": run.discarded,
+                    "expert_success_sampled": run.success_sampled,
+                    "expert_success_libero_init": run.success_libero, "eval_episodes": run.n_eval,
+                    "seconds": round(run.seconds, 2)}
+                manifest["versions"] = versions()
+                atomic_write_json(man_path, manifest)
+                log(f"[demos] task {tid}: {len(lengths)} demos, mean length {np.mean(lengths):.0f}, "
+                    f"{run.discarded} discarded, expert success {run.success_sampled:.2f} sampled / "
+                    f"{run.success_libero:.2f} LIBERO")
+            done, elapsed = g + len(group), time.perf_counter() - t_start
+            log(f"[demos] {done}/{len(todo)} tasks in {fmt_s(elapsed)}, "
                 f"ETA {fmt_s(elapsed / done * (len(todo) - done))}")
     return finalize(cfg, demos_dir, tasks, manifest, log=log, videos=videos, sim=sim_mod)
 
@@ -439,7 +492,10 @@ def _task_complete(demos_dir, manifest, tid, cfg) -> bool:
 
 def finalize(cfg, demos_dir, tasks, manifest, log=print, videos: bool = True, sim=None) -> list[dict]:
     """Annotations, norm stats, videos, summary and the table from the task files."""
+    from stagejax._optional import available
+
     fps = cfg.sim.control_hz
+    videos = videos and available("cv2", "demo videos")
     ann_in, states, actions, summary = {}, [], [], []
     for tid in tasks:
         with np.load(os.path.join(demos_dir, f"task{tid}.npz")) as f:

@@ -56,9 +56,12 @@ def build_corpus(cfg, corpus_dir, tasks=None, log=print, recorder=None) -> dict:
     rec = recorder or demos_lib.Recorder(cfg)
     instructions: list[str] = []
     rows = []
-    for tid in tasks:
-        run = demos_lib.run_task(rec, tid, per_stage, 0, corpus_key(cfg), libero_eval=False,
-                                 max_rounds=cfg.data.max_attempts, log=log, label="corpus")
+    per = max(1, int(cfg.data.tasks_per_batch))
+    runs = [r for g in range(0, len(tasks), per)
+            for r in demos_lib.run_tasks(rec, tasks[g:g + per], per_stage, 0, corpus_key(cfg),
+                                         libero_eval=False, max_rounds=cfg.data.max_attempts,
+                                         log=log, label="corpus")]
+    for tid, run in zip(tasks, runs):
         seg = {"images": [], "state": [], "action": [], "stage": []}
         seg_stage, seg_demo = [], []
         for d, stage in enumerate(run.stage):

@@ -356,7 +356,9 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
                 for j in range(len(res.interfaces))]
         pt_md.append([f"{row[0]}: {row[1]}", *cols])
     parts += ["\n## Per-task success (pooled over runs), % (k/n)\n\n", _md_table(pt_md_header, pt_md)]
-    if plots:
+    from stagejax._optional import available
+
+    if plots and available("matplotlib", "report plots"):
         from stagejax.experiment import plots as plots_mod
 
         written["per_task.png"] = plots_mod.per_task_plot(res, d / "per_task.png")

@@ -59,7 +59,7 @@ class RunOptions:
     only: str | None = None  # None | "train" | "eval"
     annotations: Path | None = None  # a user's annotation file instead of the generated one
     report: bool = True  # assemble episodes.csv and table.md at the end
-    train_group: str = "cell"  # fine-tunes trained together: cell | seed | all (vmapped)
+    train_group: str | None = None  # cell | seed | all (vmapped); None: cfg.train.group
 
 
 class Runner:
@@ -317,7 +317,7 @@ class Runner:
 
         Fixed by the config and `--train-group` alone (never by which cells happen to be
         missing), so a resumed run retrains exactly the same program."""
-        group = self.opts.train_group
+        group = self.opts.train_group or self.cfg.train.group
         if group == "cell":
             return [(seed, interface)]
         if group == "seed":

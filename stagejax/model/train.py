@@ -285,6 +285,10 @@ def write_log(log_path, log: dict) -> None:
 
 
 def plot_loss(log: dict, png_path: str) -> None:
+    from stagejax._optional import available  # noqa: PLC0415
+
+    if not available("matplotlib", "loss plots"):
+        return
     import matplotlib  # noqa: PLC0415
 
     matplotlib.use("Agg")

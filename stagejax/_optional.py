@@ -1,0 +1,20 @@
+"""Optional extras (matplotlib plots, opencv videos): a missing one skips its pictures with one
+warning instead of failing a run whose results do not depend on them (e.g. a bare GPU box)."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+
+_warned: set[str] = set()
+
+
+def available(module: str, purpose: str) -> bool:
+    """True when `module` can be imported; otherwise warn once that `purpose` is skipped."""
+    if importlib.util.find_spec(module) is not None:
+        return True
+    if module not in _warned:
+        _warned.add(module)
+        print(f"warning: {module} is not installed; skipping {purpose} "
+              f"(rebuild them later with `python -m stagejax.run report`)", file=sys.stderr)
+    return False
