@@ -3,6 +3,12 @@
     python benchmarks/protocol.py --preset smoke            # CPU check
     python benchmarks/protocol.py --preset paper            # one GPU (the issue-7 target)
     python benchmarks/protocol.py --preset paper --devices 8
+    timeout 540 python benchmarks/protocol.py --preset paper --out OUT --resume   # in pieces
+
+With `--resume` the run may be cut into calls (a machine that kills jobs after 10 minutes):
+each call appends its wall time to OUT/protocol_calls.json, also when it is stopped by
+SIGTERM (`timeout`), and the runner reuses every finished step. The table and JSON are written
+by the call that completes both arrangements; their total is the sum of all calls' walls.
 
 Prints a table of every step (demos, corpus, pretrain, progress, each fine-tune, each
 evaluation): wall time, compile time (JAX's compile events), peak device memory, evaluation env
@@ -16,6 +22,7 @@ import argparse
 import json
 import os
 import re
+import signal
 import sys
 import tempfile
 import time
@@ -48,6 +55,10 @@ def main(argv=None) -> int:
     p.add_argument("--cold", action="store_true",
                    help="disable JAX's persistent compilation cache (cold compile times)")
     p.add_argument("--results", type=Path, default=ROOT / "benchmarks" / "results")
+    p.add_argument("--resume", action="store_true",
+                   help="continue a run in --out cut by an earlier call (see the module doc)")
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="SECTION.FIELD=VALUE", help="config override passed to the runner")
     args = p.parse_args(argv)
 
     if args.cold:
@@ -58,28 +69,55 @@ def main(argv=None) -> int:
 
     preset = C.get_preset(args.preset).name
     out = args.out or Path(tempfile.mkdtemp(prefix=f"stagejax-protocol-{preset}-"))
-    if out.exists() and any(out.iterdir()):
-        print(f"error: {out} is not empty; the benchmark times a run from an empty folder",
-              file=sys.stderr)
+    ledger_path = out / "protocol_calls.json"
+    if out.exists() and any(out.iterdir()) and not (args.resume and ledger_path.is_file()):
+        print(f"error: {out} is not empty; the benchmark times a run from an empty folder "
+              "(or continues one it started, with --resume)", file=sys.stderr)
         return 2
+    out.mkdir(parents=True, exist_ok=True)
+    from stagejax.experiment.artifacts import atomic_write_json
+
+    ledger = json.loads(ledger_path.read_text()) if ledger_path.is_file() else {"calls": []}
     cache = run.compilation_cache_dir()
     cache_files_before = _count_files(cache)
     common = ["--preset", preset, "--out", str(out)]
+    for item in args.overrides:
+        common += ["--set", item]
     if args.devices:
         common += ["--devices", str(args.devices)]
 
-    walls = {}
+    call = {"started": time.strftime("%Y-%m-%dT%H:%M:%S"), "wall_s": {}, "completed": False}
+    ledger["calls"].append(call)
+    t_call = time.perf_counter()
+
+    def record(*_):  # SIGTERM from `timeout`: keep this call's wall in the ledger, then stop
+        call["total_wall_s"] = round(time.perf_counter() - t_call, 1)
+        atomic_write_json(ledger_path, ledger)
+        if _:
+            print(f"protocol: stopped; {call['total_wall_s']} s recorded in {ledger_path}",
+                  file=sys.stderr)
+            sys.exit(124)
+
+    signal.signal(signal.SIGTERM, record)
     for command in ("direct", "continuation"):
         t0 = time.perf_counter()
         rc = run.main([command, *common])
-        walls[command] = time.perf_counter() - t0
+        call["wall_s"][command] = round(time.perf_counter() - t0, 1)
+        record()
         if rc != 0:
             print(f"error: `{command}` exited with {rc}", file=sys.stderr)
             return rc
+    call["completed"] = True
+    record()
+    walls = {c: sum(k["wall_s"].get(c, 0.0) for k in ledger["calls"])
+             for c in ("direct", "continuation")}
+    # A killed call's wall counts too (its unfinished step is lost work): the total is every
+    # call's wall, which can exceed direct + continuation.
+    total_wall = sum(k.get("total_wall_s", 0.0) for k in ledger["calls"])
 
     timings = json.loads((out / "timings.json").read_text())
     steps = timings["steps"]
-    prov = provenance(C.config_hash(C.get_preset(preset)))
+    prov = provenance(C.config_hash(C.override(C.get_preset(preset), args.overrides)))
     card = prov["device_kind"]
     rows = []
     for name, rec in steps.items():
@@ -98,16 +136,16 @@ def main(argv=None) -> int:
         "time": prov["time"], "out": str(out),
         "compilation_cache": None if cache is None else str(cache),
         "compilation_cache_files_before": cache_files_before,
+        "overrides": args.overrides,
+        "calls": len(ledger["calls"]),
         "wall_s": {k: round(v, 1) for k, v in walls.items()},
-        "total_wall_s": round(sum(walls.values()), 1),
+        "total_wall_s": round(total_wall, 1),
         "total_compile_s": round(sum(r["compile_s"] or 0 for r in rows), 1),
         "peak_device_gib": max(peaks) if peaks else None,
         "steps": rows,
     }
     args.results.mkdir(parents=True, exist_ok=True)
     dest = args.results / f"protocol_{preset}_{_slug(card)}.json"
-    from stagejax.experiment.artifacts import atomic_write_json
-
     atomic_write_json(dest, result)
 
     head = f"{'step':<34} {'wall s':>8} {'compile s':>9} {'peak GiB':>8} {'env st/s':>9} {'success':>9}"
@@ -119,8 +157,8 @@ def main(argv=None) -> int:
         print(f"{r['step']:<34} {r['wall_s'] or 0:>8.1f} {r['compile_s'] or 0:>9.1f} "
               f"{'' if r['peak_device_gib'] is None else r['peak_device_gib']:>8} "
               f"{'' if env is None else env:>9} {r['success'] or '':>9}")
-    print(f"direct {walls['direct']:.1f} s + continuation {walls['continuation']:.1f} s = "
-          f"{result['total_wall_s']} s wall; wrote {dest}")
+    print(f"direct {walls['direct']:.1f} s + continuation {walls['continuation']:.1f} s; "
+          f"{result['total_wall_s']} s wall over {result['calls']} call(s); wrote {dest}")
     return 0
 
 
