@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from stagejax.errors import ConfigError
 
 INTERFACES = ("original", "taskctx", "stage_state")
+EVAL_GROUPS = ("cell", "seed", "all")
 INTERFACE_LABELS = {
     "original": "Original",
     "taskctx": "TaskCtx",
@@ -144,6 +145,15 @@ class RolloutConfig:
     # are bitwise independent of n_envs and device count only for a fixed `lanes`; 0 vmaps
     # the whole batch (fastest, identical only up to float rounding). Results depend on it.
     lanes: int = 10
+    # Checkpoints evaluated together as one vmapped program (as train.group): each (seed,
+    # interface) alone ("cell"), the interfaces of a seed ("seed"), or every cell of the
+    # arrangement ("all"). A group's records equal its cells' alone up to float rounding.
+    eval_group: str = "cell"
+
+    def __post_init__(self):
+        if self.eval_group not in EVAL_GROUPS:
+            raise ConfigError(f"rollout.eval_group {self.eval_group!r}: choose one of "
+                              f"{', '.join(EVAL_GROUPS)}")
 
 
 @dataclass(frozen=True)
@@ -171,10 +181,11 @@ class StudyConfig:
 
 def _paper() -> StudyConfig:
     # GPU-sized: all 500 episodes of an evaluation step as one vmapped batch, and the nine
-    # fine-tunes of an arrangement as one vmapped program (the GPU is latency-bound at these widths).
+    # fine-tunes of an arrangement as one vmapped program, and their nine evaluations as one
+    # (9 x 500 envs; the GPU is latency-bound at these widths).
     return StudyConfig(name="paper", model=ModelConfig(compute_dtype="bfloat16"),
                        train=TrainConfig(group="all"),
-                       rollout=RolloutConfig(n_envs=500, lanes=500))
+                       rollout=RolloutConfig(n_envs=500, lanes=500, eval_group="all"))
 
 
 def _cpu() -> StudyConfig:

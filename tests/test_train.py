@@ -108,3 +108,50 @@ def test_train_many_matches_separate_runs():
     a = train.member(many.params, 1)["dit"]["blocks"]["self_a"]["attn"]["q"]["w"]
     np.testing.assert_allclose(a, one.params["dit"]["blocks"]["self_a"]["attn"]["q"]["w"],
                                atol=1e-5)
+
+
+@pytest.mark.slow
+def test_train_many_over_devices_matches_one_device():
+    """issue 8: members split over 4 (virtual CPU) devices (3 members padded to 4) give the
+    one-device parameters up to float rounding (not bitwise: see train_many)."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    code = r'''
+import sys
+sys.path.insert(0, sys.argv[1])
+import jax, numpy as np
+from model_fixtures import prompt_table, sample_uniform, synthetic_dataset, tiny_cfg
+from stagejax.model import policy, train
+cfg = tiny_cfg()
+_, prompts = prompt_table(cfg)
+data = synthetic_dataset(8, cfg.camera.resolution)
+params = policy.init(jax.random.PRNGKey(0), cfg.model)
+mask = policy.trainable_mask(params, "finetune")
+def run(devs):
+    return train.train_many(params, mask, "flow", data, prompts, [0, 1, 2], cfg, 3,
+                            [101, 202, 303], sample_fn=sample_uniform, devices=devs)
+def worst(a, b):
+    la, lb = jax.tree_util.tree_leaves(a.params), jax.tree_util.tree_leaves(b.params)
+    assert all(x.shape == y.shape and x.shape[0] == 3 for x, y in zip(la, lb))
+    return max(float(np.max(np.abs(np.asarray(x, np.float64) - np.asarray(y, np.float64))))
+               for x, y in zip(la, lb))
+assert len(jax.devices()) == 4
+one, four = run(jax.devices()[:1]), run(jax.devices()[:4])
+assert four.log["devices"] == 4 and np.shape(four.log["loss"][-1]) == (3,)
+moved = sum(int(np.any(np.asarray(x)[0] != np.asarray(p))) for x, p in
+            zip(jax.tree_util.tree_leaves(one.params), jax.tree_util.tree_leaves(params)))
+assert moved > 0
+# 3 Adam steps of lr <= 1e-4 move a weight by at most ~3e-4: rounding is far below that
+assert worst(one, four) < 3e-5, worst(one, four)
+print("ok")
+'''
+    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
+           "JAX_PLATFORMS": "cpu"}
+    here = str(Path(__file__).resolve().parent)
+    out = subprocess.run([sys.executable, "-c", code, here], capture_output=True, text=True,
+                         env=env, timeout=900)
+    assert out.returncode == 0, out.stderr[-3000:]
+    assert out.stdout.strip().endswith("\nok")

@@ -45,8 +45,9 @@ SPECS = {
     "direct": {"model": None, "train": _OPT + ["lr", "direct_steps"]},
     "continuation": {"model": None, "train": _OPT + ["lr", "continuation_steps"]},
     "eval": {"sim": None, "camera": None, "model": None,
+             # eval_group enters as the group's members (Runner.key), as train.group does
              "rollout": [f.name for f in dataclasses.fields(config_mod.RolloutConfig)
-                         if f.name != "n_envs"]},
+                         if f.name not in ("n_envs", "eval_group")]},
 }
 
 
@@ -70,6 +71,7 @@ class Runner:
         self.out = Path(opts.out)
         self._cache: dict = {}
         self._reported: set = set()
+        self._eval_shares: dict = {}  # (arrangement, seed, interface) -> seconds (eval groups)
 
     # ------------------------------------------------------------------ small helpers
 
@@ -190,8 +192,12 @@ class Runner:
             arrangement = extra["arrangement"]
             ck = self.key(arrangement, seed=extra["seed"], interface=extra["interface"])
             up = {"ckpt": art.hash_key(ck), "progress": art.hash_key(self.key("progress"))}
+            more = {}
+            members = self.eval_group(arrangement, extra["seed"], extra["interface"])
+            if len(members) > 1:  # one vmapped program: records differ in float rounding
+                more["group"] = [list(m) for m in members]
             return art.artifact_key(cfg, SPECS["eval"], up, arrangement=arrangement,
-                                    seed=extra["seed"], interface=extra["interface"])
+                                    seed=extra["seed"], interface=extra["interface"], **more)
         raise ValueError(step)
 
     # ------------------------------------------------------------------ folders
@@ -318,13 +324,22 @@ class Runner:
         Fixed by the config and `--train-group` alone (never by which cells happen to be
         missing), so a resumed run retrains exactly the same program."""
         group = self.opts.train_group or self.cfg.train.group
+        return self._group_members(group, seed, interface, "train group")
+
+    def eval_group(self, arrangement: str, seed: int, interface: str) -> list[tuple[int, str]]:
+        """The cells evaluated together with (seed, interface) as one vmapped program
+        (`rollout.eval_group`); like `train_group`, fixed by the config alone, so a resumed
+        run re-evaluates exactly the same program."""
+        return self._group_members(self.cfg.rollout.eval_group, seed, interface, "eval group")
+
+    def _group_members(self, group: str, seed: int, interface: str, what: str):
         if group == "cell":
             return [(seed, interface)]
         if group == "seed":
             return [(seed, i) for i in INTERFACES if i in self.cfg.interfaces]
         if group == "all":
             return self._cells()
-        raise ConfigError(f"unknown train group {group!r}; choose cell, seed or all")
+        raise ConfigError(f"unknown {what} {group!r}; choose cell, seed or all")
 
     def _finetune_group(self, arrangement, members, demos_dir, steps) -> Path:
         """Train `members` together (model.train.train_many) and publish each checkpoint."""
@@ -357,8 +372,16 @@ class Runner:
         folder = self.folder(arrangement, seed, interface, "eval")
         key = self.key("eval", arrangement=arrangement, seed=seed, interface=interface)
         name = f"{arrangement}/{seed}/{interface}/eval"
+        members = self.eval_group(arrangement, seed, interface)
+        if len(members) > 1:
+            self._evaluate_group(arrangement, members, progress_ckpt)
+            share = self._eval_shares.pop((arrangement, seed, interface), None)
+            if share is not None:  # published by its group in this process
+                return folder, share
 
         def build(tmp):
+            if len(members) > 1:  # _evaluate_group published every member or raised
+                raise RuntimeError(f"{folder} missing after its group's evaluation")
             return _run_eval(self, ckpt, progress_ckpt, tmp, interface=interface,
                              arrangement=arrangement, seed=seed)
 
@@ -366,6 +389,50 @@ class Runner:
         if sec is None and self.opts.video != "none":  # reused: add the videos asked for now
             _write_videos(self, ckpt, progress_ckpt, folder, interface)
         return folder, sec
+
+    def _evaluate_group(self, arrangement, members, progress_ckpt) -> dict:
+        """Evaluate `members` together (rollout.evaluate_many) if any of their eval folders is
+        missing, and publish each missing one exactly as a cell's evaluation would. Returns
+        {cell: its share of the wall seconds} for the cells published now ({} if none).
+
+        Every member runs, even those already complete, so a cell's records never depend on
+        which cells happened to be missing."""
+        keys = {m: self.key("eval", arrangement=arrangement, seed=m[0], interface=m[1])
+                for m in members}
+        todo = [m for m in members
+                if not art.check_complete(self.folder(arrangement, *m, "eval"), keys[m],
+                                          force=self.opts.force)]
+        if not todo:
+            return {}
+        for m in todo:  # temp folders of killed runs, as _step does
+            art.clean_stale_temps(self.folder(arrangement, *m, "eval").parent)
+        ckpts = [self.finetune(arrangement, s, i)[0] for s, i in members]
+        name = f"{arrangement}/" + "+".join(f"{s}:{i}" for s, i in members) + "/eval"
+        self.log(f"[{name}] evaluating {len(members)} checkpoints as one program")
+        with Timer() as t:
+            records, eval_s = _eval_many(self, ckpts, progress_ckpt, members, arrangement)
+            for j, (s, i) in enumerate(members):
+                if (s, i) not in todo:
+                    continue
+                with art.building(self.folder(arrangement, s, i, "eval")) as tmp:
+                    _write_eval(self, records[j], ckpts[j], progress_ckpt, tmp, interface=i,
+                                arrangement=arrangement, seed=s, eval_s=eval_s,
+                                group=members, group_records=records)
+                    art.write_config(tmp, self.cfg)
+                    art.mark_done(tmp, keys[(s, i)], step=name,
+                                  hash_of_config=config_mod.config_hash(self.cfg))
+        self._record_timing(name, {**t.record(), **_eval_summary(self.cfg, records, eval_s),
+                                   "members": len(members)})
+        self.log(f"[{name}] done in {fmt_seconds(t.wall_s)} (compile {fmt_seconds(t.compile_s)})")
+        if self.opts.video != "none":  # videos stay per cell (their own pass)
+            for j, (s, i) in enumerate(members):
+                if (s, i) in todo:
+                    _write_videos(self, ckpts[j], progress_ckpt,
+                                  self.folder(arrangement, s, i, "eval"), i)
+        # Each published cell reports its share of the group's wall (progress lines, ETA).
+        shares = {(arrangement, *m): t.wall_s / len(todo) for m in todo}
+        self._eval_shares.update(shares)
+        return shares
 
     # ------------------------------------------------------------------ arrangements
 
@@ -654,32 +721,34 @@ def _train_group(r: Runner, demos_dir: Path, inits: list[Path], members, steps: 
         params = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs),
                                         *[unique[str(p)] for p in inits])
     mask = policy.trainable_mask(next(iter(unique.values())), "finetune")
+    # The members are split over the selected devices (`--devices`); results do not depend
+    # on how many.
     result = train.train_many(params, mask, "flow", dataset, prompts, [i for _, i in members],
                               cfg, steps, [s for s, _ in members], None,
-                              name=f"finetune x{len(members)}")
+                              name=f"finetune x{len(members)}", devices=r._devices())
     per_member = [train.TrainResult(train.member(result.params, j),
                                     train.member(result.opt_state, j), result.step, result.log)
                   for j in range(len(members))]
     return per_member, tok
 
 
+def _eval_inputs(r: Runner, ckpt: Path):
+    """(scene, prompts, norm stats) of an evaluation with the checkpoint's tokenizer."""
+    from stagejax.data.dataset import NormStats
+
+    demos_dir = r.folder("demos")
+    prompts = _task_prompts(r, _load_tokenizer(ckpt), demos_dir)
+    return _scene(r), prompts, NormStats.load(demos_dir / "norm_stats.json")
+
+
 def _run_eval(r: Runner, ckpt: Path, progress_ckpt: Path, tmp: Path, *, interface: str,
               arrangement: str, seed: int) -> dict:
     import time as _time
 
-    import numpy as np
-
     from stagejax import rollout
-    from stagejax.data.dataset import NormStats
-    from stagejax.experiment.provenance import provenance
-    from stagejax.rollout import csv as rollout_csv
 
     cfg = r.cfg
-    demos_dir = r.folder("demos")
-    tok = _load_tokenizer(ckpt)
-    prompts = _task_prompts(r, tok, demos_dir)
-    norm = NormStats.load(demos_dir / "norm_stats.json")
-    scene = _scene(r)
+    scene, prompts, norm = _eval_inputs(r, ckpt)
     params, progress_params = _load_params(ckpt, cfg), _load_params(progress_ckpt, cfg)
     kwargs = r._with_devices(rollout.evaluate, {"n_envs": cfg.rollout.n_envs, "log": r.log,
                                                 "label": f"{arrangement} {seed} {interface}"})
@@ -687,29 +756,82 @@ def _run_eval(r: Runner, ckpt: Path, progress_ckpt: Path, tmp: Path, *, interfac
     records = rollout.evaluate(scene, params, progress_params, interface, prompts, norm, cfg,
                                cfg.rollout.tasks, cfg.rollout.episodes_per_task, **kwargs)
     eval_s = _time.perf_counter() - t0
+    summary = _write_eval(r, records, ckpt, progress_ckpt, tmp, interface=interface,
+                          arrangement=arrangement, seed=seed, eval_s=eval_s)
+    if r.opts.video != "none":
+        _write_videos(r, ckpt, progress_ckpt, tmp, interface)
+    return summary
+
+
+def _eval_many(r: Runner, ckpts: list[Path], progress_ckpt: Path, members, arrangement: str):
+    """rollout.evaluate_many over the members' checkpoints -> ([records] per member, seconds)."""
+    import time as _time
+
+    from stagejax import rollout
+    from stagejax.rollout.evaluation import stack_params
+
+    cfg = r.cfg
+    fps = {_load_tokenizer(p).fingerprint for p in ckpts}
+    if len(fps) != 1:  # one prompt table is shared by every member
+        raise ConfigError(f"checkpoints {[str(p) for p in ckpts]} use different tokenizers")
+    scene, prompts, norm = _eval_inputs(r, ckpts[0])
+    params = stack_params([_load_params(p, cfg) for p in ckpts])
+    progress_params = _load_params(progress_ckpt, cfg)
+    label = f"{arrangement} x{len(members)}"
+    kwargs = r._with_devices(rollout.evaluate_many, {"n_envs": cfg.rollout.n_envs,
+                                                     "log": r.log, "label": label})
+    t0 = _time.perf_counter()
+    records = rollout.evaluate_many(scene, params, progress_params, [i for _, i in members],
+                                    prompts, norm, cfg, cfg.rollout.tasks,
+                                    cfg.rollout.episodes_per_task, **kwargs)
+    return records, _time.perf_counter() - t0
+
+
+def _eval_summary(cfg, records_list, eval_s: float) -> dict:
+    """Counts and throughput of the records evaluated in `eval_s` seconds (one cell, or
+    every member of a group: then the rates are the group program's)."""
+    import numpy as np
+
+    n = sum(len(rec) for rec in records_list)
+    k = sum(int(np.sum(rec.success)) for rec in records_list)
+    executed = sum(int(np.sum(rec.steps)) for rec in records_list)
+    simulated = n * (cfg.rollout.max_steps + cfg.sim.wait_steps)
+    return {"episodes": n, "successes": k, "success_rate": k / n if n else None,
+            "eval_s": round(eval_s, 3), "executed_env_steps": executed,
+            "executed_env_steps_per_s": round(executed / eval_s, 1),
+            "simulated_env_steps_per_s": round(simulated / eval_s, 1)}
+
+
+def _write_eval(r: Runner, records, ckpt: Path, progress_ckpt: Path, tmp: Path, *,
+                interface: str, arrangement: str, seed: int, eval_s: float,
+                group=None, group_records=None) -> dict:
+    """One cell's eval folder contents: episodes.csv, provenance.json, summary.json and the
+    records. With `group` (the members evaluated together) and `group_records` (all their
+    records) eval_s and the rates in the summary are the group's; the counts are this cell's."""
+    from stagejax.experiment.provenance import provenance
+    from stagejax.rollout import csv as rollout_csv
+
+    cfg = r.cfg
     run = cfg.train.seeds.index(seed) + 1 if seed in cfg.train.seeds else 0
     rows = rollout_csv.records_to_rows(records, arrangement=arrangement, interface=interface,
                                        run=run, train_seed=seed)
     rollout_csv.write_rows(tmp / "episodes.csv", rows)
-    n = len(records)
-    k = int(np.sum(records.success))
-    executed = int(np.sum(records.steps))
-    simulated = n * (cfg.rollout.max_steps + cfg.sim.wait_steps)
+    extra = {} if group is None else {"eval_group": [list(m) for m in group]}
     art.atomic_write_json(tmp / "provenance.json", provenance(
         config_hash=art.hash_key(r.key("eval", arrangement=arrangement, seed=seed,
                                        interface=interface))
         if arrangement in ARRANGEMENTS else None,
         study_config_hash=config_mod.config_hash(cfg), checkpoint=str(ckpt),
         progress_checkpoint=str(progress_ckpt), interface=interface, arrangement=arrangement,
-        train_seed=seed))
-    summary = {"episodes": n, "successes": k, "success_rate": k / n if n else None,
-               "eval_s": round(eval_s, 3), "executed_env_steps": executed,
-               "executed_env_steps_per_s": round(executed / eval_s, 1),
-               "simulated_env_steps_per_s": round(simulated / eval_s, 1)}
+        train_seed=seed, **extra))
+    summary = _eval_summary(cfg, [records], eval_s)
+    if group is not None:  # the seconds were spent on every member: rates of the program
+        whole = _eval_summary(cfg, group_records, eval_s)
+        summary.update(executed_env_steps_per_s=whole["executed_env_steps_per_s"],
+                       simulated_env_steps_per_s=whole["simulated_env_steps_per_s"],
+                       eval_group_members=len(group))
     art.atomic_write_json(tmp / "summary.json", summary)
     _save_records(tmp / RECORDS_FILE, records)
-    if r.opts.video != "none":
-        _write_videos(r, ckpt, progress_ckpt, tmp, interface)
     return summary
 
 

@@ -122,7 +122,7 @@ def make_step(model_cfg, tx, mask, loss_name, batch_size, sample_fn):
     return step
 
 
-def _chunk_fn(step, n: int, many: bool):
+def _chunk_fn(step, n: int, many: bool, mesh=None):
     def run(state, dataset, prompts, codes, base_key):
         def body(s, _):
             return step(s, dataset, prompts, codes, base_key)
@@ -131,6 +131,14 @@ def _chunk_fn(step, n: int, many: bool):
 
     if many:
         run = jax.vmap(run, in_axes=(0, None, None, 0, 0))
+        if mesh is not None:
+            # Members are independent: each device trains its slice of the member axis with
+            # the same per-device program, data replicated; no collective is needed.
+            from jax.sharding import PartitionSpec as P
+
+            run = jax.shard_map(run, mesh=mesh, in_specs=(P("member"), P(), P(), P("member"),
+                                                          P("member")),
+                                out_specs=P("member"), check_vma=False)
     # donation is a no-op (with a warning) on CPU
     donate = (0,) if jax.default_backend() != "cpu" else ()
     return jax.jit(run, donate_argnums=donate)
@@ -233,12 +241,16 @@ def train(params, mask, loss_name: str, dataset, prompts, interface, cfg, steps:
 def train_many(params, mask, loss_name: str, dataset, prompts, interfaces_: Sequence,
                cfg, steps: int, seeds: Sequence[int], log_path=None, *, lr: float | None = None,
                batch_size: int | None = None, sample_fn: Callable | None = None,
-               name: str = "train_many") -> TrainResult:
+               name: str = "train_many", devices=None) -> TrainResult:
     """Train N members as one vmapped program. Member i uses seeds[i] and interfaces_[i].
 
     params: one tree (every member starts from it) or a tree stacked on a leading N axis.
     Returns params / opt_state stacked on the leading axis; member i equals what `train`
     with the same seed and interface gives (up to float reassociation).
+    devices: with several, the member axis is split over them (`shard_map` on a 1-D mesh);
+    N is padded to a multiple of the device count with copies of the last member, which are
+    dropped again. The parameters equal the one-device run's up to float rounding only (XLA's
+    kernels round differently for another per-device member count or thread split).
     """
     n = len(seeds)
     if len(interfaces_) != n:
@@ -253,16 +265,35 @@ def train_many(params, mask, loss_name: str, dataset, prompts, interfaces_: Sequ
         raise InputError(f"train_many: stacked params must have leading axis {n}")
     if not stacked:
         params = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), params)
-    params = jax.tree_util.tree_map(jnp.array, params)
+    devices = list(devices) if devices is not None else []
+    mesh, pad = None, 0
+    if len(devices) > 1:
+        from jax.sharding import Mesh, NamedSharding, PartitionSpec
+
+        mesh = Mesh(np.asarray(devices), ("member",))
+        pad = -n % len(devices)
+    idx = np.minimum(np.arange(n + pad), n - 1)  # padding repeats the last member
+    params = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[idx], params)
     opt_state = jax.vmap(tx.init)(params)
-    state = TrainState(params, opt_state, jnp.zeros((n,), jnp.int32))
-    codes = jnp.asarray(np.stack([_codes(i) for i in interfaces_]))  # (N, 1)
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    fns = {"make": lambda m: _chunk_fn(step, m, many=True)}
+    state = TrainState(params, opt_state, jnp.zeros((n + pad,), jnp.int32))
+    codes = jnp.asarray(np.stack([_codes(interfaces_[i]) for i in idx]))  # (N, 1)
+    keys = jnp.stack([jax.random.PRNGKey(seeds[i]) for i in idx])
+    if mesh is not None:
+        shard = NamedSharding(mesh, PartitionSpec("member"))
+        state, codes, keys = jax.device_put((state, codes, keys), shard)
+        dataset, prompts = jax.device_put((dataset, prompts), NamedSharding(mesh, PartitionSpec()))
+    fns = {"make": lambda m: _chunk_fn(step, m, many=True, mesh=mesh)}
     state, log = _run_loop(name, state, fns, dataset, prompts, codes, keys, steps,
                            cfg.train.log_every, schedule, 0, log_path, cfg,
                            {"loss_name": loss_name, "seeds": list(seeds),
-                            "interfaces": codes[:, 0].tolist(), "batch_size": batch_size})
+                            "interfaces": codes[:n, 0].tolist(), "batch_size": batch_size,
+                            "devices": max(1, len(devices))})
+    if pad:
+        state = jax.tree_util.tree_map(lambda x: x[:n], state)
+        for name_ in ("loss", "grad_norm"):
+            log[name_] = [v[:n] for v in log[name_]]
+        if log_path is not None:
+            write_log(log_path, log)
     return TrainResult(state.params, state.opt_state, steps, log)
 
 

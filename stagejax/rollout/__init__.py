@@ -1,5 +1,6 @@
 """Closed-loop evaluation: `pointer.update` (the stage pointer), `loop` (one episode as a
-`lax.scan`, vmapped over envs), `evaluate(...) -> EpisodeRecords` (in `evaluation`), `csv`
+`lax.scan`, vmapped over envs), `evaluate(...) -> EpisodeRecords` and `evaluate_many` (several
+checkpoints as one program; both in `evaluation`), `csv`
 (the episodes CSV: `records_to_rows`, `write_rows`, `read_rows`, `write_provenance`) and
 `video.save_videos`.
 
@@ -10,7 +11,8 @@ Submodules load lazily so that CSV readers (the report) never import JAX. (The m
 import importlib
 
 _SUBMODULES = ("pointer", "loop", "evaluation", "csv", "video")
-_NAMES = {"evaluate": "evaluation", "EpisodeRecords": "evaluation", "save_videos": "video"}
+_NAMES = {"evaluate": "evaluation", "evaluate_many": "evaluation", "EpisodeRecords": "evaluation",
+          "save_videos": "video"}
 
 
 def __getattr__(name):

@@ -11,6 +11,12 @@ device count or on which other tasks were run.
 One jit serves every batch, interface and checkpoint of a process (params, prompts, norm stats
 and the interface code are traced arguments). With several devices the env batch is sharded
 along a 1-D `jax.sharding.Mesh` (NamedSharding); the per-episode computation is unchanged.
+
+`evaluate_many` runs M checkpoints (policy params stacked on a leading axis, one interface code
+each) over the same episode list as one program: the per-batch function vmapped over members,
+so a batch steps M x n_envs envs (MJX on a GPU is latency-bound: wider batches cost little
+more). Member j's records equal `evaluate` of checkpoint j up to float rounding (its matmuls
+run at another batch width).
 """
 
 from __future__ import annotations
@@ -168,10 +174,13 @@ def make_env(scene, cfg) -> loop.EnvFns:
 _JIT_CACHE: dict = {}
 
 
-def _batch_fn(scene, cfg, spec: loop.LoopSpec, mesh):
-    """The one jit'd entry point, cached per (scene, sim/camera/model config, spec, mesh)."""
+def _batch_fn(scene, cfg, spec: loop.LoopSpec, mesh, members: bool = False):
+    """The one jit'd entry point, cached per (scene, sim/camera/model config, spec, mesh,
+    members). With `members` the policy params and interface code carry a leading member axis
+    (everything else shared) and the results come back env-major, [B, M, ...], so that the
+    env axis stays the sharded one and the host driver cuts batches along it as before."""
     key = (id(scene), cfg.sim, cfg.camera, cfg.model, cfg.data.k_max, cfg.rollout.action_stride,
-           spec, None if mesh is None else tuple(d.id for d in mesh.devices.flat))
+           spec, None if mesh is None else tuple(d.id for d in mesh.devices.flat), members)
     hit = _JIT_CACHE.get(key)
     if hit is not None and hit[0] is scene:
         return hit[1]
@@ -181,9 +190,23 @@ def _batch_fn(scene, cfg, spec: loop.LoopSpec, mesh):
         return loop.run_batch(make_env(scene, cfg), agent, spec, prompts.num_stages,
                               task_ids, inits, keys)
 
+    if members:
+        run = _over_members(run)
     fn = jax.jit(shard_batch(run, mesh, n_consts=5))
     _JIT_CACHE[key] = (scene, fn)
     return fn
+
+
+def _over_members(run):
+    """`run` vmapped over a leading member axis of (policy params, interface code), with the
+    results moved to env-major [B, M, ...]."""
+    many = jax.vmap(run, in_axes=(0, None, 0, None, None, None, None, None))
+
+    def wrapped(*args):
+        out = many(*args)
+        return jax.tree_util.tree_map(lambda a: jnp.moveaxis(a, 0, 1), out)
+
+    return wrapped
 
 
 def shard_batch(fn, mesh, n_consts: int):
@@ -249,13 +272,46 @@ def run_episodes(scene, policy_params, progress_params, interface, prompts, norm
                  lanes=spec.lanes, mesh=mesh, log=log, label=label)
 
 
+def run_episodes_many(scene, policy_params, progress_params, interfaces, prompts, norm_stats,
+                      cfg, task_ids, episodes, *, n_envs=None, devices=None, log=None, label=""):
+    """`run_episodes` for M members at once: `policy_params` stacked on a leading axis of M
+    (`stack_params`), `interfaces` M names or codes; the episodes, progress params, prompts and
+    norm stats are shared. A batch holds `n_envs` episodes of the list for every member
+    (M x n_envs envs). Returns ([EpisodeResult as numpy] * M, wall s)."""
+    codes = np.asarray([interface_code(i) for i in interfaces], np.int32)
+    m = len(codes)
+    lead = {np.shape(x)[0] if np.ndim(x) else None
+            for x in jax.tree_util.tree_leaves(policy_params)}
+    if m < 1 or lead != {m}:
+        raise InputError(f"evaluate_many: {m} interface(s) but policy params with leading "
+                         f"axes {sorted(map(str, lead))}; stack one checkpoint per interface")
+    task_ids = np.asarray(task_ids, np.int32)
+    episodes = np.asarray(episodes, np.int32)
+    mesh = _mesh(devices)
+    spec = loop.LoopSpec.from_config(cfg)
+    fn = _batch_fn(scene, cfg, spec, mesh, members=True)
+    inits = _init_rows(scene, task_ids, episodes % NUM_INIT_STATES)
+    keys = episode_keys(cfg.rollout.rollout_seed, task_ids, episodes)  # the same for every member
+    consts = (policy_params, progress_params, jnp.asarray(codes), prompts, norm_stats)
+    res, wall = drive(fn, consts, task_ids, inits, keys, n_envs=int(n_envs or cfg.rollout.n_envs),
+                      lanes=spec.lanes, mesh=mesh, log=log, label=label, members=m)
+    return [jax.tree_util.tree_map(lambda a: a[:, j], res) for j in range(m)], wall
+
+
+def stack_params(params_list):
+    """Checkpoints' params (same tree) stacked on a new leading member axis."""
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *params_list)
+
+
 def drive(fn, consts, task_ids, inits, keys, *, n_envs: int, lanes: int = 0, mesh=None, log=None,
-          label=""):
+          label="", members: int = 1):
     """Host driver: cut the flat episode list into batches of `n_envs` (rounded up to whole
     groups of `lanes` on every device; the last batch padded with
     its final episode, dropped again here), shard each batch along `mesh` (if any), dispatch
     batch b+1 before reading batch b, print progress lines. `fn(*consts, task_ids, inits,
-    keys)` is the jitted batch function. Returns (results as numpy, wall seconds)."""
+    keys)` is the jitted batch function. With `members` > 1 its results are env-major
+    [B, members, ...] and the progress lines count every member's episodes. Returns (results
+    as numpy, wall seconds)."""
     n = len(task_ids)
     if n_envs < 1:
         raise ConfigError(f"rollout.n_envs must be >= 1, got {n_envs}")
@@ -281,18 +337,18 @@ def drive(fn, consts, task_ids, inits, keys, *, n_envs: int, lanes: int = 0, mes
         m = min(n_envs, n - lo)
         res = jax.tree_util.tree_map(lambda a: np.asarray(a)[:m], pending)
         outs.append(res)
-        done += m
-        succ += int(res.success.sum())
+        done += m * members
+        succ += int(res.success.sum())  # over all members
         el = time.perf_counter() - t0
         if b == 0:  # the first batch carries the compile: rate and ETA start after it
             first_done, first_el = done, el
         if log is not None:
             if done > first_done and el > first_el:
                 rate = (done - first_done) / (el - first_el)
-                speed = f"{rate:.2f} ep/s, ETA {fmt_seconds((n - done) / rate)}"
+                speed = f"{rate:.2f} ep/s, ETA {fmt_seconds((n * members - done) / rate)}"
             else:
                 speed = f"first batch (incl. compile) {fmt_seconds(el)}"
-            log(f"[eval{(' ' + label) if label else ''}] {done}/{n} episodes | {speed} | "
+            log(f"[eval{(' ' + label) if label else ''}] {done}/{n * members} episodes | {speed} | "
                 f"{fmt_seconds(el)} elapsed | success {succ}/{done}")
         pending = nxt
     result = jax.tree_util.tree_map(lambda *xs: np.concatenate(xs), *outs)
@@ -318,6 +374,30 @@ def evaluate(scene, policy_params, progress_params, interface, prompts, norm_sta
     res, _ = run_episodes(scene, policy_params, progress_params, code, prompts, norm_stats,
                           cfg, task_ids, eps, n_envs=n_envs, devices=devices, log=log,
                           label=label or INTERFACES[code])
+    return _records(task_ids, eps, res, code, cfg)
+
+
+def evaluate_many(scene, policy_params, progress_params, interfaces, prompts, norm_stats, cfg,
+                  tasks=None, episodes=None, *, n_envs=None, devices=None, log=None,
+                  label="") -> list[EpisodeRecords]:
+    """`evaluate` of M checkpoints as one program -> one EpisodeRecords per member, in order.
+
+    policy_params: the members' params stacked on a leading axis (`stack_params`);
+    interfaces: M names or codes (member j runs checkpoint j with interfaces[j]); everything
+    else as in `evaluate`, shared by all members (same episodes, init states and keys).
+    n_envs counts episodes per member, so a batch steps M x n_envs envs."""
+    tasks = cfg.rollout.tasks if tasks is None else tasks
+    episodes = cfg.rollout.episodes_per_task if episodes is None else episodes
+    codes = [interface_code(i) for i in interfaces]
+    task_ids, eps = episode_plan(tasks, episodes)
+    _check_prompts(prompts, task_ids)
+    res, _ = run_episodes_many(scene, policy_params, progress_params, codes, prompts,
+                               norm_stats, cfg, task_ids, eps, n_envs=n_envs, devices=devices,
+                               log=log, label=label or f"x{len(codes)}")
+    return [_records(task_ids, eps, r, c, cfg) for r, c in zip(res, codes)]
+
+
+def _records(task_ids, eps, res, code: int, cfg) -> EpisodeRecords:
     return EpisodeRecords(
         task_id=task_ids, episode=eps, init_state=eps % NUM_INIT_STATES,
         success=res.success.astype(bool), steps=res.steps.astype(np.int32),
