@@ -1,6 +1,6 @@
 """Scripted-expert success per task on sampled training states and LIBERO's fixed states.
 
-    python benchmarks/experts.py [--n 50] [--tasks 0,1,...] [--preset paper] [--trace]
+    python benchmarks/experts.py [--n 50] [--tasks 0,1,...] [--preset paper] [--trace] [--set sim.physics_dt=0.01]
 
 Runs every requested task through one compiled, batched rollout (task id traced), prints a
 table and writes benchmarks/results/experts.json. `--trace` also prints, for failed episodes,
@@ -32,15 +32,17 @@ def main(argv=None):
     ap.add_argument("--batch", type=int, default=0,
                     help="episodes per call (0: all at once). On a 2-core CPU use <= 4: jaxlib's "
                          "batched LAPACK Cholesky (MJX implicitfast) can deadlock XLA's CPU pool")
+    ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                    help="config override, e.g. --set sim.physics_dt=0.01 (repeatable)")
     ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
                                                   "experts.json"))
     args = ap.parse_args(argv)
 
     from stagejax import sim
-    from stagejax.config import get_preset
+    from stagejax.config import get_preset, override, to_dict
     from stagejax.data import experts as X
 
-    cfg = get_preset(args.preset)
+    cfg = override(get_preset(args.preset), args.set)
     tasks = [int(t) for t in args.tasks.split(",")]
     steps = args.steps or cfg.data.max_demo_steps
     t0 = time.perf_counter()
@@ -117,7 +119,8 @@ def main(argv=None):
     tmp = args.out + ".tmp"
     with open(tmp, "w") as f:
         json.dump({"preset": cfg.name, "n": args.n, "steps": steps, "device": str(jax.devices()[0]),
-                   "seconds": t2 - t0, "tasks": rows}, f, indent=1)
+                   "seconds": t2 - t0, "set": args.set,
+                   "sim": to_dict(cfg.sim), "tasks": rows}, f, indent=1)
     os.replace(tmp, args.out)
     return rows
 
