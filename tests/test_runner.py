@@ -119,6 +119,29 @@ def test_train_group_is_part_of_the_checkpoint_key():
         Runner(cfg, RunOptions(out=Path("x"), train_group="pairs")).train_group("direct", 1, "x")
 
 
+def test_grouped_finetune_returns_the_asked_cells_checkpoint(tmp_path, monkeypatch):
+    """A group trained on behalf of (101, taskctx), with (101, original) already complete,
+    must hand back taskctx's checkpoint, not the group's first member's."""
+    from stagejax.experiment import runner as runner_mod
+
+    cfg = C.get_preset("smoke")
+    r = _quiet(cfg, tmp_path, train_group="seed")
+    done = r.folder("direct", 101, "original", "ckpt")
+    done.mkdir(parents=True)
+    art.mark_done(done, r.key("direct", seed=101, interface="original"), step="direct")
+    monkeypatch.setattr(Runner, "demos", lambda self, tasks=None: self.folder("demos"))
+    monkeypatch.setattr(Runner, "pretrain", lambda self: self.folder("pretrain"))
+    monkeypatch.setattr(runner_mod, "_train_group",
+                        lambda r_, d, inits, members, steps: ([None] * len(members), None))
+    saved = []
+    monkeypatch.setattr(runner_mod, "_save_checkpoint",
+                        lambda tmp, res, cfg_, tok, extra: saved.append(extra["interface"]))
+    folder, sec = r.finetune("direct", 101, "taskctx")
+    assert folder == r.folder("direct", 101, "taskctx", "ckpt") and sec is not None
+    assert saved == [i for i in C.INTERFACES if i != "original"]  # the complete one is kept
+    assert art.check_complete(folder, r.key("direct", seed=101, interface="taskctx"), force=False)
+
+
 def test_progress_line_counts_and_eta():
     buf = io.StringIO()
     p = Progress("direct", total=4, stream=buf)

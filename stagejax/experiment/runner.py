@@ -303,8 +303,8 @@ class Runner:
         steps = (self.cfg.train.direct_steps if arrangement == "direct"
                  else self.cfg.train.continuation_steps)
         members = self.train_group(arrangement, seed, interface)
-        if len(members) > 1:
-            return self._finetune_group(arrangement, members, demos_dir, steps), None
+        if len(members) > 1:  # the group's wall time is reported by the cell that started it
+            return folder, self._finetune_group(arrangement, members, demos_dir, steps)
         init_ckpt = self._init_ckpt(arrangement, seed)
         name = f"{arrangement}/{seed}/{interface}/train"
 
@@ -341,8 +341,9 @@ class Runner:
             return self._cells()
         raise ConfigError(f"unknown {what} {group!r}; choose cell, seed or all")
 
-    def _finetune_group(self, arrangement, members, demos_dir, steps) -> Path:
-        """Train `members` together (model.train.train_many) and publish each checkpoint."""
+    def _finetune_group(self, arrangement, members, demos_dir, steps) -> float:
+        """Train `members` together (model.train.train_many), publish each missing checkpoint,
+        return the wall seconds."""
         inits = [self._init_ckpt(arrangement, s) for s, _ in members]
         todo = [m for m in members
                 if not art.check_complete(self.folder(arrangement, *m, "ckpt"),
@@ -364,7 +365,7 @@ class Runner:
                                   hash_of_config=config_mod.config_hash(self.cfg))
         self._record_timing(name, {**t.record(), "members": len(members)})
         self.log(f"[{name}] done in {fmt_seconds(t.wall_s)} (compile {fmt_seconds(t.compile_s)})")
-        return self.folder(arrangement, *members[0], "ckpt")
+        return t.wall_s
 
     def evaluate(self, arrangement: str, seed: int, interface: str, prog: Progress | None = None):
         ckpt, _ = self.finetune(arrangement, seed, interface)
