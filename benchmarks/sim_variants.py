@@ -89,6 +89,8 @@ def main(argv=None):
     ap.add_argument("--hold", type=int, default=100, help="zero-action control steps after settling")
     ap.add_argument("--rounds", type=int, default=3)
     ap.add_argument("--steps", type=int, default=20, help="timed control steps per round")
+    ap.add_argument("--speed-envs", type=int, default=10,
+                    help="envs in the timed batch (the ten tasks repeated); e.g. 500 on a GPU")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     if args.variants[0] != "base":
@@ -176,8 +178,14 @@ def main(argv=None):
                 d["contacts"] = max(d["contacts"], int(nc[t]))
                 d["nan"] = d["nan"] or bool(nan[t])
         rec["fidelity_s"] = fid_t
+        ns = args.speed_envs
+        if ns != n:  # the timed batch: the ten tasks' envs repeated (one more compile)
+            s1 = jax.tree_util.tree_map(lambda x: x[np.arange(ns) % n], s1)
+            t0 = time.time()
+            jax.block_until_ready(step(s1, jnp.zeros((ns, 7))))
+            rec["step_compile_s_speed_envs"] = time.time() - t0
         # a first timing right away (kept if the run is cut short); the round robin below is the figure
-        a = jnp.zeros((n, 7)).at[:, 0].set(0.3)
+        a = jnp.zeros((ns, 7)).at[:, 0].set(0.3)
         t0 = time.time()
         s2 = s1
         for k in range(args.steps):
@@ -200,6 +208,8 @@ def main(argv=None):
               flush=True)
 
     # --- speed, round robin
+    n = args.speed_envs
+    out["speed_envs"] = n
     a = jnp.zeros((n, 7)).at[:, 0].set(0.3)
     times = {k: [] for k in live}
     loads = []

@@ -266,8 +266,8 @@ class _TaskTally:
 
 
 def run_tasks(rec: Recorder, task_ids, n_keep: int, n_eval: int, base_key, *,
-              libero_eval: bool = True, max_rounds: int = 4, log=print, label: str = "demos"
-              ) -> list[TaskRun]:
+              libero_eval: bool = True, max_rounds: int = 4, log=print, label: str = "demos",
+              slots_per_task: int | None = None) -> list[TaskRun]:
     """Record `n_keep` successful demos per task from sampled init states (regenerating
     failures), and measure expert success on the first `n_eval` sampled and LIBERO states.
 
@@ -276,9 +276,9 @@ def run_tasks(rec: Recorder, task_ids, n_keep: int, n_eval: int, base_key, *,
     rounds share the same slots among the tasks that still need demos, so the batch shape and
     its compile never change. Episode i of a task always has the same init state and expert
     key, and demos are kept in index order, so the kept demos are the first `n_keep` successes
-    whatever the batch size."""
+    whatever the batch size. slots_per_task: envs per task (default `batch_size(cfg)`)."""
     cfg = rec.cfg
-    B = batch_size(cfg)
+    B = slots_per_task or batch_size(cfg)
     slots = B * len(task_ids)
     max_steps = cfg.data.max_demo_steps
     t0 = time.perf_counter()

@@ -60,7 +60,9 @@ def build_corpus(cfg, corpus_dir, tasks=None, log=print, recorder=None) -> dict:
     runs = [r for g in range(0, len(tasks), per)
             for r in demos_lib.run_tasks(rec, tasks[g:g + per], per_stage, 0, corpus_key(cfg),
                                          libero_eval=False, max_rounds=cfg.data.max_attempts,
-                                         log=log, label="corpus")]
+                                         log=log, label="corpus",
+                                         # twice the need: a CPU pays for every env it steps
+                                         slots_per_task=2 * per_stage)]
     for tid, run in zip(tasks, runs):
         seg = {"images": [], "state": [], "action": [], "stage": []}
         seg_stage, seg_demo = [], []
