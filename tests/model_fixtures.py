@@ -54,3 +54,28 @@ def sample_uniform(dataset, key, batch_size):
     n = dataset["state"].shape[0]
     idx = jax.random.randint(key, (batch_size,), 0, n)
     return Batch(**{k: v[idx] for k, v in dataset.items()})
+
+
+def real_env_setup(n_policies: int = 1, **rollout_overrides):
+    """The smoke config and real scene, the project's prompt table, `n_policies` random-init
+    policies (keys 10, 11, ... when several; key 0 when one), a random-init progress model and
+    LIBERO-range norm stats, for rollout tests on the real env. The progress threshold is
+    lowered to 0.4 so that the random progress model (p ~ 0.5) moves the pointer."""
+    from stagejax import sim
+    from stagejax.data.dataset import NormStats
+    from stagejax.model import policy
+
+    cfg = config.get_preset("smoke")
+    cfg = dataclasses.replace(cfg, rollout=dataclasses.replace(
+        cfg.rollout, **{"progress_threshold": 0.4, **rollout_overrides}))
+    scene = sim.build_scene(cfg.sim)
+    tok = tokenizer.Tokenizer.build()
+    prompts = interfaces.PromptTable.build(tok, cfg.model, [t.language for t in sim.TASKS],
+                                           STAGE_PHRASES)
+    keys = [0] if n_policies == 1 else [10 + j for j in range(n_policies)]
+    pols = [policy.init(jax.random.key(k), cfg.model) for k in keys]
+    prog = policy.init(jax.random.key(1), cfg.model)
+    ns = NormStats(np.array([-0.5, -0.5, 0.5, -3.2, -3.2, -3.2, 0.0, -0.04], np.float32),
+                   np.array([0.5, 0.5, 1.5, 3.2, 3.2, 3.2, 0.04, 0.0], np.float32),
+                   np.full(7, -1, np.float32), np.ones(7, np.float32))
+    return cfg, scene, pols, prog, prompts, ns

@@ -126,26 +126,9 @@ print("ok", one.success.shape)
 
 @pytest.fixture(scope="module")
 def real_setup():
-    from stagejax import sim
-    from stagejax.data.dataset import NormStats
-    from stagejax.data.stages import STAGE_PHRASES
-    from stagejax.model import interfaces, policy, tokenizer
+    from model_fixtures import real_env_setup
 
-    cfg = C.get_preset("smoke")
-    # Short episodes, and a low threshold so that the random-init progress model (p ~ 0.5)
-    # moves the pointer.
-    cfg = dataclasses.replace(cfg, rollout=dataclasses.replace(
-        cfg.rollout, progress_threshold=0.4, max_steps=32))
-    scene = sim.build_scene(cfg.sim)
-    tok = tokenizer.Tokenizer.build()
-    prompts = interfaces.PromptTable.build(tok, cfg.model, [t.language for t in sim.TASKS],
-                                           STAGE_PHRASES)
-    pols = [policy.init(jax.random.key(10 + j), cfg.model) for j in range(3)]
-    prog = policy.init(jax.random.key(1), cfg.model)
-    ns = NormStats(np.array([-0.5, -0.5, 0.5, -3.2, -3.2, -3.2, 0.0, -0.04], np.float32),
-                   np.array([0.5, 0.5, 1.5, 3.2, 3.2, 3.2, 0.04, 0.0], np.float32),
-                   np.full(7, -1, np.float32), np.ones(7, np.float32))
-    return cfg, scene, pols, prog, prompts, ns
+    return real_env_setup(3, max_steps=32)  # short episodes
 
 
 @pytest.mark.slow

@@ -278,26 +278,10 @@ def test_lanes_group_the_batch_without_changing_results():
 
 @pytest.fixture(scope="module")
 def real_setup():
-    import dataclasses
+    from model_fixtures import real_env_setup
 
-    from stagejax import config, sim
-    from stagejax.data.dataset import NormStats
-    from stagejax.data.stages import STAGE_PHRASES
-    from stagejax.model import interfaces, policy, tokenizer
-
-    cfg = config.get_preset("smoke")
-    # A low threshold so that the random-init progress model (p ~ 0.5) moves the pointer.
-    cfg = dataclasses.replace(cfg, rollout=dataclasses.replace(cfg.rollout, progress_threshold=0.4))
-    scene = sim.build_scene(cfg.sim)
-    tok = tokenizer.Tokenizer.build()
-    prompts = interfaces.PromptTable.build(tok, cfg.model, [t.language for t in sim.TASKS],
-                                           STAGE_PHRASES)
-    pol = policy.init(jax.random.key(0), cfg.model)
-    prog = policy.init(jax.random.key(1), cfg.model)
-    ns = NormStats(np.array([-0.5, -0.5, 0.5, -3.2, -3.2, -3.2, 0.0, -0.04], np.float32),
-                   np.array([0.5, 0.5, 1.5, 3.2, 3.2, 3.2, 0.04, 0.0], np.float32),
-                   np.full(7, -1, np.float32), np.ones(7, np.float32))
-    return cfg, scene, pol, prog, prompts, ns
+    cfg, scene, pols, prog, prompts, ns = real_env_setup(1)
+    return cfg, scene, pols[0], prog, prompts, ns
 
 
 @pytest.mark.slow
