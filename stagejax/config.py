@@ -183,8 +183,15 @@ def _paper() -> StudyConfig:
     # GPU-sized: all 500 episodes of an evaluation step as one vmapped batch, and the nine
     # fine-tunes of an arrangement as one vmapped program, and their nine evaluations as one
     # (9 x 500 envs; the GPU is latency-bound at these widths).
-    return StudyConfig(name="paper", model=ModelConfig(compute_dtype="bfloat16"),
-                       train=TrainConfig(group="all"),
+    # Physics: 10 ms steps, 4 line-search iterations and 32 contact points ran 2.5-2.7x faster
+    # than the defaults with the same expert success (benchmarks/RESULTS.md, sim variants);
+    # the 18 evaluations are mostly physics.
+    # lr 3e-4 (GR00T's 1e-4 is for a 3B model): this small network fine-tunes on 10 tasks in
+    # 5k steps of 64 examples, a few passes over the 300 demonstrations.
+    return StudyConfig(name="paper",
+                       sim=SimConfig(physics_dt=0.01, ls_iterations=4, max_contact_points=32),
+                       model=ModelConfig(compute_dtype="bfloat16"),
+                       train=TrainConfig(group="all", lr=3e-4),
                        rollout=RolloutConfig(n_envs=500, lanes=500, eval_group="all"))
 
 

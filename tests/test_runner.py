@@ -132,7 +132,7 @@ def test_grouped_finetune_returns_the_asked_cells_checkpoint(tmp_path, monkeypat
     monkeypatch.setattr(Runner, "demos", lambda self, tasks=None: self.folder("demos"))
     monkeypatch.setattr(Runner, "pretrain", lambda self: self.folder("pretrain"))
     monkeypatch.setattr(runner_mod, "_train_group",
-                        lambda r_, d, inits, members, steps: ([None] * len(members), None))
+                        lambda r_, d, inits, members, steps, snapshot=None: ([None] * len(members), None))
     saved = []
     monkeypatch.setattr(runner_mod, "_save_checkpoint",
                         lambda tmp, res, cfg_, tok, extra: saved.append(extra["interface"]))

@@ -155,3 +155,29 @@ print("ok")
                          env=env, timeout=900)
     assert out.returncode == 0, out.stderr[-3000:]
     assert out.stdout.strip().endswith("\nok")
+
+
+def test_killed_run_resumes_from_snapshot_and_matches_unbroken(tmp_path):
+    """A run that saved its state at step 4 of 6 and was killed resumes there and ends with the
+    unbroken run's parameters; a snapshot of another run (tag) is ignored."""
+    import dataclasses
+    cfg = dataclasses.replace(CFG, train=dataclasses.replace(CFG.train, log_every=2))
+    params = policy.init(jax.random.PRNGKey(0), cfg.model)
+    mask = policy.trainable_mask(params, "finetune")
+    unbroken = train.train(params, mask, "flow", DATA, PROMPTS, 2, cfg, 6, 101,
+                           sample_fn=sample_uniform)
+    snap = train.Snapshot(str(tmp_path / "s.snapshot"), "run-a", every_s=0.0)
+    # every_s=0 saves after every chunk but the last: the file left holds step 4, as if the
+    # process had been killed during the last chunk.
+    train.train(params, mask, "flow", DATA, PROMPTS, 2, cfg, 6, 101, sample_fn=sample_uniform,
+                snapshot=snap)
+    resumed = train.train(params, mask, "flow", DATA, PROMPTS, 2, cfg, 6, 101,
+                          sample_fn=sample_uniform, snapshot=snap)
+    assert resumed.log["resumed_at_step"] == 4
+    assert resumed.log["step"] == list(range(1, 7))
+    for a, b in zip(jax.tree_util.tree_leaves(unbroken.params),
+                    jax.tree_util.tree_leaves(resumed.params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    other = train.train(params, mask, "flow", DATA, PROMPTS, 2, cfg, 6, 101,
+                        sample_fn=sample_uniform, snapshot=snap._replace(tag="run-b"))
+    assert other.log["resumed_at_step"] == 0

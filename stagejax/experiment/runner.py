@@ -117,6 +117,14 @@ class Runner:
         data["device"] = device_info()
         art.atomic_write_json(path, data)
 
+    def snapshot(self, folder: Path, key) -> "object":
+        """Where a training step keeps its state while it runs (`model.train.Snapshot`), so
+        that a killed run resumes mid-way; tagged with the artifact's hash."""
+        from stagejax.model.train import Snapshot
+
+        folder = Path(folder)
+        return Snapshot(str(folder.parent / f".{folder.name}.snapshot"), art.hash_key(key))
+
     def _step(self, name: str, folder: Path, key: dict, build, in_place: bool = False):
         """Reuse `folder` if complete for `key`, else build it. `build(dir) -> dict | None`
         (extra timing info). Returns (folder, seconds, or None when reused).
@@ -269,19 +277,25 @@ class Runner:
     def pretrain(self) -> Path:
         corpus_dir = self.corpus()
 
+        snap = self.snapshot(self.folder("pretrain"), self.key("pretrain"))
+
         def build(tmp):
-            return _train_pretrain(self, corpus_dir, tmp)
+            return _train_pretrain(self, corpus_dir, tmp, snap)
 
         folder, _ = self._step("pretrain", self.folder("pretrain"), self.key("pretrain"), build)
+        _drop(snap)
         return folder
 
     def progress_model(self) -> Path:
         demos_dir, source = self.demos(), self.pretrain()
 
+        snap = self.snapshot(self.folder("progress"), self.key("progress"))
+
         def build(tmp):
-            return _train_progress(self, demos_dir, source, tmp)
+            return _train_progress(self, demos_dir, source, tmp, snap)
 
         folder, _ = self._step("progress", self.folder("progress"), self.key("progress"), build)
+        _drop(snap)
         return folder
 
     def finetune(self, arrangement: str, seed: int, interface: str, prog: Progress | None = None):
@@ -307,11 +321,14 @@ class Runner:
             return folder, self._finetune_group(arrangement, members, demos_dir, steps)
         init_ckpt = self._init_ckpt(arrangement, seed)
         name = f"{arrangement}/{seed}/{interface}/train"
+        snap = self.snapshot(folder, key)
 
         def build(tmp):
-            return _train_finetune(self, demos_dir, init_ckpt, tmp, interface, steps, seed)
+            return _train_finetune(self, demos_dir, init_ckpt, tmp, interface, steps, seed, snap)
 
-        return self._step(name, folder, key, build)
+        done = self._step(name, folder, key, build)
+        _drop(snap)
+        return done
 
     def _init_ckpt(self, arrangement: str, seed: int) -> Path:
         if arrangement == "direct":
@@ -351,8 +368,12 @@ class Runner:
                                           force=self.opts.force)]
         name = f"{arrangement}/" + "+".join(f"{s}:{i}" for s, i in members) + "/train"
         self.log(f"[{name}] training {len(members)} members as one program")
+        keys = [self.key(arrangement, seed=s, interface=i) for s, i in members]
+        group_key = {"members": keys}
+        snap = self.snapshot(art.step_dir(self.out, arrangement) / f"group-{art.hash_key(group_key)}",
+                             group_key)
         with Timer() as t:
-            results, tok = _train_group(self, demos_dir, inits, members, steps)
+            results, tok = _train_group(self, demos_dir, inits, members, steps, snap)
             for j, (s, i) in enumerate(members):
                 if (s, i) not in todo:
                     continue
@@ -363,6 +384,7 @@ class Runner:
                     art.write_config(tmp, self.cfg)
                     art.mark_done(tmp, self.key(arrangement, seed=s, interface=i), step=name,
                                   hash_of_config=config_mod.config_hash(self.cfg))
+        _drop(snap)
         self._record_timing(name, {**t.record(), "members": len(members)})
         self.log(f"[{name}] done in {fmt_seconds(t.wall_s)} (compile {fmt_seconds(t.compile_s)})")
         return t.wall_s
@@ -649,7 +671,12 @@ def _save_checkpoint(folder: Path, result, cfg: StudyConfig, tok, extra: dict) -
             "train_steps_per_s": round(float(log.get("steps_per_s", 0.0)), 3)}
 
 
-def _train_pretrain(r: Runner, corpus_dir: Path, tmp: Path) -> dict:
+def _drop(snapshot) -> None:
+    """Remove a finished step's training snapshot."""
+    Path(snapshot.path).unlink(missing_ok=True)
+
+
+def _train_pretrain(r: Runner, corpus_dir: Path, tmp: Path, snapshot=None) -> dict:
     import jax
 
     from stagejax.data import pretrain_corpus
@@ -665,11 +692,11 @@ def _train_pretrain(r: Runner, corpus_dir: Path, tmp: Path) -> dict:
     mask = policy.trainable_mask(params, "pretrain")
     result = train.train(params, mask, "flow", corpus.dataset, prompts, "original", cfg,
                          cfg.train.pretrain_steps, cfg.train.pretrain_seed, None,
-                         lr=cfg.train.pretrain_lr, name="pretrain")
+                         lr=cfg.train.pretrain_lr, name="pretrain", snapshot=snapshot)
     return _save_checkpoint(tmp, result, cfg, tok, {"phase": "pretrain"})
 
 
-def _train_progress(r: Runner, demos_dir: Path, source: Path, tmp: Path) -> dict:
+def _train_progress(r: Runner, demos_dir: Path, source: Path, tmp: Path, snapshot=None) -> dict:
     from stagejax.model import policy, train
 
     cfg = r.cfg
@@ -680,12 +707,12 @@ def _train_progress(r: Runner, demos_dir: Path, source: Path, tmp: Path) -> dict
     mask = policy.trainable_mask(params, "progress")
     result = train.train(params, mask, "progress", dataset, prompts, "original", cfg,
                          cfg.train.progress_steps, cfg.train.progress_seed, None,
-                         name="progress")
+                         name="progress", snapshot=snapshot)
     return _save_checkpoint(tmp, result, cfg, tok, {"phase": "progress"})
 
 
 def _train_finetune(r: Runner, demos_dir: Path, init_ckpt: Path, tmp: Path, interface: str,
-                    steps: int, seed: int) -> dict:
+                    steps: int, seed: int, snapshot=None) -> dict:
     from stagejax.model import policy, train
 
     cfg = r.cfg
@@ -695,13 +722,14 @@ def _train_finetune(r: Runner, demos_dir: Path, init_ckpt: Path, tmp: Path, inte
     params = _load_params(init_ckpt, cfg)
     mask = policy.trainable_mask(params, "finetune")
     result = train.train(params, mask, "flow", dataset, prompts, interface, cfg, steps, seed,
-                         None, name=f"finetune {seed} {interface}")
+                         None, name=f"finetune {seed} {interface}", snapshot=snapshot)
     return _save_checkpoint(tmp, result, cfg, tok,
                             {"phase": "finetune", "interface": interface, "seed": seed,
                              "init": str(init_ckpt)})
 
 
-def _train_group(r: Runner, demos_dir: Path, inits: list[Path], members, steps: int):
+def _train_group(r: Runner, demos_dir: Path, inits: list[Path], members, steps: int,
+                 snapshot=None):
     """train_many over members (seed, interface); member j starts from inits[j]."""
     import jax
     import jax.numpy as jnp
@@ -726,7 +754,8 @@ def _train_group(r: Runner, demos_dir: Path, inits: list[Path], members, steps: 
     # on how many.
     result = train.train_many(params, mask, "flow", dataset, prompts, [i for _, i in members],
                               cfg, steps, [s for s, _ in members], None,
-                              name=f"finetune x{len(members)}", devices=r._devices())
+                              name=f"finetune x{len(members)}", devices=r._devices(),
+                              snapshot=snapshot)
     per_member = [train.TrainResult(train.member(result.params, j),
                                     train.member(result.opt_state, j), result.step, result.log)
                   for j in range(len(members))]

@@ -38,6 +38,19 @@ class TrainState(NamedTuple):
     step: jax.Array  # i32 scalar: optimizer steps taken in this run
 
 
+class Snapshot(NamedTuple):
+    """Where a long training run keeps its state so that a killed run resumes mid-way.
+
+    path: a file; tag: what the state belongs to (e.g. the artifact's hash): a file with
+    another tag, step count or tree is ignored, never loaded. Saved every `every_s` seconds
+    of wall time; the RNG is `fold_in(key, step)`, so a resumed run equals an unbroken one.
+    """
+
+    path: str
+    tag: str
+    every_s: float = 60.0
+
+
 class TrainResult(NamedTuple):
     params: dict
     opt_state: optax.OptState
@@ -157,10 +170,66 @@ def _fmt_time(s: float) -> str:
     return f"{s // 60}m{s % 60:02d}s"
 
 
+def _save_snapshot(snap: Snapshot, state, done: int, steps: int, log: dict) -> None:
+    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(state)]
+    meta = {"tag": snap.tag, "done": done, "steps": steps, "log": log,
+            "leaves": [[list(x.shape), str(x.dtype)] for x in leaves]}
+    folder = os.path.dirname(os.path.abspath(snap.path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".snapshot.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            blob = json.dumps(meta).encode()
+            f.write(len(blob).to_bytes(8, "little") + blob)
+            for x in leaves:
+                f.write(np.ascontiguousarray(x).tobytes())
+        os.replace(tmp, snap.path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.remove(tmp)
+        raise
+
+
+def _load_snapshot(snap: Snapshot, state, steps: int, out):
+    """(state, done, log) from `snap.path` when it belongs to this run, else None."""
+    try:
+        with open(snap.path, "rb") as f:
+            n = int.from_bytes(f.read(8), "little")
+            meta = json.loads(f.read(n))
+            raw = f.read()
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as e:
+        print(f"[train] ignoring unreadable snapshot {snap.path}: {e}", file=out, flush=True)
+        return None
+    leaves, tree = jax.tree_util.tree_flatten(state)
+    want = [[list(np.shape(x)), str(jnp.asarray(x).dtype)] for x in leaves]
+    if meta.get("tag") != snap.tag or meta.get("steps") != steps or meta.get("leaves") != want:
+        print(f"[train] ignoring snapshot {snap.path}: made by another run", file=out, flush=True)
+        return None
+    new, off = [], 0
+    for old, (shape, dtype) in zip(leaves, want):
+        dt = jnp.dtype(dtype)
+        size = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
+        arr = np.frombuffer(raw, dt, count=size // dt.itemsize, offset=off).reshape(shape)
+        off += size
+        new.append(jax.device_put(arr, old.sharding) if isinstance(old, jax.Array) else arr)
+    if off != len(raw):
+        print(f"[train] ignoring snapshot {snap.path}: truncated", file=out, flush=True)
+        return None
+    print(f"[train] resuming from {snap.path} at step {meta['done']}/{steps}", file=out, flush=True)
+    return jax.tree_util.tree_unflatten(tree, new), int(meta["done"]), meta["log"]
+
+
 def _run_loop(name, state, chunk_fns, dataset, prompts, codes, base_key, steps, chunk, schedule,
-              start_step, log_path, cfg, extra_log, out=sys.stdout):
+              start_step, log_path, cfg, extra_log, out=sys.stdout, snapshot: Snapshot | None = None):
     log = {"step": [], "loss": [], "lr": [], "grad_norm": [], **extra_log}
     done, t_start, t_run = 0, time.perf_counter(), 0.0
+    if snapshot is not None:
+        loaded = _load_snapshot(snapshot, state, steps, out)
+        if loaded is not None:
+            state, done, log = loaded
+    resumed_at, last_save = done, time.perf_counter()
     compile_s = {}
     while done < steps:
         n = min(chunk, steps - done)
@@ -182,14 +251,18 @@ def _run_loop(name, state, chunk_fns, dataset, prompts, codes, base_key, steps, 
             log["loss"].append(loss_t[:, i].tolist() if loss.ndim > 1 else float(loss_t[0, i]))
             log["grad_norm"].append(gn_t[:, i].tolist() if loss.ndim > 1 else float(gn_t[0, i]))
             log["lr"].append(float(schedule(done - n + i)))
-        rate = done / max(t_run, 1e-9)
+        rate = (done - resumed_at) / max(t_run, 1e-9)
         print(f"[{name}] step {start_step + done}/{start_step + steps} loss {loss_t[:, -1].mean():.5f}"
               f" lr {float(schedule(done - 1)):.2e} {rate:.1f} steps/s"
               f" ETA {_fmt_time((steps - done) / rate)}", file=out, flush=True)
+        if snapshot is not None and done < steps and time.perf_counter() - last_save >= snapshot.every_s:
+            _save_snapshot(snapshot, state, done, steps, log)
+            last_save = time.perf_counter()
     log["compile_s"] = {str(k): v for k, v in compile_s.items()}
     log["train_s"] = t_run
     log["wall_s"] = time.perf_counter() - t_start
-    log["steps_per_s"] = steps / max(t_run, 1e-9)
+    log["steps_per_s"] = (steps - resumed_at) / max(t_run, 1e-9)
+    log["resumed_at_step"] = resumed_at
     log["config_hash"] = config_hash(cfg)
     log["config"] = to_dict(cfg)
     if log_path is not None:
@@ -213,7 +286,7 @@ def _prep(params, mask, loss_name, cfg, steps, lr, opt_state, batch_size, sample
 def train(params, mask, loss_name: str, dataset, prompts, interface, cfg, steps: int, seed: int,
           log_path=None, *, lr: float | None = None, opt_state=None, start_step: int = 0,
           batch_size: int | None = None, sample_fn: Callable | None = None,
-          name: str = "train") -> TrainResult:
+          name: str = "train", snapshot: Snapshot | None = None) -> TrainResult:
     """Train `steps` steps from `params` (AdamW with warmup+cosine over these `steps`).
 
     interface: a name/code, or a list of them (each example draws one uniformly).
@@ -222,6 +295,7 @@ def train(params, mask, loss_name: str, dataset, prompts, interface, cfg, steps:
     start_step: only offsets the printed/logged step numbers.
     sample_fn: `(dataset, key, batch_size) -> Batch`, default `data.dataset.sample_batch`.
     Writes `log_path` (JSON) and the loss curve beside it (same name, .png) when given.
+    snapshot: keep the state there while training and resume from it (see `Snapshot`).
     """
     tx, schedule, step, batch_size = _prep(params, mask, loss_name, cfg, steps, lr, opt_state,
                                            batch_size, sample_fn)
@@ -234,14 +308,16 @@ def train(params, mask, loss_name: str, dataset, prompts, interface, cfg, steps:
     state, log = _run_loop(name, state, fns, dataset, prompts, codes, base_key, steps,
                            cfg.train.log_every, schedule, start_step, log_path, cfg,
                            {"loss_name": loss_name, "seed": seed,
-                            "interface": codes.tolist(), "batch_size": batch_size})
+                            "interface": codes.tolist(), "batch_size": batch_size},
+                           snapshot=snapshot)
     return TrainResult(state.params, state.opt_state, start_step + steps, log)
 
 
 def train_many(params, mask, loss_name: str, dataset, prompts, interfaces_: Sequence,
                cfg, steps: int, seeds: Sequence[int], log_path=None, *, lr: float | None = None,
                batch_size: int | None = None, sample_fn: Callable | None = None,
-               name: str = "train_many", devices=None) -> TrainResult:
+               name: str = "train_many", devices=None,
+               snapshot: Snapshot | None = None) -> TrainResult:
     """Train N members as one vmapped program. Member i uses seeds[i] and interfaces_[i].
 
     params: one tree (every member starts from it) or a tree stacked on a leading N axis.
@@ -287,7 +363,7 @@ def train_many(params, mask, loss_name: str, dataset, prompts, interfaces_: Sequ
                            cfg.train.log_every, schedule, 0, log_path, cfg,
                            {"loss_name": loss_name, "seeds": list(seeds),
                             "interfaces": codes[:n, 0].tolist(), "batch_size": batch_size,
-                            "devices": max(1, len(devices))})
+                            "devices": max(1, len(devices))}, snapshot=snapshot)
     if pad:
         state = jax.tree_util.tree_map(lambda x: x[:n], state)
         for name_ in ("loss", "grad_norm"):
