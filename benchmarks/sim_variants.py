@@ -53,6 +53,9 @@ from stagejax.sim.env import _contacts  # noqa: E402
 
 VARIANTS = {
     "base": {},
+    # SimConfig before 2026-12-12 (the reference the committed variant figures were measured
+    # against; "base" is now dt10_ls4_mcp32 of that table)
+    "old_5ms": {"physics_dt": 0.005, "ls_iterations": 8, "max_contact_points": 64},
     "dt10": {"physics_dt": 0.01},
     "it15": {"iterations": 15},
     "it10": {"iterations": 10},

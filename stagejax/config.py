@@ -29,7 +29,10 @@ INTERFACE_LABELS = {
 class SimConfig:
     """LIBERO-10 on MJX."""
 
-    physics_dt: float = 0.005  # s; MJX Panda setups use 5 ms (mjx-notes)
+    # 10 ms steps, 4 line-search iterations and 32 contact points: 2.5-2.7x faster than 5 ms /
+    # 8 / 64 with the same expert success and object poses within about 1.3 mm (task 4: 24 mm
+    # settle error); benchmarks/RESULTS.md, sim variants. CG below 30 iterations lets objects slide.
+    physics_dt: float = 0.01  # s
     control_hz: float = 20.0  # LIBERO's OSC_POSE runs at 20 Hz
     solver: str = "CG"  # Newton is pathological under vmap on CPU (mjx-notes)
     # Euler + sparse keeps LAPACK's Cholesky out of the step: implicitfast and the dense mass
@@ -38,9 +41,9 @@ class SimConfig:
     integrator: str = "Euler"
     jacobian: str = "sparse"
     iterations: int = 30  # CG at 5 iterations lets resting 5-30 g boxes slide cm (measured)
-    ls_iterations: int = 8
+    ls_iterations: int = 4
     max_geom_pairs: int = 32  # MJX collision caps per collision function (mjx-notes)
-    max_contact_points: int = 64  # 8 resting boxes x 4 points need 32; 24 dropped contacts
+    max_contact_points: int = 32  # 8 resting boxes x 4 points need 32
     pos_scale: float = 0.05  # m per control step at |action| = 1 (OSC_POSE output limit)
     rot_scale: float = 0.5  # rad per control step at |action| = 1
     settle_steps: int = 10  # control steps of zero action after mapping an init state
@@ -183,13 +186,9 @@ def _paper() -> StudyConfig:
     # GPU-sized: all 500 episodes of an evaluation step as one vmapped batch, and the nine
     # fine-tunes of an arrangement as one vmapped program, and their nine evaluations as one
     # (9 x 500 envs; the GPU is latency-bound at these widths).
-    # Physics: 10 ms steps, 4 line-search iterations and 32 contact points ran 2.5-2.7x faster
-    # than the defaults with the same expert success (benchmarks/RESULTS.md, sim variants);
-    # the 18 evaluations are mostly physics.
     # lr 3e-4 (GR00T's 1e-4 is for a 3B model): this small network fine-tunes on 10 tasks in
     # 5k steps of 64 examples, a few passes over the 300 demonstrations.
     return StudyConfig(name="paper",
-                       sim=SimConfig(physics_dt=0.01, ls_iterations=4, max_contact_points=32),
                        model=ModelConfig(compute_dtype="bfloat16"),
                        train=TrainConfig(group="all", lr=3e-4),
                        rollout=RolloutConfig(n_envs=500, lanes=500, eval_group="all"))
