@@ -1,8 +1,9 @@
 """Env control steps per second and compile time of the shared LIBERO-10 MJX env.
 
 All ten tasks share one compiled step; envs are spread round-robin over the tasks.
-`python benchmarks/sim.py [--n-envs 1 10 50] [--steps 20]` prints a table and writes
-benchmarks/results/sim_<platform>.json.
+`python benchmarks/sim.py [--n-envs 1 10 50] [--steps 20] [--out PATH]` prints a table and
+writes benchmarks/results/sim_<platform>.json after every row (a run cut short keeps what it
+measured).
 """
 
 import argparse
@@ -24,6 +25,7 @@ def main():
     gpu = jax.default_backend() == "gpu"
     ap.add_argument("--n-envs", type=int, nargs="+", default=[10, 50, 500] if gpu else [1, 10, 50])
     ap.add_argument("--steps", type=int, default=20)
+    ap.add_argument("--out", default=None)
     args = ap.parse_args()
     cfg = SimConfig()
     t0 = time.time()
@@ -53,6 +55,10 @@ def main():
         print(f"n_envs {n:5d}  {rows[-1]['env_steps_per_s']:10.1f} env steps/s  "
               f"{rows[-1]['ms_per_control_step']:8.1f} ms/step  compile reset {reset_compile:.1f}s step {step_compile:.1f}s",
               flush=True)
+        _write(args.out, cfg, build_s, rows)
+
+
+def _write(path, cfg, build_s, rows):
     dev = jax.devices()[0]
     out = {"platform": jax.default_backend(), "device": getattr(dev, "device_kind", str(dev)),
            "cpu_count": os.cpu_count(), "config": {k: getattr(cfg, k) for k in
@@ -60,7 +66,7 @@ def main():
            "substeps": cfg.substeps, "scene_build_s": build_s,
            "note": "one compiled step for all 10 tasks (compile time is per program, shared by every task)",
            "rows": rows}
-    path = os.path.join(os.path.dirname(__file__), "results", f"sim_{jax.default_backend()}.json")
+    path = path or os.path.join(os.path.dirname(__file__), "results", f"sim_{jax.default_backend()}.json")
     os.makedirs(os.path.dirname(path), exist_ok=True)
     with open(path + ".tmp", "w") as f:
         json.dump(out, f, indent=1)

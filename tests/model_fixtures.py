@@ -79,3 +79,21 @@ def real_env_setup(n_policies: int = 1, **rollout_overrides):
                    np.array([0.5, 0.5, 1.5, 3.2, 3.2, 3.2, 0.04, 0.0], np.float32),
                    np.full(7, -1, np.float32), np.ones(7, np.float32))
     return cfg, scene, pols, prog, prompts, ns
+
+
+def run_on_cpu_devices(code: str, n_devices: int, timeout: int = 300) -> str:
+    """Run `code` in a fresh Python with `n_devices` virtual CPU devices (XLA's device count is
+    fixed when JAX starts, so it needs its own process); the tests folder is on its path.
+    Returns stdout; fails the calling test with the child's stderr when it exits non-zero."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    env = {**os.environ, "XLA_FLAGS": f"--xla_force_host_platform_device_count={n_devices}",
+           "JAX_PLATFORMS": "cpu"}
+    here = str(Path(__file__).resolve().parent)
+    out = subprocess.run([sys.executable, "-c", f"import sys; sys.path.insert(0, {here!r})\n" + code],
+                         capture_output=True, text=True, env=env, timeout=timeout)
+    assert out.returncode == 0, out.stderr[-3000:]
+    return out.stdout

@@ -86,12 +86,9 @@ def test_toy_members_equal_their_single_runs_and_lines_count_every_member():
 
 def test_toy_members_sharded_over_4_devices_match_one_device():
     """The env axis stays the sharded one; members are vmapped inside each device's program."""
-    import subprocess
-    import sys
+    from model_fixtures import run_on_cpu_devices
 
     code = r'''
-import os, sys
-sys.path.insert(0, os.path.dirname(os.path.abspath(sys.argv[1])))
 import jax, jax.numpy as jnp, numpy as np
 assert len(jax.devices()) == 4, jax.devices()
 import test_eval_group as T
@@ -113,12 +110,7 @@ for name in ("success", "steps", "final_stage", "advance_steps", "stage", "progr
     np.testing.assert_array_equal(getattr(one, name), getattr(four, name))
 print("ok", one.success.shape)
 '''
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
-           "JAX_PLATFORMS": "cpu"}
-    out = subprocess.run([sys.executable, "-c", code, __file__], capture_output=True, text=True,
-                         env=env, timeout=300)
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert out.stdout.strip() == "ok (9, 2)"
+    assert run_on_cpu_devices(code, 4).strip() == "ok (9, 2)"
 
 
 # ----------------------------------------------------------------------------- real env

@@ -206,13 +206,9 @@ def test_driver_results_identical_for_any_n_envs():
 
 def test_sharded_over_8_devices_matches_one_device():
     """issue 8: the env batch sharded over 8 (virtual CPU) devices gives identical records."""
-    import os
-    import subprocess
-    import sys
+    from model_fixtures import run_on_cpu_devices
 
     code = r'''
-import os, sys
-sys.path.insert(0, os.path.dirname(os.path.abspath(sys.argv[1])))
 import jax, jax.numpy as jnp, numpy as np
 assert len(jax.devices()) == 8, jax.devices()
 import test_rollout as T
@@ -231,12 +227,7 @@ for name in ("success", "steps", "final_stage", "advance_steps", "stage", "progr
     np.testing.assert_array_equal(getattr(one, name), getattr(eight, name))
 print("ok", len(one.success))
 '''
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=8",
-           "JAX_PLATFORMS": "cpu"}
-    out = subprocess.run([sys.executable, "-c", code, __file__], capture_output=True, text=True,
-                         env=env, timeout=300)
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert out.stdout.strip() == "ok 15"
+    assert run_on_cpu_devices(code, 8).strip() == "ok 15"
 
 
 def test_video_names_frames_and_mp4(tmp_path):

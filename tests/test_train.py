@@ -115,13 +115,9 @@ def test_train_many_over_devices_matches_one_device():
     """issue 8: members split over 4 (virtual CPU) devices (3 members padded to 4) give the
     one-device parameters up to float rounding (not bitwise: see train_many)."""
     import os
-    import subprocess
-    import sys
-    from pathlib import Path
+    from model_fixtures import run_on_cpu_devices
 
     code = r'''
-import sys
-sys.path.insert(0, sys.argv[1])
 import jax, numpy as np
 from model_fixtures import prompt_table, sample_uniform, synthetic_dataset, tiny_cfg
 from stagejax.model import policy, train
@@ -148,13 +144,7 @@ assert moved > 0
 assert worst(one, four) < 3e-5, worst(one, four)
 print("ok")
 '''
-    env = {**os.environ, "XLA_FLAGS": "--xla_force_host_platform_device_count=4",
-           "JAX_PLATFORMS": "cpu"}
-    here = str(Path(__file__).resolve().parent)
-    out = subprocess.run([sys.executable, "-c", code, here], capture_output=True, text=True,
-                         env=env, timeout=900)
-    assert out.returncode == 0, out.stderr[-3000:]
-    assert out.stdout.strip().endswith("\nok")
+    assert run_on_cpu_devices(code, 4, timeout=900).strip().endswith("\nok")
 
 
 def test_killed_run_resumes_from_snapshot_and_matches_unbroken(tmp_path):
