@@ -373,7 +373,7 @@ P_ROOT = 8  # + slot: root-body origin (LIBERO's object position, what predicate
 P_REG = 16  # + region (sim.tasks.REGIONS order): centre of the region box
 P_KNOB_PUSH = 28  # behind the stove-knob lever, rotated ahead of it (pushes it round)
 P_KNOB_APPROACH = 29  # behind the lever, clear of it
-P_DRAWER_PUSH = 30  # in front of the bottom drawer's handle, led into it
+P_DRAWER_PUSH = 30  # pads' face where the bottom drawer's handle face is once shut (fixed)
 P_DRAWER_APPROACH = 31
 P_DOOR_PUSH = 32  # outside face of the microwave door, rotated ahead (closes it)
 P_DOOR_APPROACH = 33
@@ -388,8 +388,21 @@ KNOB_Z = 0.0195  # grip-site height over the stove origin: pads just above the k
 KNOB_LEAD = 0.35  # rad the push point runs ahead of the lever
 PAD_HALF = 0.008  # closed pads: half size of the pad block
 DRAWER_HANDLE = (-0.0028, -0.1093, 0.039)  # front face of the bottom-drawer handle at q = 0
-DRAWER_LEAD = 0.02
-DRAWER_TILT = 0.0  # rad; 0.4 / 0.8 push the drawer further (q stalls at -0.030 / -0.018 vs -0.068) but still stall: see the report
+# The push target is fixed (the handle face at q = DRAWER_PUSH_Q, just past LIBERO's closed
+# q > 0 and 2 mm into the joint's upper stop at 0.01), not led ahead of the moving handle: the
+# hand servo is deadbeat (it jumps the whole error per step), so a target 2 cm ahead of the
+# handle sank the pads 2 cm into the 15 mm handle every step; once past its middle the handle
+# ended up between the pads and the hand, at its target, rode along with it (q stalled).
+DRAWER_PUSH_Q = 0.012
+# 0.3-0.7 cm/step: the soft contact lets the pads sink ~6 mm into the handle at 0.6 cm/step and
+# 10-12 mm at 1.1 cm/step (then they slip through it)
+DRAWER_PUSH_SPEED = 0.15
+# rad, hand pitched nearly horizontal (fingers towards +y, palm 6 cm behind and 1.5 cm over
+# the pads). Upright (0) the palm's 10 cm bounding sphere sits on the cabinet: MJX keeps only
+# the max_geom_pairs = 32 box pairs with the nearest bounding spheres, and with the palm's
+# and the bowl's pairs the pad-handle pair was culled near q = -0.07 (pads passed through).
+# 0.4-1.0 still put the palm on the middle drawer's handle (q stalls at -0.02 .. -0.005).
+DRAWER_TILT = 1.35
 DOOR_HINGE = (-0.1725, -0.0865, 0.0)  # microwave frame
 DOOR_R = 0.17  # push point distance along the door from the hinge
 DOOR_FACE = -0.025  # outer face of the door (door-frame y)
@@ -414,7 +427,7 @@ def make_view(priv) -> View:
     knob_push = knob_pt(KNOB_LEAD, -(KNOB_HALF_T + PAD_HALF), 0.0)
     knob_app = knob_pt(-0.8, -(KNOB_HALF_T + PAD_HALF), 0.0)
     hx, hy, hz = DRAWER_HANDLE
-    drawer_push = cab + jnp.array([hx, hy + q[Q_DRAWER_BOTTOM] - PAD_HALF + DRAWER_LEAD, hz])
+    drawer_push = cab + jnp.array([hx, hy + DRAWER_PUSH_Q - PAD_HALF, hz])
     drawer_app = cab + jnp.array([hx, hy + q[Q_DRAWER_BOTTOM] - PAD_HALF - 0.04, hz])
 
     def door_pt(dtheta, off):
@@ -502,8 +515,11 @@ def pick(geo: _Geo, slot: int, stage: int) -> list[Phase]:
     top = float(h[2])
     narrow = min(h[0], h[1])
     if 2 * narrow > TOP_TOUCH_WIDTH:
-        # pads on the top face: pad centres within the sim's 1 cm attach margin
-        dz, xy_noise, yaw_mode, yaw_val, yaw_noise = top + 0.0055, 0.008, YAW_HOME, 0.0, 0.3
+        # pads on the top face: pad centres (3.6 mm over the grip site) within the sim's 1 cm
+        # attach margin. The close phase latches the eef of the step before the descend's last
+        # move, up to descend_tol (1.5 mm) above this target: at +5.5 mm the pads ended up to
+        # 10.6 mm over the top (no attach, 3 failed lifts); +4.5 mm keeps them at 8.1-9.6 mm
+        dz, xy_noise, yaw_mode, yaw_val, yaw_noise = top + 0.0045, 0.008, YAW_HOME, 0.0, 0.3
         dz_noise, descend_tol = 0.0, 0.0015
     else:
         # fingers either side of the narrow axis; closing axis is the hand x (yaw + 90 deg)
@@ -692,15 +708,15 @@ def knob_on(stage) -> list[Phase]:
 
 
 def drawer_close(stage) -> list[Phase]:
-    """Pads against the bottom-drawer handle, pushed shut. The hand is pitched back (tilt)
-    so the palm, 5-10 cm above the pads, clears the middle drawer's handle, which sits right
-    above and flush with the closed bottom handle (else the palm stalls on it)."""
+    """Pads against the bottom-drawer handle, pushed shut towards a fixed point. The hand is
+    pitched back (DRAWER_TILT) so the palm stays clear of the middle drawer's handle, which
+    sits right above and flush with the closed bottom handle, and of the box-pair cull."""
     return [
         Phase(stage, ABS, P_DRAWER_APPROACH, offset=(0, 0, 0.09), noise=(0.01, 0.005, 0.02, 0.1), speed=1.0,
               tol=0.015, max_steps=60, grip=1.0, yaw_mode=YAW_HOME, tilt=DRAWER_TILT, name="drawer_above"),
         Phase(stage, ABS, P_DRAWER_APPROACH, noise=(0.01, 0.0, 0.004, 0), speed=0.4, tol=0.005, max_steps=40,
               grip=1.0, yaw_mode=YAW_KEEP, tilt=DRAWER_TILT, name="drawer_descend"),
-        Phase(stage, ABS, P_DRAWER_PUSH, speed=0.5, tol=0.0, max_steps=110, grip=1.0, yaw_mode=YAW_KEEP,
+        Phase(stage, ABS, P_DRAWER_PUSH, speed=DRAWER_PUSH_SPEED, tol=0.0, max_steps=110, grip=1.0, yaw_mode=YAW_KEEP,
               q_idx=Q_DRAWER_BOTTOM, q_thr=0.004, tilt=DRAWER_TILT, name="drawer_push"),
         Phase(stage, LATCH, offset=(0, -0.05, 0.03), speed=0.5, tol=0.015, max_steps=30, grip=1.0,
               yaw_mode=YAW_KEEP, tilt=DRAWER_TILT, name="drawer_back"),
