@@ -455,6 +455,7 @@ def make_view(priv) -> View:
 TOP_TOUCH_WIDTH = 0.074  # objects whose narrow side exceeds the open pad gap (0.079) minus
 # margin are taken with the pads resting on top (the sim's grasp assist attaches them)
 HALF_PI = float(np.pi / 2)
+PUDDING_RELEASE_GRIP = -0.5  # task 6: partial open (open_frac 0.75) on the pudding's release
 
 
 class _Geo:
@@ -635,8 +636,14 @@ def task_plans(scene) -> tuple[list, list]:
                 else:
                     goal = _region("table_plate_right")
                     rel = -bottom + 0.008  # region centre is on the table top
-                    parts.append(pick(g, sl, k) + place(g, sl, goal, k + 1, True, rel, rel + 0.10,
-                                                        xy_noise=0.015) + [back_off(k + 1)])
+                    # the pudding lands ~9 cm right of the mug: a full open swings the left pad
+                    # 1.7 cm towards it (knocked the mug off the plate). Open only to a 6 cm gap
+                    # (grip -0.5: released, pads ~7 mm clear of the pudding) and lift clear of
+                    # the mug's rim before the retract opens the hand fully.
+                    pl = place(g, sl, goal, k + 1, True, rel, rel + 0.10, xy_noise=0.015)
+                    pl[-1] = dataclasses.replace(pl[-1], grip=PUDDING_RELEASE_GRIP)
+                    bo = dataclasses.replace(back_off(k + 1, dz=0.13, dy=0.02), grip=PUDDING_RELEASE_GRIP)
+                    parts.append(pick(g, sl, k) + pl + [bo])
             variants = [_two_object_plan(parts[0], parts[1], retract(5), sw) for sw in (False, True)]
             swappable.append(True)
         elif i == 8:  # both moka pots on the stove; the left one (pot 2, smaller y) first
