@@ -117,7 +117,7 @@ class Runner:
         data["device"] = device_info()
         art.atomic_write_json(path, data)
 
-    def snapshot(self, folder: Path, key) -> "object":
+    def snapshot(self, folder: Path, key):
         """Where a training step keeps its state while it runs (`model.train.Snapshot`), so
         that a killed run resumes mid-way; tagged with the artifact's hash."""
         from stagejax.model.train import Snapshot
@@ -125,14 +125,22 @@ class Runner:
         folder = Path(folder)
         return Snapshot(str(folder.parent / f".{folder.name}.snapshot"), art.hash_key(key))
 
-    def _step(self, name: str, folder: Path, key: dict, build, in_place: bool = False):
+    def _step(self, name: str, folder: Path, key: dict, build, in_place: bool = False,
+              snapshot=None):
         """Reuse `folder` if complete for `key`, else build it. `build(dir) -> dict | None`
         (extra timing info). Returns (folder, seconds, or None when reused).
 
         By default `build` fills a temp folder that is published whole. `in_place` steps
         (demos) write into `folder` itself because the builder resumes per task on its own;
-        their DONE marker is still written last.
+        their DONE marker is still written last. `snapshot` (a training step's, see
+        `Runner.snapshot`) is deleted once the folder is complete.
         """
+        folder, seconds = self._build_step(name, folder, key, build, in_place)
+        if snapshot is not None:
+            _drop(snapshot)
+        return folder, seconds
+
+    def _build_step(self, name: str, folder: Path, key: dict, build, in_place: bool):
         folder = Path(folder)
         art.clean_stale_temps(folder.parent)
         if art.check_complete(folder, key, force=self.opts.force):
@@ -282,8 +290,8 @@ class Runner:
         def build(tmp):
             return _train_pretrain(self, corpus_dir, tmp, snap)
 
-        folder, _ = self._step("pretrain", self.folder("pretrain"), self.key("pretrain"), build)
-        _drop(snap)
+        folder, _ = self._step("pretrain", self.folder("pretrain"), self.key("pretrain"), build,
+                               snapshot=snap)
         return folder
 
     def progress_model(self) -> Path:
@@ -294,8 +302,8 @@ class Runner:
         def build(tmp):
             return _train_progress(self, demos_dir, source, tmp, snap)
 
-        folder, _ = self._step("progress", self.folder("progress"), self.key("progress"), build)
-        _drop(snap)
+        folder, _ = self._step("progress", self.folder("progress"), self.key("progress"), build,
+                               snapshot=snap)
         return folder
 
     def finetune(self, arrangement: str, seed: int, interface: str, prog: Progress | None = None):
@@ -326,9 +334,7 @@ class Runner:
         def build(tmp):
             return _train_finetune(self, demos_dir, init_ckpt, tmp, interface, steps, seed, snap)
 
-        done = self._step(name, folder, key, build)
-        _drop(snap)
-        return done
+        return self._step(name, folder, key, build, snapshot=snap)
 
     def _init_ckpt(self, arrangement: str, seed: int) -> Path:
         if arrangement == "direct":
