@@ -13,7 +13,9 @@ by the call that completes both arrangements; their total is the sum of all call
 Prints a table of every step (demos, corpus, pretrain, progress, each fine-tune, each
 evaluation): wall time, compile time (JAX's compile events), peak device memory, evaluation env
 steps/s; and writes it to benchmarks/results/protocol_<preset>_<device>.json with the card's
-name. The run's own output folder keeps OUT/timings.json and the CSVs and tables.
+name, and the same JSON to OUT/run.json, beside the CSVs, where `stagejax.run report` reads the
+date, card and wall time that head the README tables. The run's own output folder keeps
+OUT/timings.json and the CSVs and tables.
 """
 
 from __future__ import annotations
@@ -147,6 +149,8 @@ def main(argv=None) -> int:
     args.results.mkdir(parents=True, exist_ok=True)
     dest = args.results / f"protocol_{preset}_{_slug(card)}.json"
     atomic_write_json(dest, result)
+    # Beside the CSVs too: `stagejax.run report` heads the README tables with it.
+    atomic_write_json(out / "run.json", result)
 
     head = f"{'step':<34} {'wall s':>8} {'compile s':>9} {'peak GiB':>8} {'env st/s':>9} {'success':>9}"
     print(f"\nprotocol {preset} on {card} x{result['devices_used']}")

@@ -229,6 +229,11 @@ def build_parser() -> argparse.ArgumentParser:
     sp = sub.add_parser("report", help="Rebuild tables and plots from the CSVs under --out.")
     sp.add_argument("--preset", default="auto", help="only used for the default --out")
     sp.add_argument("--out", type=Path, default=None, help="folder holding <arrangement>/")
+    sp.add_argument("--readme", type=Path, default=None, metavar="README.md",
+                    help="also write the tables between this file's results markers")
+    sp.add_argument("--check", action="store_true",
+                    help="with --readme: change nothing; exit 1 if the README's tables differ "
+                         "from the ones rebuilt from the CSVs")
     return p
 
 
@@ -248,8 +253,20 @@ def _dispatch(args) -> int:
     if args.command == "report":
         from stagejax.experiment import runner
 
+        from stagejax.experiment import report as report_mod
+
         out = args.out or Path("runs") / _preset_name(args.preset)
+        if args.check:
+            if args.readme is None:
+                raise ConfigError("--check compares against a README: add --readme README.md")
+            same = report_mod.readme_matches(args.readme, out)
+            print(f"{args.readme}: results section {'matches' if same else 'differs from'} "
+                  f"the tables rebuilt from {out}")
+            return 0 if same else 1
         runner.report(out)
+        if args.readme is not None:
+            changed = report_mod.update_readme(args.readme, out)
+            print(f"{args.readme}: results section {'updated' if changed else 'unchanged'}")
         return 0
 
     if getattr(args, "interface", None):

@@ -64,3 +64,10 @@ def test_protocol_in_pieces_sums_every_call(tmp_path, monkeypatch):
     assert result["total_wall_s"] == pytest.approx(first + ledger["calls"][1]["total_wall_s"], abs=0.15)
     assert result["overrides"] == ["train.direct_steps=3"]
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    # The same result sits beside the CSVs, and the report heads the README tables with it.
+    assert json.loads((out / "run.json").read_text()) == result
+    from stagejax.experiment import report
+
+    header = report.run_header(out)
+    assert header.startswith(f"Run {result['time'][:10]} on one {result['card']}, preset `smoke`")
+    assert "over 2 call(s)" in header

@@ -178,3 +178,88 @@ def test_pointer_trace_steps_at_advances():
     assert t.tolist() == [0, 16, 16, 40, 40, 100] and k.tolist() == [1, 1, 2, 2, 3, 3]
     t, k = pointer_trace([], 7)
     assert t.tolist() == [0, 7] and k.tolist() == [1, 1]
+
+
+def test_orderings_are_judged_against_the_published_means(tmp_path):
+    # Ours: Original 60 > Stage-State 50 > TaskCtx 40 in every run (20 episodes per cell).
+    # The study's direct table (57.45 > 54.36 > 50.24) has that ranking; its continuation
+    # table (Stage-State 53.75 > TaskCtx 50.00 > Original 49.07) does not.
+    succ = {"original": [_first(12)] * 3, "stage_state": [_first(10)] * 3,
+            "taskctx": [_first(8)] * 3}
+    for arr in ("direct", "continuation"):
+        write_rows(tmp_path / arr / "episodes.csv", _rows(arr, succ))
+    block = report.readme_block(tmp_path, resamples=500)
+    direct, continuation = block.split("### Baseline-first continuation")
+    assert ("Ranking by mean: the study Original > Ordinal Stage-State > TaskCtx; ours "
+            "Original > Ordinal Stage-State > TaskCtx.") in direct
+    # TaskCtx - Original: study 50.24 - 57.45 = -7.21, ours -20; 4 of 20 episodes differ in
+    # every run, so the paired interval lies below zero.
+    assert "| TaskCtx − Original | -7.21 | -20.00 | agrees | yes |" in direct
+    assert "| Ordinal Stage-State − TaskCtx | +4.12 | +10.00 | agrees |" in direct
+    assert "3 of 3 orderings have the study's sign" in direct
+    assert ("the study Ordinal Stage-State > TaskCtx > Original; ours Original > "
+            "Ordinal Stage-State > TaskCtx.") in continuation
+    assert "| TaskCtx − Original | +0.93 | -20.00 | disagrees | yes |" in continuation
+    assert "| Ordinal Stage-State − Original | +4.68 | -10.00 | disagrees |" in continuation
+    assert "1 of 3 orderings have the study's sign" in continuation
+    # report.md of an arrangement carries the same section.
+    report.build(tmp_path / "direct", resamples=500, plots=False)
+    assert "## Orderings against the study" in (tmp_path / "direct" / "report.md").read_text()
+
+
+def test_ranking_marks_ties_at_the_tables_precision():
+    assert report._ranking({"original": 50.0, "taskctx": 50.001, "stage_state": 40.0}) == \
+        "TaskCtx = Original > Ordinal Stage-State"
+
+
+def test_readme_block_is_headed_by_the_runs_date_card_and_wall_time(tmp_path):
+    succ = {i: [_first(5), _first(6), _first(7)] for i in IFACES}
+    for arr in ("direct", "continuation"):
+        write_rows(tmp_path / arr / "episodes.csv", _rows(arr, succ))
+    assert report.run_header(tmp_path) == ""  # no run.json: no header line
+    info = {"time": "2026-12-12T17:00:00", "card": "NVIDIA H100 80GB HBM3", "preset": "paper",
+            "git_commit": "abc1234", "calls": 3, "wall_s": {"direct": 905.4, "continuation": 241.0},
+            "total_wall_s": 1190.2}
+    (tmp_path / "run.json").write_text(json.dumps(info))
+    block = report.readme_block(tmp_path, resamples=200)
+    assert ("Run 2026-12-12 on one NVIDIA H100 80GB HBM3, preset `paper`, commit `abc1234`. "
+            "Wall time from an empty output folder, compilation included: direct 15 min 05 s, "
+            "continuation 4 min 01 s; 19 min 50 s in all over 3 call(s)") in block
+    del info["wall_s"]
+    (tmp_path / "run.json").write_text(json.dumps(info))
+    with pytest.raises(report.InputError, match=r"run\.json: missing field\(s\) wall_s"):
+        report.readme_block(tmp_path, resamples=200)
+    (tmp_path / "run.json").write_text("{not json")
+    with pytest.raises(report.InputError, match=r"run\.json: not valid JSON"):
+        report.build_report(tmp_path, resamples=200, plots=False)
+    assert not (tmp_path / "direct" / "table.md").exists()  # stopped before writing
+
+
+def test_report_cli_writes_and_checks_the_readme_section(tmp_path, capsys):
+    from stagejax import run
+
+    succ = {i: [_first(5), _first(6), _first(7)] for i in IFACES}
+    write_rows(tmp_path / "res" / "direct" / "episodes.csv", _rows("direct", succ))
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# x\n\n{report.README_BEGIN}\nold\n{report.README_END}\n\ntail\n")
+    out = str(tmp_path / "res")
+    assert run.main(["report", "--out", out, "--readme", str(readme)]) == 0
+    text = readme.read_text()
+    assert text.startswith("# x\n\n") and text.endswith("\ntail\n") and "old" not in text
+    assert "| Original | 25.00 | 30.00 | 35.00 | **30.00 ± 5.00** |" in text
+    assert run.main(["report", "--out", out, "--readme", str(readme), "--check"]) == 0
+    readme.write_text(text.replace("30.00 ± 5.00", "30.01 ± 5.00"))
+    assert run.main(["report", "--out", out, "--readme", str(readme), "--check"]) == 1
+    assert "differs from" in capsys.readouterr().out
+    readme.write_text("no markers\n")
+    assert run.main(["report", "--out", out, "--readme", str(readme)]) == 2
+    assert "results markers not found" in capsys.readouterr().err
+
+
+RESULTS = Path(__file__).resolve().parents[1] / "experiments" / "results"
+
+
+@pytest.mark.skipif(not any((RESULTS / a / "episodes.csv").is_file() for a in report.ARRANGEMENTS),
+                    reason="no protocol results committed under experiments/results yet")
+def test_readme_tables_are_the_ones_rebuilt_from_the_committed_csvs():
+    assert report.readme_matches(RESULTS.parent.parent / "README.md", RESULTS)

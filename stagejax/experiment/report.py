@@ -6,7 +6,9 @@
                          std, ddof 1) of the success rate in percent, 2 decimals. The episode
                          count of each cell is the number of CSV rows, as in the study.
   report.md              that table, the study's published table, the paired differences
-                         per run with a paired bootstrap 95% interval, k/n with Wilson 95%
+                         per run with a paired bootstrap 95% interval, which orderings agree
+                         with the study's (sign of each difference, and whether our interval
+                         excludes zero), k/n with Wilson 95%
                          intervals per cell, and the per-task success table
   per_task.csv, cells.csv, differences.csv   the same numbers as CSV
   per_task.png           per-task success by interface (pooled over runs, Wilson bars)
@@ -28,6 +30,7 @@ Only (task, episode) pairs present for both interfaces in every run enter the bo
 from __future__ import annotations
 
 import io
+import json
 import math
 from pathlib import Path
 
@@ -271,6 +274,64 @@ def differences_md(diffs, n_runs: int) -> str:
     return _md_table(header, rows)
 
 
+def published_means(arrangement: str) -> dict:
+    """The study's mean success rate (%) per interface, from its published table."""
+    return {i: float(v[1]) for i, v in PUBLISHED[arrangement].items()}
+
+
+def _ranking(means: dict) -> str:
+    """'A > B > C' by mean, '=' where the two-decimal values tie (the tables' precision)."""
+    order = sorted(means, key=lambda i: (-means[i], INTERFACES.index(i)))
+    text = INTERFACE_LABELS[order[0]]
+    for prev, cur in zip(order, order[1:]):
+        text += (" = " if fmt(means[prev]) == fmt(means[cur]) else " > ") + INTERFACE_LABELS[cur]
+    return text
+
+
+def agreement_rows(arrangement: str, diffs) -> list[dict]:
+    """Per interface pair: the study's difference of means against ours, whether the signs
+    agree, and whether our paired bootstrap interval excludes zero (the ordering is then
+    resolved by our data, not only by its point estimate)."""
+    pub = published_means(arrangement)
+    out = []
+    for d in diffs:
+        study = pub[d["a"]] - pub[d["b"]]
+        ours = d["mean"]
+        if not math.isfinite(ours):
+            verdict = "n/a"
+        elif fmt(ours) == fmt(0.0):
+            verdict = "no difference in ours"
+        elif (ours > 0) == (study > 0):
+            verdict = "agrees"
+        else:
+            verdict = "disagrees"
+        lo, hi = d["boot_low"], d["boot_high"]
+        resolved = math.isfinite(lo) and math.isfinite(hi) and (lo > 0 or hi < 0)
+        out.append({"a": d["a"], "b": d["b"], "study": study, "ours": ours, "verdict": verdict,
+                    "ci_excludes_zero": resolved})
+    return out
+
+
+def agreement_md(arrangement: str, res: Results, diffs) -> str:
+    """Plain statement of which orderings agree with the study's (README and report.md)."""
+    if arrangement not in PUBLISHED:
+        return ""
+    ours = {i: mean_std(res.run_rates(i))[0] for i in res.interfaces}
+    pub = {i: m for i, m in published_means(arrangement).items() if i in res.interfaces}
+    rows = agreement_rows(arrangement, diffs)
+    lines = [f"Ranking by mean: the study {_ranking(pub)}; ours {_ranking(ours)}.\n\n",
+             _md_table(["Difference (points)", "Study", "Ours", "Sign vs the study",
+                        "Our 95% CI excludes 0"],
+                       [[f"{INTERFACE_LABELS[r['a']]} − {INTERFACE_LABELS[r['b']]}",
+                         fmt_signed(r["study"]), fmt_signed(r["ours"]), r["verdict"],
+                         "yes" if r["ci_excludes_zero"] else "no"] for r in rows])]
+    agree = [r for r in rows if r["verdict"] == "agrees"]
+    lines.append(f"\n{len(agree)} of {len(rows)} orderings have the study's sign; "
+                 f"{sum(r['ci_excludes_zero'] for r in agree)} of those are resolved by our "
+                 "bootstrap interval.\n")
+    return "".join(lines)
+
+
 def cells_rows(res: Results):
     rows = []
     for i in res.interfaces:
@@ -345,6 +406,8 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
               f"A − B in percentage points. Paired bootstrap: {resamples} resamples, seed "
               f"{seed}; runs resampled with replacement, then episodes within each task "
               f"(pairs = same run, task and episode).\n\n", differences_md(diffs, len(res.seeds))]
+    if arrangement in PUBLISHED:
+        parts += ["\n## Orderings against the study\n\n", agreement_md(arrangement, res, diffs)]
     parts += ["\n## Success counts with Wilson 95% intervals\n\n",
               _md_table(["Method", "Run", "Train seed", "k/n", "Rate", "Wilson 95%"],
                         [[c[0], c[2], c[3], f"{c[4]}/{c[5]}", c[6], f"[{c[7]}, {c[8]}]"]
@@ -370,12 +433,46 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
     return written
 
 
+RUN_INFO = "run.json"  # benchmarks/protocol.py's result, copied beside the arrangements
+_RUN_FIELDS = ("time", "card", "preset", "git_commit", "calls", "wall_s", "total_wall_s")
+
+
+def _minutes(seconds: float) -> str:
+    m, s = divmod(int(round(seconds)), 60)
+    return f"{m} min {s:02d} s"
+
+
+def run_header(out_dir) -> str:
+    """When, where and how fast the CSVs were made, from `out_dir/run.json` ('' if absent)."""
+    path = Path(out_dir) / RUN_INFO
+    if not path.is_file():
+        return ""
+    try:
+        info = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise InputError(f"{path}: not valid JSON ({e})") from None
+    missing = [k for k in _RUN_FIELDS if k not in info] if isinstance(info, dict) else ["(object)"]
+    if missing:
+        raise InputError(f"{path}: missing field(s) {', '.join(missing)}")
+    walls = info["wall_s"]
+    if not all(isinstance(walls.get(a), (int, float)) for a in ARRANGEMENTS):
+        raise InputError(f"{path}: field wall_s needs numbers for {' and '.join(ARRANGEMENTS)}")
+    return (f"Run {str(info['time'])[:10]} on one {info['card']}, preset `{info['preset']}`, "
+            f"commit `{info['git_commit']}`. Wall time from an empty output folder, compilation "
+            f"included: direct {_minutes(walls['direct'])}, continuation "
+            f"{_minutes(walls['continuation'])}; {_minutes(info['total_wall_s'])} in all over "
+            f"{info['calls']} call(s) of `benchmarks/protocol.py`.")
+
+
 def readme_block(out_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED,
-                 header: str = "") -> str:
+                 header: str | None = None) -> str:
     """The README's results section, rebuilt from `out_dir/<arrangement>/episodes.csv` alone.
 
-    `header` (e.g. run date, card, wall time) is placed verbatim after the begin marker."""
+    `header` (default: `run_header(out_dir)`, the run's date, card and wall time) is placed
+    verbatim after the begin marker."""
     out = Path(out_dir)
+    if header is None:
+        header = run_header(out)
     parts = [README_BEGIN + "\n"]
     if header:
         parts.append(header.rstrip("\n") + "\n\n")
@@ -386,12 +483,14 @@ def readme_block(out_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = B
             continue
         found = True
         res = Results(load_rows(p), str(p))
+        diffs = difference_rows(res, resamples=resamples, seed=seed)
         title = {"direct": "Direct fine-tuning", "continuation": "Baseline-first continuation"}
         parts += [f"### {title[arrangement]} ({arrangement})\n\n", "Ours. ", table_markdown(res),
                   "\nThe study's published table:\n\n", published_table(arrangement),
                   "\nPaired differences (points) with paired bootstrap 95% intervals:\n\n",
-                  differences_md(difference_rows(res, resamples=resamples, seed=seed),
-                                 len(res.seeds)), "\n"]
+                  differences_md(diffs, len(res.seeds)), "\n",
+                  "Orderings against the study:\n\n", agreement_md(arrangement, res, diffs),
+                  "\n"]
     if not found:
         raise InputError(f"no {' or '.join(a + '/episodes.csv' for a in ARRANGEMENTS)} under {out}")
     parts.append(README_END + "\n")
@@ -423,6 +522,7 @@ def build_report(out_dir, **kw) -> list[Path]:
     """`python -m stagejax.run report --out DIR`: every arrangement under DIR, then
     DIR/README_tables.md. Reads only the CSVs (and demos/annotations.json for one plot)."""
     out = Path(out_dir)
+    header = run_header(out)  # a bad run.json stops the report before anything is written
     done = []
     for arrangement in ARRANGEMENTS:
         d = out / arrangement
@@ -432,5 +532,5 @@ def build_report(out_dir, **kw) -> list[Path]:
     if not done:
         raise InputError(f"no {' or '.join(a + '/episodes.csv' for a in ARRANGEMENTS)} under {out}")
     header_kw = {k: v for k, v in kw.items() if k in ("resamples", "seed")}
-    _write(out / "README_tables.md", readme_block(out, **header_kw))
+    _write(out / "README_tables.md", readme_block(out, header=header, **header_kw))
     return done
