@@ -72,6 +72,10 @@ VARIANTS = {
     "dt10_ls4": {"physics_dt": 0.01, "ls_iterations": 4},
     "dt10_ls4_mcp32": {"physics_dt": 0.01, "ls_iterations": 4, "max_contact_points": 32},
     "dt10_it15_mcp32": {"physics_dt": 0.01, "iterations": 15, "max_contact_points": 32},
+    # GPU candidates (mjx-notes: Newton beats CG on an H200 at 500 envs; on the CPU it is
+    # pathological under vmap, so only a GPU run can judge these)
+    "newton": {"solver": "Newton"},
+    "newton_it5": {"solver": "Newton", "iterations": 5},
 }
 
 

@@ -456,6 +456,19 @@ TOP_TOUCH_WIDTH = 0.074  # objects whose narrow side exceeds the open pad gap (0
 # margin are taken with the pads resting on top (the sim's grasp assist attaches them)
 HALF_PI = float(np.pi / 2)
 PUDDING_RELEASE_GRIP = -0.5  # task 6: partial open (open_frac 0.75) on the pudding's release
+# The palm collides and is 18 cm long across the closing axis; its underside is PALM_UNDER over
+# the grip site (hand at the home tilt). The basket is 13-14 cm wide inside, so the palm
+# cannot go below its rim: releasing low put the kinematic palm 4-6 cm into the rim, which
+# pressed the basket 1-3 cm into the table and at times dragged it off with the hand (the
+# lower target rides on the basket: the "lower" phase ran to its limit, tasks 0, 1, 7).
+PALM_UNDER = 0.037
+BASKET_REGION_Z = 0.072  # basket_contain region centre over the basket root
+RIM_CLEAR = 0.01  # palm underside over the basket rim at the release
+# task 6: the pudding's root goes this far +y of the plate's root (region: y 0.05..0.15, plate
+# y +-0.025). At the region centre (~9 cm from the plate) its -y side landed on the plate's
+# rim (plate half 6.9 cm, the pudding up to 3.3 cm yawed) and the palm or the opening -y pad
+# touched the mug: the plate tilted and the mug slid off it.
+PUDDING_DY = 0.112
 
 
 class _Geo:
@@ -510,22 +523,30 @@ def _region(name):
     return P_REG + REGIONS.index(name)
 
 
-def pick(geo: _Geo, slot: int, stage: int) -> list[Phase]:
-    """Approach, descend, close, lift; retried from the approach if the object is not held."""
+def grasp_dz(geo: _Geo, slot: int) -> float:
+    """Grip-site height over the box centre at which `pick` closes on the object."""
     h = geo.half[slot]
     top = float(h[2])
-    narrow = min(h[0], h[1])
-    if 2 * narrow > TOP_TOUCH_WIDTH:
+    if 2 * min(h[0], h[1]) > TOP_TOUCH_WIDTH:
         # pads on the top face: pad centres (3.6 mm over the grip site) within the sim's 1 cm
         # attach margin. The close phase latches the eef of the step before the descend's last
         # move, up to descend_tol (1.5 mm) above this target: at +5.5 mm the pads ended up to
         # 10.6 mm over the top (no attach, 3 failed lifts); +4.5 mm keeps them at 8.1-9.6 mm
-        dz, xy_noise, yaw_mode, yaw_val, yaw_noise = top + 0.0045, 0.008, YAW_HOME, 0.0, 0.3
+        return top + 0.0045
+    return max(top - 0.022, 0.010 - top)
+
+
+def pick(geo: _Geo, slot: int, stage: int) -> list[Phase]:
+    """Approach, descend, close, lift; retried from the approach if the object is not held."""
+    h = geo.half[slot]
+    narrow = min(h[0], h[1])
+    dz = grasp_dz(geo, slot)
+    if 2 * narrow > TOP_TOUCH_WIDTH:  # pads on the top face
+        xy_noise, yaw_mode, yaw_val, yaw_noise = 0.008, YAW_HOME, 0.0, 0.3
         dz_noise, descend_tol = 0.0, 0.0015
     else:
         # fingers either side of the narrow axis; closing axis is the hand x (yaw + 90 deg)
         yaw_axis, _ = geo.narrow_axis(slot)
-        dz = max(top - 0.022, 0.010 - top)
         xy_noise, yaw_mode, yaw_val, yaw_noise = 0.004, YAW_ALIGN, -HALF_PI, 0.12
         dz_noise, descend_tol = 0.004, 0.004
     else_axis = yaw_axis if 2 * narrow <= TOP_TOUCH_WIDTH else 0
@@ -595,7 +616,7 @@ def _two_object_plan(first, second, tail, swap):
 
 def task_plans(scene) -> tuple[list, list]:
     """(canonical, swapped) phase lists of every task, and which tasks can swap."""
-    from stagejax.sim.tasks import TASKS
+    from stagejax.sim.tasks import BASKET_SLOT, TASKS
 
     plans, swappable = [], []
     for t in TASKS:
@@ -607,10 +628,14 @@ def task_plans(scene) -> tuple[list, list]:
                     7: ("alphabet_soup_1", "cream_cheese_1")}[i]
             basket = _region("basket_contain")
 
+            # basket rim over the region centre; the release keeps the palm RIM_CLEAR over it
+            rim = float(g.cen_w[BASKET_SLOT, 2] + g.ext[BASKET_SLOT, 2]) - BASKET_REGION_Z
+
             def into_basket(obj, k, y):
                 h = float(g.half[s[obj], 2])
+                release = max(-BASKET_REGION_Z + 0.04 + h, rim + RIM_CLEAR - PALM_UNDER - grasp_dz(g, s[obj]))
                 return (pick(g, s[obj], k) +
-                        place(g, s[obj], basket, k + 1, False, release_dz=-0.072 + 0.04 + h,
+                        place(g, s[obj], basket, k + 1, False, release_dz=release,
                               clear_dz=0.07 + h + 0.05, xy=(0.0, y), xy_noise=0.012) + [back_off(k + 1)])
 
             first, second = into_basket(a, 1, -0.022), into_basket(b, 3, 0.022)
@@ -634,13 +659,16 @@ def task_plans(scene) -> tuple[list, list]:
                     parts.append(pick(g, sl, k) + place(g, sl, goal, k + 1, True, rel, rel + 0.10,
                                                         xy_noise=0.008) + [back_off(k + 1)])
                 else:
-                    goal = _region("table_plate_right")
-                    rel = -bottom + 0.008  # region centre is on the table top
-                    # the pudding lands ~9 cm right of the mug: a full open swings the left pad
+                    # right of the plate (PUDDING_DY from its root, inside table_plate_right);
+                    # the plate root is -bottom(plate) over the table top
+                    plate = s["plate_1"]
+                    goal = P_ROOT + plate
+                    rel = -bottom + 0.008 + g.bottom(plate)
+                    # the pudding lands next to the mug: a full open swings the left pad
                     # 1.7 cm towards it (knocked the mug off the plate). Open only to a 6 cm gap
                     # (grip -0.5: released, pads ~7 mm clear of the pudding) and lift clear of
                     # the mug's rim before the retract opens the hand fully.
-                    pl = place(g, sl, goal, k + 1, True, rel, rel + 0.10, xy_noise=0.015)
+                    pl = place(g, sl, goal, k + 1, True, rel, rel + 0.10, xy=(0.0, PUDDING_DY), xy_noise=0.006)
                     pl[-1] = dataclasses.replace(pl[-1], grip=PUDDING_RELEASE_GRIP)
                     bo = dataclasses.replace(back_off(k + 1, dz=0.13, dy=0.02), grip=PUDDING_RELEASE_GRIP)
                     parts.append(pick(g, sl, k) + pl + [bo])
