@@ -225,6 +225,8 @@ def test_readme_block_is_headed_by_the_runs_date_card_and_wall_time(tmp_path):
     assert ("Run 2026-12-12 on one NVIDIA H100 80GB HBM3, preset `paper`, commit `abc1234`. "
             "Wall time from an empty output folder, compilation included: direct 15 min 05 s, "
             "continuation 4 min 01 s; 19 min 50 s in all over 3 call(s)") in block
+    (tmp_path / "run.json").write_text(json.dumps({**info, "devices_used": 8}))
+    assert report.run_header(tmp_path).startswith("Run 2026-12-12 on 8 x NVIDIA H100 80GB HBM3,")
     del info["wall_s"]
     (tmp_path / "run.json").write_text(json.dumps(info))
     with pytest.raises(report.InputError, match=r"run\.json: missing field\(s\) wall_s"):

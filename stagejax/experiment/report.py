@@ -457,7 +457,9 @@ def run_header(out_dir) -> str:
     walls = info["wall_s"]
     if not all(isinstance(walls.get(a), (int, float)) for a in ARRANGEMENTS):
         raise InputError(f"{path}: field wall_s needs numbers for {' and '.join(ARRANGEMENTS)}")
-    return (f"Run {str(info['time'])[:10]} on one {info['card']}, preset `{info['preset']}`, "
+    n = info.get("devices_used", 1)
+    where = f"one {info['card']}" if n == 1 else f"{n} x {info['card']}"
+    return (f"Run {str(info['time'])[:10]} on {where}, preset `{info['preset']}`, "
             f"commit `{info['git_commit']}`. Wall time from an empty output folder, compilation "
             f"included: direct {_minutes(walls['direct'])}, continuation "
             f"{_minutes(walls['continuation'])}; {_minutes(info['total_wall_s'])} in all over "
