@@ -251,9 +251,8 @@ def main(argv=None) -> int:
 
 def _dispatch(args) -> int:
     if args.command == "report":
-        from stagejax.experiment import runner
-
         from stagejax.experiment import report as report_mod
+        from stagejax.experiment import runner
 
         out = args.out or Path("runs") / _preset_name(args.preset)
         if args.check:
@@ -265,7 +264,8 @@ def _dispatch(args) -> int:
             return 0 if same else 1
         runner.report(out)
         if args.readme is not None:
-            changed = report_mod.update_readme(args.readme, out)
+            block = (out / "README_tables.md").read_text()  # just written by runner.report
+            changed = report_mod.update_readme(args.readme, out, block=block)
             print(f"{args.readme}: results section {'updated' if changed else 'unchanged'}")
         return 0
 

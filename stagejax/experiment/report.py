@@ -499,8 +499,9 @@ def readme_block(out_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = B
     return "".join(parts)
 
 
-def update_readme(readme_path, out_dir, **kw) -> bool:
-    """Replace the text between the README markers with `readme_block`; True if it changed."""
+def update_readme(readme_path, out_dir, block: str | None = None, **kw) -> bool:
+    """Replace the text between the README markers with `block` (default: `readme_block`,
+    which reruns the bootstraps; `build_report`'s README_tables.md holds the same text)."""
     path = Path(readme_path)
     text = path.read_text()
     if README_BEGIN not in text or README_END not in text:
@@ -508,7 +509,7 @@ def update_readme(readme_path, out_dir, **kw) -> bool:
                          f"{README_END}")
     lo = text.index(README_BEGIN)
     hi = text.index(README_END) + len(README_END) + 1
-    new = text[:lo] + readme_block(out_dir, **kw) + text[hi:]
+    new = text[:lo] + (readme_block(out_dir, **kw) if block is None else block) + text[hi:]
     if new != text:
         _write(path, new)
     return new != text
