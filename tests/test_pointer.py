@@ -15,6 +15,8 @@ _update = jax.jit(pointer.update, static_argnames=("threshold", "min_frames"))
 ks = st.integers(1, K_MAX)
 frames = st.integers(0, 600)
 probs = st.floats(0.0, 1.0, allow_nan=False, width=32)
+# The rule is applied to float32 progress: float32(0.8) itself is "not above 0.8".
+THRESH32 = np.float32(0.8)
 
 
 def _call(k, f, p, k_tau):
@@ -59,10 +61,10 @@ def test_monotone_bounded_at_most_one_step(k_tau, data, f, p):
     assert nk - k in (0, 1)
     if nk == k + 1:
         assert nf == 0  # counter restarts on advance
-        assert p > 0.8 and f >= 15
+        assert np.float32(p) > THRESH32 and f >= 15
     else:
         assert nf == f
-        assert k == k_tau or p <= 0.8 or f < 15
+        assert k == k_tau or np.float32(p) <= THRESH32 or f < 15
 
 
 @settings(max_examples=40, deadline=None)
@@ -74,7 +76,7 @@ def test_closed_loop_sequence_matches_numpy_reference(k_tau, ps):
     rk, rf = 1, 0
     for p in ps:
         k, f = _call(k, f, p, k_tau)
-        if np.float32(p) > 0.8 and rf >= 15 and rk < k_tau:
+        if np.float32(p) > THRESH32 and rf >= 15 and rk < k_tau:
             rk, rf = rk + 1, 0
         assert (k, f) == (rk, rf)
         f, rf = f + 8, rf + 8
