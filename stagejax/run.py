@@ -99,6 +99,8 @@ def resolve_config(args) -> config_mod.StudyConfig:
         train["group"] = args.train_group
     if getattr(args, "tasks", None):
         rollout["tasks"] = parse_tasks(args.tasks)
+    if getattr(args, "eval_group", None):
+        rollout["eval_group"] = args.eval_group
     if _positive("--episodes", getattr(args, "episodes", None)) is not None:
         if args.episodes > 50:
             raise ConfigError(f"--episodes {args.episodes}: LIBERO has 50 evaluation init states "
@@ -223,6 +225,10 @@ def build_parser() -> argparse.ArgumentParser:
                             help="fine-tunes trained together as one vmapped program: each "
                                  "(seed, interface) alone, the interfaces of a seed, or all "
                                  "(default: the preset's train.group)")
+            sp.add_argument("--eval-group", choices=("cell", "seed", "all"), default=None,
+                            help="evaluations stepped together as one vmapped program, "
+                                 "grouped as --train-group (default: the preset's "
+                                 "rollout.eval_group; results do not depend on it)")
             sp.add_argument("--no-report", action="store_true",
                             help="skip assembling episodes.csv and table.md")
 

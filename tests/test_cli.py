@@ -103,12 +103,13 @@ def test_report_without_results(tmp_path, capsys):
 def test_options_become_config_overrides():
     args = run.build_parser().parse_args(
         ["direct", "--preset", "smoke", "--seeds", "7, 3", "--interfaces", "stage-state,original",
-         "--tasks", "9,1", "--episodes", "3", "--n-envs", "5"])
+         "--tasks", "9,1", "--episodes", "3", "--n-envs", "5", "--eval-group", "seed"])
     cfg = run.resolve_config(args)
     assert cfg.train.seeds == (7, 3)  # the user's order: it numbers the runs
     assert cfg.interfaces == ("original", "stage_state")  # the study's order
     assert cfg.rollout.tasks == (1, 9)
     assert (cfg.rollout.episodes_per_task, cfg.rollout.n_envs) == (3, 5)
+    assert cfg.rollout.eval_group == "seed" != C.get_preset("smoke").rollout.eval_group
     assert cfg.train.direct_steps == C.get_preset("smoke").train.direct_steps
     with pytest.raises(C.ConfigError, match="repeats"):
         run.parse_seeds("1,1")
