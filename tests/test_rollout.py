@@ -9,6 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from stagejax import config as C
 from stagejax.errors import ConfigError
 from stagejax.rollout import loop
 
@@ -230,26 +231,71 @@ print("ok", len(one.success))
     assert run_on_cpu_devices(code, 8).strip() == "ok 15"
 
 
-def test_video_names_frames_and_mp4(tmp_path):
-    import cv2
-
+def test_video_names_frames_and_stage_lines():
     from stagejax.rollout import video
 
     assert video.video_name("taskctx", 3, 7, 57, False) == "taskctx_task3_init07_ep057_failure.mp4"
-    # (R=2 requests, stride 8, C=2 cameras, 16x16) -> 11 frames of 128 x 256 (x8 nearest).
+    # (R=2 requests, stride 8, C=2 cameras, 16x16) -> the first 11 control steps' frames.
     obs = np.zeros((2, 8, 2, 16, 16, 3), np.uint8)
-    obs[:, :, 1, :, :, 0] = 200  # second camera red
+    obs[1, :, 1] = 200  # second request, second camera
     frames = video.episode_frames(obs, steps=11)
-    assert frames.shape == (11, 128, 256, 3)
-    assert frames[0, 5, 200, 0] == 200 and frames[0, 5, 20, 0] == 0  # side by side
-    path = video.write_mp4(tmp_path / "v.mp4", frames, fps=20)
-    cap = cv2.VideoCapture(str(path))
-    n = 0
-    while cap.read()[0]:
-        n += 1
-    assert n == 11 and [p.name for p in tmp_path.iterdir()] == ["v.mp4"]
+    assert frames.shape == (11, 2, 16, 16, 3)
+    assert (frames[8:, 1] == 200).all() and (frames[:8] == 0).all() and (frames[8:, 0] == 0).all()
+    lines = video.stage_lines([1, 2], [0.25, np.nan], stride=8, steps=11, phrases=("A", "B"))
+    assert lines == ["1/2 A   progress 0.25"] * 8 + ["2/2 B"] * 3
     with pytest.raises(ConfigError, match="--video"):
         video.select_episodes(None, "some")
+
+
+def test_save_videos_films_the_chosen_episodes_and_warns_on_a_differing_rerun(tmp_path, monkeypatch):
+    """save_videos' glue on a stub closed loop (the real-env pass is the slow test below):
+    it re-runs exactly the chosen episodes, names files by the evaluation's records, and says
+    when the re-run disagrees with them."""
+    import types
+
+    import cv2
+
+    from stagejax.rollout import evaluation, video
+
+    n, r = 3, 2
+    rec = evaluation.EpisodeRecords(
+        task_id=np.array([2, 2, 5], np.int32), episode=np.array([0, 51, 4], np.int32),
+        init_state=np.array([0, 1, 4], np.int32), success=np.array([True, False, False]),
+        steps=np.array([9, 16, 12], np.int32), final_stage=np.ones(n, np.int32),
+        num_stages=np.full(n, 4, np.int32), advance_steps=np.full((n, 5), -1, np.int32),
+        progress=np.zeros((n, r), np.float32), stage=np.ones((n, r), np.int32),
+        interface=1, rollout_seed=7001)
+    calls = []
+
+    def fake_run_episodes(scene, pol, prog, interface, prompts, ns, cfg, task_id, episode, **kw):
+        calls.append((interface, task_id.tolist(), episode.tolist(), kw["record_frames"]))
+        steps = np.array([16, 13], np.int32)  # episode 4 re-runs one step longer
+        frames = np.zeros((2, r, 8, 2, 16, 16, 3), np.uint8)
+        return types.SimpleNamespace(success=np.zeros(2, bool), steps=steps,
+                                     stage=np.ones((2, r), np.int32),
+                                     progress=np.full((2, r), 0.5, np.float32),
+                                     frames={"images": frames}), None
+
+    monkeypatch.setattr(evaluation, "run_episodes", fake_run_episodes)
+    cfg = C.get_preset("smoke")
+    lines = []
+    paths = video.save_videos(None, None, None, "taskctx", None, None, cfg, rec, tmp_path,
+                              which="failures", log=lines.append)
+    assert calls == [("taskctx", [2, 5], [51, 4], True)]
+    assert [p.name for p in paths] == ["taskctx_task2_init01_ep051_failure.mp4",
+                                       "taskctx_task5_init04_ep004_failure.mp4"]
+    for path, steps in zip(paths, (16, 13)):  # every control step, both cameras, a text band
+        cap = cv2.VideoCapture(str(path))
+        shapes = []
+        while True:
+            ok, frame = cap.read()
+            if not ok:
+                break
+            shapes.append(frame.shape)
+        assert len(shapes) == steps and set(shapes) == {(256 + 72, 2 * 256, 3)}  # 2 panels, 3 text lines
+    assert len(lines) == 1 and "1 re-run episode(s) differ" in lines[0] and "episode 4" in lines[0]
+    assert video.save_videos(None, None, None, "taskctx", None, None, cfg,
+                             rec.select([0]), tmp_path, which="failures") == []
 
 
 def test_lanes_group_the_batch_without_changing_results():

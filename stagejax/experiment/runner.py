@@ -638,20 +638,26 @@ def _finetune_data(r: Runner, demos_dir: Path):
     return _cached(r, ("finetune_data", str(demos_dir)), make)
 
 
-def _task_prompts(r: Runner, tok, demos_dir: Path):
-    """One prompt row per LIBERO-10 task: its instruction and its canonical stage phrases
-    (from the annotation file in use, which may be a user's)."""
+def _stage_phrases(r: Runner, demos_dir: Path) -> list:
+    """Every LIBERO-10 task's stage phrases: from the annotation file in use (which may be a
+    user's), the project's own for tasks it leaves out."""
     from stagejax.data import annotations
     from stagejax.data.stages import STAGE_PHRASES
+
+    ann = annotations.load(_annotations_path(r, demos_dir), k_max=r.cfg.data.k_max)
+    have = set(ann.task_ids)
+    return [ann.task(t).phrases if t in have else STAGE_PHRASES[t]
+            for t in range(len(STAGE_PHRASES))]
+
+
+def _task_prompts(r: Runner, tok, demos_dir: Path):
+    """One prompt row per LIBERO-10 task: its instruction and its stage phrases."""
     from stagejax.model.interfaces import PromptTable
     from stagejax.model.tokenizer import task_languages
 
     def make():
-        ann = annotations.load(_annotations_path(r, demos_dir), k_max=r.cfg.data.k_max)
-        have = set(ann.task_ids)
-        phrases = [ann.task(t).phrases if t in have else STAGE_PHRASES[t]
-                   for t in range(len(STAGE_PHRASES))]
-        return PromptTable.build(tok, r.cfg.model, list(task_languages()), phrases)
+        return PromptTable.build(tok, r.cfg.model, list(task_languages()),
+                                 _stage_phrases(r, demos_dir))
 
     return _cached(r, ("task_prompts", tok.fingerprint, str(demos_dir)), make)
 
@@ -906,7 +912,8 @@ def _write_videos(r: Runner, ckpt: Path, progress_ckpt: Path, eval_dir: Path, in
         return
     cfg, demos_dir = r.cfg, r.folder("demos")
     tok = _load_tokenizer(ckpt)
-    kwargs = r._with_devices(video.save_videos, {"n_envs": cfg.rollout.n_envs, "log": r.log})
+    kwargs = r._with_devices(video.save_videos, {"n_envs": cfg.rollout.n_envs, "log": r.log,
+                                                 "phrases": _stage_phrases(r, demos_dir)})
     paths = video.save_videos(
         _scene(r), _load_params(ckpt, cfg), _load_params(progress_ckpt, cfg), interface,
         _task_prompts(r, tok, demos_dir), NormStats.load(demos_dir / "norm_stats.json"), cfg,

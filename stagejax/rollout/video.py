@@ -5,13 +5,12 @@ run again with `record_frames=True` and the same per-episode keys; since an epis
 depends only on (seed, task, episode), the second pass retraces the first (checked: success
 and steps must agree). Files are `<interface>_task<T>_init<II>_ep<EEE>_<success|failure>.mp4`
 (unique per episode: episodes e and e + 50 share an init state but not a name), 20 fps, the
-cameras side by side.
+cameras side by side under a band with the task, step, success, the active stage and the
+progress estimate (`stagejax.sim.video.write_episode`).
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -37,60 +36,44 @@ def select_episodes(records, which: str) -> np.ndarray:
     return np.arange(len(records))
 
 
-def episode_frames(obs_frames, steps: int, min_size: int = 128) -> np.ndarray:
-    """Per-control-step observations (R, stride, C, H, W, 3) -> video frames (steps, H', W', 3):
-    cameras side by side, upscaled by an integer factor (nearest) to at least `min_size`."""
+def episode_frames(obs_frames, steps: int) -> np.ndarray:
+    """Per-control-step observations (R, stride, C, H, W, 3) -> the episode's first `steps`
+    frames (steps, C, H, W, 3)."""
     imgs = np.asarray(obs_frames)
-    imgs = imgs.reshape((-1,) + imgs.shape[2:])[: max(int(steps), 1)]  # (T, C, H, W, 3)
-    t, c, h, w, _ = imgs.shape
-    frames = imgs.transpose(0, 2, 1, 3, 4).reshape(t, h, c * w, 3)
-    scale = max(1, -(-min_size // h))
-    if scale > 1:
-        frames = frames.repeat(scale, axis=1).repeat(scale, axis=2)
-    return np.ascontiguousarray(frames)
+    return imgs.reshape((-1,) + imgs.shape[2:])[: max(int(steps), 1)]
 
 
-def write_mp4(path, frames, fps: int = 20) -> Path:
-    """uint8 (T, H, W, 3) RGB -> mp4 written atomically (stagejax.sim.video when present)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp.mp4", dir=path.parent)
-    os.close(fd)
-    try:
-        try:
-            from stagejax.sim import video as sim_video  # the sim's writer, if built
-        except ImportError:
-            sim_video = None
-        if sim_video is not None and hasattr(sim_video, "write_mp4"):
-            sim_video.write_mp4(tmp, frames, fps=fps)
-        else:
-            import cv2
-
-            h, w = frames.shape[1:3]
-            writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), float(fps), (w, h))
-            if not writer.isOpened():
-                raise OSError(f"cannot open a video writer for {path}")
-            for f in frames:
-                writer.write(np.ascontiguousarray(f[..., ::-1]))  # RGB -> BGR
-            writer.release()
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-    return path
+def stage_lines(stage, progress, stride: int, steps: int, phrases) -> list[str]:
+    """One overlay line per frame: the pointer that conditioned the frame's action chunk, its
+    phrase, and the progress estimate the pointer read at that request."""
+    stage = np.repeat(np.asarray(stage), stride)[: max(int(steps), 1)]
+    prog = np.repeat(np.asarray(progress, np.float32), stride)[: len(stage)]
+    lines = []
+    for k, p in zip(stage, prog):
+        phrase = phrases[k - 1] if 1 <= k <= len(phrases) else ""
+        est = "" if not np.isfinite(p) else f"   progress {p:.2f}"
+        lines.append(f"{k}/{len(phrases)} {phrase}{est}")
+    return lines
 
 
 def save_videos(scene, policy_params, progress_params, interface, prompts, norm_stats, cfg,
                 records, out_dir, which: str = "failures", *, n_envs=None, devices=None,
-                fps=None, log=None) -> list[Path]:
-    """Re-run the selected episodes of `records` with frames and write one mp4 each."""
+                fps=None, log=None, phrases=None) -> list[Path]:
+    """Re-run the selected episodes of `records` with frames and write one mp4 each: both
+    cameras, with the task, step, success, active stage and progress estimate overlaid.
+
+    `phrases[t]` are task t's stage phrases (default: the project's own, `STAGE_PHRASES`)."""
+    from stagejax.data.stages import STAGE_PHRASES
+    from stagejax.model.interfaces import interface_code
     from stagejax.rollout import evaluation
+    from stagejax.sim import video as sim_video
+    from stagejax.sim.tasks import TASKS
 
     idx = select_episodes(records, which)
     if len(idx) == 0:
         return []
     sub = records.select(idx)
-    name = INTERFACES[evaluation._interface_code(interface)]
+    name = INTERFACES[interface_code(interface)]
     res, _ = evaluation.run_episodes(scene, policy_params, progress_params, interface, prompts,
                                      norm_stats, cfg, sub.task_id, sub.episode, n_envs=n_envs,
                                      devices=devices, record_frames=True, log=log,
@@ -100,10 +83,19 @@ def save_videos(scene, policy_params, progress_params, interface, prompts, norm_
         log(f"[video] warning: {len(mismatch)} re-run episode(s) differ from the evaluation "
             f"(first: task {sub.task_id[mismatch[0]]}, episode {sub.episode[mismatch[0]]})")
     fps = int(fps or round(cfg.sim.control_hz))
+    phrases = STAGE_PHRASES if phrases is None else phrases
+    stride = cfg.rollout.action_stride
     paths = []
     for j in range(len(sub)):
-        frames = episode_frames(res.frames["images"][j], int(res.steps[j]))
-        fname = video_name(name, int(sub.task_id[j]), int(sub.init_state[j]),
-                           int(sub.episode[j]), bool(sub.success[j]))
-        paths.append(write_mp4(Path(out_dir) / fname, frames, fps))
+        task, steps = int(sub.task_id[j]), int(res.steps[j])
+        images = episode_frames(res.frames["images"][j], steps)
+        success = np.zeros(len(images), bool)
+        success[-1] = bool(res.success[j])  # an episode ends at its first success step
+        fname = video_name(name, task, int(sub.init_state[j]), int(sub.episode[j]),
+                           bool(sub.success[j]))
+        path = Path(out_dir) / fname
+        sim_video.write_episode(path, images, TASKS[task].language, success=success,
+                                stages=stage_lines(res.stage[j], res.progress[j], stride, steps,
+                                                   phrases[task]), fps=fps)
+        paths.append(path)
     return paths
