@@ -253,7 +253,7 @@ def test_save_videos_films_the_chosen_episodes_and_warns_on_a_differing_rerun(tm
     when the re-run disagrees with them."""
     import types
 
-    import cv2
+    from media import read_mp4_frames
 
     from stagejax.rollout import evaluation, video
 
@@ -285,13 +285,7 @@ def test_save_videos_films_the_chosen_episodes_and_warns_on_a_differing_rerun(tm
     assert [p.name for p in paths] == ["taskctx_task2_init01_ep051_failure.mp4",
                                        "taskctx_task5_init04_ep004_failure.mp4"]
     for path, steps in zip(paths, (16, 13)):  # every control step, both cameras, a text band
-        cap = cv2.VideoCapture(str(path))
-        shapes = []
-        while True:
-            ok, frame = cap.read()
-            if not ok:
-                break
-            shapes.append(frame.shape)
+        shapes = [f.shape for f in read_mp4_frames(path)]
         assert len(shapes) == steps and set(shapes) == {(256 + 72, 2 * 256, 3)}  # 2 panels, 3 text lines
     assert len(lines) == 1 and "1 re-run episode(s) differ" in lines[0] and "episode 4" in lines[0]
     assert video.save_videos(None, None, None, "taskctx", None, None, cfg,

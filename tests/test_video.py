@@ -2,9 +2,10 @@
 
 import os
 
-import cv2
 import numpy as np
 import pytest
+
+from media import read_mp4_frames
 
 from stagejax.errors import InputError
 from stagejax.sim import video
@@ -23,14 +24,7 @@ def test_written_video_reads_back(tmp_path):
                                success=np.arange(T) > 8, stages=["pick up the bowl"] * T, fps=20)
     assert os.path.exists(path)
     assert not [f for f in os.listdir(tmp_path) if f.startswith(".tmp")]  # temp file renamed
-    cap = cv2.VideoCapture(str(path))
-    frames = []
-    while True:
-        ok, frame = cap.read()
-        if not ok:
-            break
-        frames.append(frame)
-    cap.release()
+    frames = read_mp4_frames(path)
     assert len(frames) == T
     h, w = frames[0].shape[:2]
     assert w == 2 * video.PANEL and h > video.PANEL  # two 256-px panels side by side + text
