@@ -228,7 +228,8 @@ def build_parser() -> argparse.ArgumentParser:
             sp.add_argument("--eval-group", choices=("cell", "seed", "all"), default=None,
                             help="evaluations stepped together as one vmapped program, "
                                  "grouped as --train-group (default: the preset's "
-                                 "rollout.eval_group; results do not depend on it)")
+                                 "rollout.eval_group; a group's records equal each "
+                                 "cell's alone up to float rounding)")
             sp.add_argument("--no-report", action="store_true",
                             help="skip assembling episodes.csv and table.md")
 

@@ -523,11 +523,16 @@ def _region(name):
     return P_REG + REGIONS.index(name)
 
 
+def _top_touch(geo: _Geo, slot: int) -> bool:
+    """Whether `pick` takes the object with the pads on its top face (too wide to straddle)."""
+    h = geo.half[slot]
+    return 2 * min(h[0], h[1]) > TOP_TOUCH_WIDTH
+
+
 def grasp_dz(geo: _Geo, slot: int) -> float:
     """Grip-site height over the box centre at which `pick` closes on the object."""
-    h = geo.half[slot]
-    top = float(h[2])
-    if 2 * min(h[0], h[1]) > TOP_TOUCH_WIDTH:
+    top = float(geo.half[slot][2])
+    if _top_touch(geo, slot):
         # pads on the top face: pad centres (3.6 mm over the grip site) within the sim's 1 cm
         # attach margin. The close phase latches the eef of the step before the descend's last
         # move, up to descend_tol (1.5 mm) above this target: at +5.5 mm the pads ended up to
@@ -538,18 +543,15 @@ def grasp_dz(geo: _Geo, slot: int) -> float:
 
 def pick(geo: _Geo, slot: int, stage: int) -> list[Phase]:
     """Approach, descend, close, lift; retried from the approach if the object is not held."""
-    h = geo.half[slot]
-    narrow = min(h[0], h[1])
     dz = grasp_dz(geo, slot)
-    if 2 * narrow > TOP_TOUCH_WIDTH:  # pads on the top face
+    if _top_touch(geo, slot):  # pads on the top face
         xy_noise, yaw_mode, yaw_val, yaw_noise = 0.008, YAW_HOME, 0.0, 0.3
-        dz_noise, descend_tol = 0.0, 0.0015
+        dz_noise, descend_tol, else_axis = 0.0, 0.0015, 0
     else:
         # fingers either side of the narrow axis; closing axis is the hand x (yaw + 90 deg)
-        yaw_axis, _ = geo.narrow_axis(slot)
+        else_axis, _ = geo.narrow_axis(slot)
         xy_noise, yaw_mode, yaw_val, yaw_noise = 0.004, YAW_ALIGN, -HALF_PI, 0.12
         dz_noise, descend_tol = 0.004, 0.004
-    else_axis = yaw_axis if 2 * narrow <= TOP_TOUCH_WIDTH else 0
     ref = P_BOX + slot
     return [
         Phase(stage, ABS, ref, offset=(0, 0, dz + 0.09), noise=(0.01, 0.01, 0.02, yaw_noise),
