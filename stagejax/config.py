@@ -82,6 +82,11 @@ class DataConfig:
     # GPU is latency-bound, so ten tasks cost about one; a CPU is throughput-bound and a shared
     # batch runs until its longest task ends, so CPU presets take one task at a time.
     tasks_per_batch: int = 10
+    # Chance that a demo of a two-subgoal task (0, 1, 4, 6, 7, 8) does its subgoals in the
+    # other order. The study uses one ordered phrase list per task, which the rollout pointer
+    # walks, so 0 by default; a swapped demo would teach the policy to act on object B while
+    # the progress model is asked about object A.
+    swap_prob: float = 0.0
 
 
 @dataclass(frozen=True)

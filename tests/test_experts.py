@@ -173,12 +173,15 @@ def test_act_is_pure_vmappable_and_batch_invariant(plans):
 def test_variety_across_keys(plans):
     p = _fake_priv(0)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(1), i))(jnp.arange(64))
-    init = jax.jit(jax.vmap(lambda t, k: X.init(plans, t, k, p), in_axes=(None, 0)))
+    init = jax.jit(jax.vmap(lambda t, k: X.init(plans, t, k, p, swap_prob=0.5), in_axes=(None, 0)))
     s0 = init(jnp.int32(0), keys)
     s2 = init(jnp.int32(2), keys)
     var0 = np.asarray(s0.variant)
-    assert 0.2 < var0.mean() < 0.8  # task 0: both orders occur
+    assert 0.2 < var0.mean() < 0.8  # task 0 with swap_prob 0.5: both orders occur
     assert not np.asarray(s2.variant).any()  # task 2: knob first, always
+    # the default (the study's one ordered phrase list): every demo in canonical order
+    canon = jax.jit(jax.vmap(lambda k: X.init(plans, 0, k, p)))(keys)
+    assert not np.asarray(canon.variant).any()
     assert np.std(np.asarray(s0.speed)) > 0.02
     assert np.std(np.asarray(s0.noise)[:, 1, 0]) > 0.1
 

@@ -134,7 +134,7 @@ class Recorder:
         sim, ex = self.sim, self.experts
         env = sim.reset(self.scene, task_id, init)
         priv = sim.privileged(self.scene, env)
-        st = ex.init(self.plans, task_id, key, priv)
+        st = ex.init(self.plans, task_id, key, priv, swap_prob=self.cfg.data.swap_prob)
         return env, st
 
     def _step_one(self, task_id, env, st):

@@ -242,7 +242,9 @@ class ExpertParams:
     rot_speed: float = 0.6  # max |a| of the rotation part
     speed_range: tuple = (0.5, 0.85)  # of 5 cm/step: demos of LIBERO-like length
     jitter_range: tuple = (0.85, 1.15)
-    swap_prob: float = 0.5
+    # The study has one ordered phrase list per task and the rollout pointer walks it, so
+    # every demo follows that order by default; `data.swap_prob` turns the variety back on.
+    swap_prob: float = 0.0
     max_retries: int = 2
 
 
@@ -797,9 +799,13 @@ def build_plans(scene) -> PlanTable:
     return pack_plans(plans, swappable)
 
 
-def init(plans: PlanTable, task_id, key, priv) -> ExpertState:
-    """Expert state for one episode (pure; vmap over envs). `priv` = sim.privileged(...)."""
-    return init_state(plans, task_id, key, make_view(priv))
+def init(plans: PlanTable, task_id, key, priv, swap_prob: float = EXPERT.swap_prob) -> ExpertState:
+    """Expert state for one episode (pure; vmap over envs). `priv` = sim.privileged(...).
+
+    swap_prob: chance that a task with two independent subgoals does them in the other
+    order (static; the config's `data.swap_prob`)."""
+    return init_state(plans, task_id, key, make_view(priv),
+                      dataclasses.replace(EXPERT, swap_prob=swap_prob))
 
 
 def act(plans: PlanTable, task_id, state: ExpertState, priv, robot_state=None):
