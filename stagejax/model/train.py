@@ -222,7 +222,8 @@ def _load_snapshot(snap: Snapshot, state, steps: int, out):
 
 
 def _run_loop(name, state, chunk_fns, dataset, prompts, codes, base_key, steps, chunk, schedule,
-              start_step, log_path, cfg, extra_log, out=sys.stdout, snapshot: Snapshot | None = None):
+              start_step, log_path, cfg, extra_log, out=sys.stdout, snapshot: Snapshot | None = None,
+              on_chunk: Callable | None = None):
     log = {"step": [], "loss": [], "lr": [], "grad_norm": [], **extra_log}
     done, t_start, t_run = 0, time.perf_counter(), 0.0
     if snapshot is not None:
@@ -255,6 +256,8 @@ def _run_loop(name, state, chunk_fns, dataset, prompts, codes, base_key, steps, 
         print(f"[{name}] step {start_step + done}/{start_step + steps} loss {loss_t[:, -1].mean():.5f}"
               f" lr {float(schedule(done - 1)):.2e} {rate:.1f} steps/s"
               f" ETA {_fmt_time((steps - done) / rate)}", file=out, flush=True)
+        if on_chunk is not None:  # e.g. intermediate checkpoints of a learning curve
+            on_chunk(done, state)
         if snapshot is not None and done < steps and time.perf_counter() - last_save >= snapshot.every_s:
             _save_snapshot(snapshot, state, done, steps, log)
             last_save = time.perf_counter()
@@ -286,7 +289,8 @@ def _prep(params, mask, loss_name, cfg, steps, lr, opt_state, batch_size, sample
 def train(params, mask, loss_name: str, dataset, prompts, interface, cfg, steps: int, seed: int,
           log_path=None, *, lr: float | None = None, opt_state=None, start_step: int = 0,
           batch_size: int | None = None, sample_fn: Callable | None = None,
-          name: str = "train", snapshot: Snapshot | None = None) -> TrainResult:
+          name: str = "train", snapshot: Snapshot | None = None,
+          on_chunk: Callable | None = None) -> TrainResult:
     """Train `steps` steps from `params` (AdamW with warmup+cosine over these `steps`).
 
     interface: a name/code, or a list of them (each example draws one uniformly).
@@ -296,6 +300,9 @@ def train(params, mask, loss_name: str, dataset, prompts, interface, cfg, steps:
     sample_fn: `(dataset, key, batch_size) -> Batch`, default `data.dataset.sample_batch`.
     Writes `log_path` (JSON) and the loss curve beside it (same name, .png) when given.
     snapshot: keep the state there while training and resume from it (see `Snapshot`).
+    on_chunk: `(steps_done, TrainState)` after every compiled chunk of `cfg.train.log_every`
+    steps (host side, between chunks; the state is donated to the next chunk, so copy what
+    you keep).
     """
     tx, schedule, step, batch_size = _prep(params, mask, loss_name, cfg, steps, lr, opt_state,
                                            batch_size, sample_fn)
@@ -309,7 +316,7 @@ def train(params, mask, loss_name: str, dataset, prompts, interface, cfg, steps:
                            cfg.train.log_every, schedule, start_step, log_path, cfg,
                            {"loss_name": loss_name, "seed": seed,
                             "interface": codes.tolist(), "batch_size": batch_size},
-                           snapshot=snapshot)
+                           snapshot=snapshot, on_chunk=on_chunk)
     return TrainResult(state.params, state.opt_state, start_step + steps, log)
 
 

@@ -1,0 +1,173 @@
+"""Original's direct learning curve for one or more training recipes (issue: a policy that learns).
+
+    python benchmarks/learning_curve.py --preset paper --out OUT \\
+        --recipe today:train.batch_size=64,train.lr=3e-4 \\
+        --recipe gr00t:train.batch_size=640,train.lr=1e-4 --at 1000,2500,5000
+    timeout 540 python benchmarks/learning_curve.py ... --out OUT     # again: resumes
+
+For each recipe, one Original fine-tune of the preset's `train.direct_steps` from the source
+checkpoint (seed 101), keeping checkpoints at the `--at` steps (points of the same run, so the
+learning-rate schedule is the recipe's own). Each checkpoint is evaluated over the preset's
+tasks x episodes (LIBERO's fixed states), all checkpoints of a recipe as one batch.
+
+The Original interface never sees the stage pointer, so its success does not depend on the
+progress model: the pointer is driven by the source checkpoint's untrained progress head, and
+the progress model (the preset's 10k steps) is not trained. The CSV's stage columns are
+therefore meaningless here; success and steps are not.
+
+Everything lives under OUT (demos, corpus and source checkpoint through the runner's cache;
+`curves/<recipe>/step<N>/` checkpoints; `curves/<recipe>/eval.json`), so a call cut by
+`timeout` resumes: finished checkpoints and evaluations are reused, and a fine-tune resumes
+from its snapshot. After every phase the JSON (default
+benchmarks/results/learning_curve_<preset>_<card>.json) is rewritten with what is known.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SEED = 101
+
+
+def _slug(text: str) -> str:
+    return re.sub(r"[^a-z0-9]+", "-", text.lower()).strip("-") or "device"
+
+
+def parse_recipe(text: str) -> tuple[str, list[str]]:
+    """'name:section.field=v,section.field=v' -> (name, ['section.field=v', ...])."""
+    name, _, rest = text.partition(":")
+    if not name or not re.fullmatch(r"[A-Za-z0-9_-]+", name):
+        raise SystemExit(f"error: --recipe {text!r}: expected NAME:section.field=value,...")
+    return name, [a for a in rest.split(",") if a.strip()]
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--preset", default="auto")
+    p.add_argument("--out", type=Path, required=True)
+    p.add_argument("--recipe", action="append", required=True,
+                   help="NAME:section.field=value,... (repeatable)")
+    p.add_argument("--at", default="1000,2500,5000", help="steps at which to evaluate")
+    p.add_argument("--set", dest="overrides", action="append", default=[],
+                   metavar="SECTION.FIELD=VALUE", help="override for every recipe")
+    p.add_argument("--json", type=Path, default=None)
+    args = p.parse_args(argv)
+
+    from stagejax import config as C
+    from stagejax import run
+    from stagejax.experiment import artifacts as art
+    from stagejax.experiment import runner as R
+    from stagejax.experiment.provenance import provenance
+    from stagejax.model import checkpoint, policy, train
+
+    base = C.override(C.get_preset(args.preset), args.overrides)
+    at = sorted({int(x) for x in args.at.split(",") if x.strip()})
+    recipes = [parse_recipe(r) for r in args.recipe]
+    args.out.mkdir(parents=True, exist_ok=True)
+    run.enable_compilation_cache(args.out)
+    prov = provenance(C.config_hash(base))
+    dest = args.json or (ROOT / "benchmarks" / "results"
+                         / f"learning_curve_{base.name}_{_slug(prov['device_kind'])}.json")
+    result = {"preset": base.name, "card": prov["device_kind"], "platform": prov["platform"],
+              "jax": prov["jax"], "git_commit": prov["git_commit"], "time": prov["time"],
+              "overrides": args.overrides, "seed": SEED, "at": at, "interface": "original",
+              "tasks": list(base.rollout.tasks), "episodes_per_task": base.rollout.episodes_per_task,
+              "recipes": {}}
+    ledger_path = args.out / "learning_curve.json"
+    if ledger_path.is_file():  # earlier calls' figures (a resumed run)
+        result["recipes"] = json.loads(ledger_path.read_text()).get("recipes", {})
+
+    def save():
+        art.atomic_write_json(ledger_path, result)
+        art.atomic_write_json(dest, result)
+
+    shared = R.Runner(base, R.RunOptions(out=args.out / "shared"))
+    t0 = time.perf_counter()
+    demos_dir = shared.demos()
+    source = shared.pretrain()
+    result["shared_wall_s"] = round(time.perf_counter() - t0, 1)
+    save()
+
+    for name, assigns in recipes:
+        cfg = C.override(base, assigns)
+        steps = cfg.train.direct_steps
+        points = [s for s in at if s <= steps] or [steps]
+        rec = result["recipes"].setdefault(name, {})
+        rec.update(assignments=assigns, batch_size=cfg.train.batch_size, lr=cfg.train.lr,
+                   steps=steps, warmup_ratio=cfg.train.warmup_ratio)
+        folder = args.out / "curves" / name
+        ckpts = {s: folder / f"step{s}" for s in points}
+        missing = [s for s in points if not (ckpts[s] / art.DONE).is_file()]
+        r = R.Runner(cfg, R.RunOptions(out=args.out / "shared"))
+        r._cache = shared._cache  # same demos and scene in memory
+        if missing:
+            tok = R._load_tokenizer(source)
+            dataset, _ = R._finetune_data(r, demos_dir)
+            prompts = R._task_prompts(r, tok, demos_dir)
+            params = R._load_params(source, cfg)
+            mask = policy.trainable_mask(params, "finetune")
+            snap = train.Snapshot(str(folder / ".snapshot"), art.hash_key(
+                {"recipe": name, "cfg": C.config_hash(cfg), "source": str(source)}))
+
+            def keep(done, state, cfg=cfg, tok=tok, points=points):
+                if done in points and not (ckpts[done] / art.DONE).is_file():
+                    with art.building(ckpts[done]) as tmp:
+                        checkpoint.save(tmp, state.params, None, done, cfg,
+                                        {"phase": "finetune", "interface": "original",
+                                         "seed": SEED, "init": str(source), "recipe": name})
+                        R._save_tokenizer(tmp, tok)
+                        art.mark_done(tmp, {"recipe": name, "step": done}, step=f"curve {name}")
+
+            t1 = time.perf_counter()
+            res = train.train(params, mask, "flow", dataset, prompts, "original", cfg, steps,
+                              SEED, None, name=f"curve {name}", snapshot=snap, on_chunk=keep)
+            Path(snap.path).unlink(missing_ok=True)
+            rec.update(train_wall_s=round(time.perf_counter() - t1, 1),
+                       train_steps_per_s=round(float(res.log["steps_per_s"]), 2),
+                       train_compile_s=round(sum(res.log["compile_s"].values()), 1),
+                       final_loss=float(res.log["loss"][-1]),
+                       resumed_at_step=res.log["resumed_at_step"])
+            save()
+        if "success" in rec and sorted(int(s) for s in rec["success"]) == points:
+            continue
+        t2 = time.perf_counter()
+        members = [(SEED, "original")] * len(points)
+        records, eval_s = R._eval_many(r, [ckpts[s] for s in points], source, members,
+                                       f"curve-{name}")
+        rec["eval_wall_s"] = round(time.perf_counter() - t2, 1)
+        rec["success"], rec["per_task"] = {}, {}
+        for s, rec_s in zip(points, records):
+            ok = np.asarray(rec_s.success, bool)
+            tid = np.asarray(rec_s.task_id)
+            rec["success"][str(s)] = round(float(ok.mean()), 4)
+            rec["per_task"][str(s)] = {str(t): round(float(ok[tid == t].mean()), 4)
+                                       for t in sorted(set(tid.tolist()))}
+        save()
+
+    # table
+    print(f"\nOriginal direct, seed {SEED}, {len(base.rollout.tasks)} tasks x "
+          f"{base.rollout.episodes_per_task} episodes on {result['card']}")
+    head = f"{'recipe':<12} {'batch':>6} {'lr':>8} " + " ".join(f"{s:>7}" for s in at) + \
+        f" {'steps/s':>8}"
+    print(head)
+    print("-" * len(head))
+    for name, rec in result["recipes"].items():
+        cells = " ".join(f"{rec.get('success', {}).get(str(s), float('nan')):>7.3f}" for s in at)
+        print(f"{name:<12} {rec['batch_size']:>6} {rec['lr']:>8.1e} {cells} "
+              f"{rec.get('train_steps_per_s', float('nan')):>8}")
+    print(f"wrote {dest}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
