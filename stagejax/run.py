@@ -2,7 +2,8 @@
 
 Commands: scenes, demos, pretrain, progress, direct, continuation, eval, report.
 Every command caches its results under `--out` (default `runs/<preset>`), so a rerun reuses
-finished steps and a killed run picks up where it stopped. User errors (unknown preset, task,
+finished steps and a killed run picks up where it stopped, and appends what it prints (stdout
+and stderr) to `OUT/logs/<command>.log`. User errors (unknown preset, task,
 interface, a bad annotation file, a folder made by another config) print `error: ...` and
 exit with status 2.
 """
@@ -10,10 +11,13 @@ exit with status 2.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import dataclasses
 import difflib
 import os
 import sys
+import time
+import traceback
 from pathlib import Path
 
 from stagejax import config as config_mod
@@ -22,6 +26,10 @@ from stagejax.errors import ConfigError, StagejaxError, UnknownTaskError
 COMMANDS = ("scenes", "demos", "pretrain", "progress", "direct", "continuation", "eval", "report")
 NUM_TASKS = 10
 EXIT_USER_ERROR = 2
+ANNOTATIONS_HELP = ("stage annotations: a set name, study (default: one stage per subgoal + "
+                    "Retract arms, as the study's Table 1) or fine (every pick apart from its "
+                    "place), or an annotation file to use instead of the generated one. A "
+                    "non-default set's default --out is runs/<preset>-<set>")
 
 
 # ---------------------------------------------------------------------------------------
@@ -83,6 +91,32 @@ def parse_tasks(text: str) -> tuple[int, ...]:
     return tuple(sorted(tasks))
 
 
+def parse_annotations(text: str) -> tuple[str | None, Path | None]:
+    """`--annotations`: a set name (`data.stages.ANNOTATION_SETS`) -> (name, None), or an
+    existing annotation file -> (None, path). A set name wins over a file of the same name
+    (write `./fine` for such a file)."""
+    from stagejax.data.stages import ANNOTATION_SETS
+
+    if text in ANNOTATION_SETS:
+        return text, None
+    if Path(text).is_file():
+        return None, Path(text)
+    close = difflib.get_close_matches(text, list(ANNOTATION_SETS), n=1)
+    hint = f" Did you mean {close[0]!r}?" if close else ""
+    raise ConfigError(f"--annotations {text!r}: neither an annotation set (choose one of "
+                      f"{', '.join(ANNOTATION_SETS)}) nor an existing annotation file.{hint}")
+
+
+def default_out(cfg: config_mod.StudyConfig) -> Path:
+    """runs/<preset>, or runs/<preset>-<set> for a non-default annotation set (its demos
+    folder is made by another config, so the two sets never share an output folder)."""
+    from stagejax.data.stages import DEFAULT_ANNOTATION_SET
+
+    name = cfg.name if cfg.data.annotations == DEFAULT_ANNOTATION_SET else \
+        f"{cfg.name}-{cfg.data.annotations}"
+    return Path("runs") / name
+
+
 def _positive(name: str, value: int | None) -> int | None:
     if value is not None and value < 1:
         raise ConfigError(f"{name} must be at least 1, got {value}")
@@ -91,8 +125,14 @@ def _positive(name: str, value: int | None) -> int | None:
 
 def resolve_config(args) -> config_mod.StudyConfig:
     """The preset with the command-line overrides applied (validated on the host)."""
+    from stagejax.data.stages import annotation_set
+
     cfg = config_mod.override(config_mod.get_preset(args.preset), getattr(args, "overrides", ()))
-    train, rollout = {}, {}
+    train, rollout, data = {}, {}, {}
+    if getattr(args, "annotations", None) is not None:
+        set_name, _ = parse_annotations(args.annotations)
+        if set_name is not None:
+            data["annotations"] = set_name
     if getattr(args, "seeds", None):
         train["seeds"] = parse_seeds(args.seeds)
     if getattr(args, "train_group", None):
@@ -109,13 +149,17 @@ def resolve_config(args) -> config_mod.StudyConfig:
     if _positive("--n-envs", getattr(args, "n_envs", None)) is not None:
         rollout["n_envs"] = args.n_envs
     kw = {}
+    if data:
+        kw["data"] = dataclasses.replace(cfg.data, **data)
     if train:
         kw["train"] = dataclasses.replace(cfg.train, **train)
     if rollout:
         kw["rollout"] = dataclasses.replace(cfg.rollout, **rollout)
     if getattr(args, "interfaces", None):
         kw["interfaces"] = parse_interfaces(args.interfaces)
-    return dataclasses.replace(cfg, **kw) if kw else cfg
+    cfg = dataclasses.replace(cfg, **kw) if kw else cfg
+    annotation_set(cfg.data.annotations)  # --set data.annotations=... is checked here too
+    return cfg
 
 
 # ---------------------------------------------------------------------------------------
@@ -179,14 +223,25 @@ def build_parser() -> argparse.ArgumentParser:
         return sp
 
     add("scenes", "Write a picture of every task from both cameras (OUT/scenes/taskN.png).")
+    def add_tensorboard(sp):
+        sp.add_argument("--tensorboard", action="store_true",
+                        help="also write TensorBoard event files of the training steps under "
+                             "OUT/tensorboard/ (needs the tensorboard extra)")
+
     for name, text in (("demos", "Generate the scripted demonstrations and annotations."),
                        ("pretrain", "Train the source checkpoint (demos first if missing)."),
                        ("progress", "Train the shared progress model (and what it needs).")):
         sp = add(name, text)
+        if name != "demos":
+            add_tensorboard(sp)
         if name == "progress":
-            sp.add_argument("--annotations", type=Path, default=None,
-                            help="a stage-annotation file to use instead of the generated one")
+            sp.add_argument("--annotations", default=None, metavar="SET|FILE",
+                            help=ANNOTATIONS_HELP)
         if name == "demos":
+            sp.add_argument("--annotations", default=None, metavar="SET",
+                            help="annotation set written to annotations.json: study (default: "
+                                 "one stage per subgoal + Retract arms) or fine (every pick "
+                                 "apart from its place)")
             sp.add_argument("--tasks", dest="demo_tasks", default=None,
                             help="generate only these tasks now (a resumable piece)")
 
@@ -204,8 +259,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="episodes stepped together (results do not depend on it)")
         sp.add_argument("--video", choices=("none", "failures", "all"), default="none",
                         help="write episode videos")
-        sp.add_argument("--annotations", type=Path, default=None,
-                        help="a stage-annotation file to use instead of the generated one")
+        sp.add_argument("--annotations", default=None, metavar="SET|FILE",
+                        help=ANNOTATIONS_HELP)
         if name == "eval":
             sp.add_argument("--ckpt", type=Path, required=True, help="checkpoint folder")
             sp.add_argument("--interface", required=True,
@@ -232,6 +287,7 @@ def build_parser() -> argparse.ArgumentParser:
                                  "cell's alone up to float rounding)")
             sp.add_argument("--no-report", action="store_true",
                             help="skip assembling episodes.csv and table.md")
+            add_tensorboard(sp)
 
     sp = sub.add_parser("report", help="Rebuild tables and plots from the CSVs under --out.")
     sp.add_argument("--preset", default="auto", help="only used for the default --out")
@@ -245,23 +301,79 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv=None) -> int:
+    words = sys.argv[1:] if argv is None else [str(a) for a in argv]
     args = build_parser().parse_args(argv)
-    try:
-        return _dispatch(args)
-    except StagejaxError as e:
-        print(f"error: {e}", file=sys.stderr)
-        return EXIT_USER_ERROR
-    except KeyboardInterrupt:
-        print("interrupted; rerun the same command to resume", file=sys.stderr)
-        return 130
+    with contextlib.ExitStack() as logs:
+        def start_log(out: Path) -> None:
+            logs.enter_context(command_log(Path(out), args.command, words))
+
+        try:
+            return _dispatch(args, start_log)
+        except StagejaxError as e:
+            print(f"error: {e}", file=sys.stderr)
+            return EXIT_USER_ERROR
+        except KeyboardInterrupt:
+            print("interrupted; rerun the same command to resume", file=sys.stderr)
+            return 130
 
 
-def _dispatch(args) -> int:
+# ---------------------------------------------------------------------------------------
+# OUT/logs/<command>.log: a copy of what the command prints
+
+
+class _Tee:
+    """A text stream that writes to the terminal stream and to the log file."""
+
+    def __init__(self, stream, log):
+        self._stream, self._log = stream, log
+
+    def write(self, text):
+        n = self._stream.write(text)
+        self._log.write(text)
+        return n
+
+    def flush(self):
+        self._stream.flush()
+        self._log.flush()
+
+    def __getattr__(self, name):  # isatty, fileno, encoding, ...: the terminal's
+        return getattr(self._stream, name)
+
+
+def command_log_path(out: Path, command: str) -> Path:
+    # Beside the step folders, never inside one: a step folder is published whole.
+    return Path(out) / "logs" / f"{command}.log"
+
+
+@contextlib.contextmanager
+def command_log(out: Path, command: str, words):
+    """Copy stdout and stderr to OUT/logs/<command>.log (appended, one header line per run;
+    line-buffered, so `tail -f` follows it) while the terminal output stays as it is."""
+    path = command_log_path(out, command)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a", buffering=1, encoding="utf-8") as log:
+        stamp = time.strftime("%Y-%m-%d %H:%M:%S %z")
+        log.write(f"# {stamp} python -m stagejax.run {' '.join(words)}\n")
+        saved = sys.stdout, sys.stderr
+        sys.stdout, sys.stderr = _Tee(saved[0], log), _Tee(saved[1], log)
+        try:
+            yield path
+        except BaseException as e:
+            if not isinstance(e, (SystemExit, KeyboardInterrupt)):
+                log.write(traceback.format_exc())  # the terminal gets it from Python as usual
+            raise
+        finally:
+            sys.stdout, sys.stderr = saved
+
+
+def _dispatch(args, start_log=lambda out: None) -> int:
     if args.command == "report":
         from stagejax.experiment import report as report_mod
         from stagejax.experiment import runner
 
         out = args.out or Path("runs") / _preset_name(args.preset)
+        if Path(out).is_dir():  # (a mistyped --out is an error, not a new folder)
+            start_log(out)
         if args.check:
             if args.readme is None:
                 raise ConfigError("--check compares against a README: add --readme README.md")
@@ -282,20 +394,29 @@ def _dispatch(args) -> int:
             raise ConfigError("--interface takes exactly one interface")
         args.interface = args.interface[0]
     cfg = resolve_config(args)
+    annotation_file = None
     if getattr(args, "annotations", None) is not None:
-        _validate_annotations(args.annotations, cfg.data.k_max)
-    out = args.out or Path("runs") / cfg.name
+        _, annotation_file = parse_annotations(args.annotations)
+    if annotation_file is not None:
+        if args.command == "demos":
+            raise ConfigError(f"demos --annotations {args.annotations}: the demos step writes "
+                              "a set's annotations.json; name a set (study, fine), or pass the "
+                              "file to progress / direct / continuation / eval")
+        _validate_annotations(annotation_file, cfg.data.k_max)
+    out = args.out or default_out(cfg)
     enable_compilation_cache(out)
     if args.devices is not None:
         _check_devices(args.devices)
+    start_log(out)  # after the checks above: a refused command leaves no folder behind
 
     from stagejax.experiment import runner
 
     opts = runner.RunOptions(
         out=Path(out), force=args.force, devices=args.devices,
         video=getattr(args, "video", "none"), only=getattr(args, "only", None),
-        annotations=getattr(args, "annotations", None),
-        report=not getattr(args, "no_report", False))
+        annotations=annotation_file,
+        report=not getattr(args, "no_report", False),
+        tensorboard=getattr(args, "tensorboard", False))
     r = runner.Runner(cfg, opts)
     if args.command == "scenes":
         r.scenes()

@@ -74,6 +74,13 @@ def test_annotation_with_more_than_k_max_stages(tmp_path):
     _assert_user_error(proc, "ann.json", "task 0", "exceeds K_max = 6")
 
 
+def test_unknown_annotation_set_names_the_choices(tmp_path):
+    proc = _cli("direct", "--preset", "smoke", "--annotations", "coarse", "--out", "o",
+                tmp_path=tmp_path)
+    _assert_user_error(proc, "--annotations 'coarse'", "study, fine", "annotation file")
+    assert not (tmp_path / "o").exists()  # nothing was started
+
+
 def test_folder_made_by_another_config_is_refused(tmp_path):
     """A demos folder made with other data settings: the CLI names the file and field."""
     cfg = C.get_preset("smoke")

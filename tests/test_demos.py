@@ -91,7 +91,7 @@ class FakeExpert(NamedTuple):
 
 def _make_fake_experts():
     ex = types.SimpleNamespace()
-    ex.init = lambda plans, task_id, key, priv: FakeExpert(
+    ex.init = lambda plans, task_id, key, priv, swap_prob=0.0: FakeExpert(
         jnp.int32(1), jax.random.uniform(key, (), minval=0.2, maxval=0.4), jnp.bool_(False))
 
     def act(plans, task_id, st, priv, rs):
@@ -186,17 +186,29 @@ def test_failures_are_discarded_and_counted(generated):
     assert summary[1]["expert_success_sampled"] == pytest.approx(1 - np.mean(stuck[:n_ev]))
 
 
+# The study set's stage of each fine stage (1..6) of task 9, by hand: mug in the microwave
+# (pick, place, withdraw), close the door (move behind, push), retract.
+STUDY_OF_FINE_9 = {1: 1, 2: 1, 3: 1, 4: 2, 5: 2, 6: 3}
+
+
 def test_annotations_and_dataset_from_generated_demos(generated):
     cfg, out, _, _ = generated
+    assert cfg.data.annotations == "study"
     ann = A.load(out / "annotations.json")
-    assert ann.fps == cfg.sim.control_hz and ann.task_ids == (5, 9)
+    assert ann.fps == cfg.sim.control_hz and ann.task_ids == (5, 9) and ann.set_name == "study"
     t9 = ann.task(9)
-    assert t9.phrases == STAGE_PHRASES[9] and t9.task == LIBERO10[9]
+    assert t9.phrases == ("Place the yellow and white mug in the microwave",
+                          "Close the microwave door", "Retract arms") and t9.task == LIBERO10[9]
     with np.load(out / "task9.npz") as f:
         for d in t9.demos:
             s, n = f["episode_start"][d.demo], f["episode_length"][d.demo]
             k, c = A.frame_stages(d.stages, int(n))
-            np.testing.assert_array_equal(c, f["stage"][s:s + n])
+            # the file keeps the expert's fine stage; the annotation groups it
+            np.testing.assert_array_equal(c, [STUDY_OF_FINE_9[int(x)] for x in f["stage"][s:s + n]])
+            np.testing.assert_array_equal(k, c)
+            fine = f["stage"][s:s + n]
+            b2 = int(np.argmax(fine == 4))  # the door stage begins with fine stage 4
+            assert (d.stages[1].begin, d.stages[1].end) == (b2, int(np.argmax(fine == 6)))
     ds, ns = D.load_dataset(out, demos_per_task=cfg.data.demos_per_task)
     assert ds.num_frames == sum(sum(t.demo(i).length for i in range(2)) for t in ann.tasks)
     # norm stats are over the first demos_per_task demos only
@@ -205,6 +217,36 @@ def test_annotations_and_dataset_from_generated_demos(generated):
         end9 = f9["episode_start"][1] + f9["episode_length"][1]
         st = np.concatenate([f5["state"][:end5], f9["state"][:end9]])
     np.testing.assert_allclose(np.asarray(ns.state_min), st.min(0))
+
+
+def test_the_fine_set_annotates_the_same_demo_files(generated, tmp_path):
+    """`data.annotations = "fine"`: annotations.json from the same recorded fine stages."""
+    import shutil
+
+    cfg, out, _, _ = generated
+    fine_cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, annotations="fine"))
+    for name in ("task5.npz", "task9.npz"):
+        shutil.copy(out / name, tmp_path / name)
+    manifest = json.loads((out / "manifest.json").read_text())
+    demos.finalize(fine_cfg, tmp_path, [5, 9], manifest, log=lambda s: None, videos=False,
+                   sim=_make_fake_sim())
+    fine, study = A.load(tmp_path / "annotations.json"), A.load(out / "annotations.json")
+    assert fine.set_name == "fine" and fine.task(9).phrases == STAGE_PHRASES[9]
+    assert json.loads((tmp_path / "manifest.json").read_text())["annotations"] == "fine"
+    with np.load(out / "task9.npz") as f:
+        s, n = int(f["episode_start"][0]), int(f["episode_length"][0])
+        _, c = A.frame_stages(fine.task(9).demo(0).stages, n)
+        np.testing.assert_array_equal(c, f["stage"][s:s + n])
+        fine_stage = f["stage"][s:s + n]
+    # progress targets: the fine set restarts at every fine boundary, the study set only at
+    # its own (the first frame of fine stage 2 is mid-way through the study's stage 1)
+    ds_f, _ = D.load_dataset(tmp_path, demos_per_task=cfg.data.demos_per_task, tasks=[9])
+    ds_s, _ = D.load_dataset(out, demos_per_task=cfg.data.demos_per_task, tasks=[9])
+    t = int(np.argmax(fine_stage == 2))
+    b, e = 0, int(np.argmax(fine_stage == 4))
+    assert float(ds_f.progress[t]) == 0.0
+    assert float(ds_s.progress[t]) == pytest.approx((t - b) / (e - b))
+    assert int(ds_f.stage[t]) == 2 and int(ds_s.stage[t]) == 1
 
 
 def test_resume_skips_complete_tasks(generated):
@@ -232,18 +274,24 @@ def test_demos_do_not_depend_on_the_batch_size(generated, tmp_path):
 
 
 def test_episode_outcomes_reference():
-    done = np.array([[0, 0, 1, 1], [0, 0, 0, 0], [0, 1, 1, 1]], bool)
-    success = np.array([[0, 0, 1, 1], [1, 1, 1, 1], [0, 0, 1, 1]], bool)
+    done = np.array([[0, 0, 1, 1], [0, 0, 0, 0], [0, 1, 1, 1], [0, 0, 0, 1]], bool)
+    success = np.array([[0, 0, 1, 1], [1, 1, 1, 1], [0, 0, 1, 1], [0, 1, 0, 0]], bool)
     keep, length, solved = demos.episode_outcomes(done, success, 4)
-    np.testing.assert_array_equal(keep, [True, False, False])  # 3rd: done before success
-    np.testing.assert_array_equal(length[[0, 2]], [3, 2])
-    np.testing.assert_array_equal(solved, [True, True, True])  # LIBERO: goal held at some step
+    # 2nd: never done; 3rd: done before success; 4th: the goal held in passing before the
+    # expert was done (LIBERO's first success ends the episode): kept
+    np.testing.assert_array_equal(keep, [True, False, False, True])
+    np.testing.assert_array_equal(length[[0, 2, 3]], [3, 2, 4])
+    np.testing.assert_array_equal(solved, [True, True, True, True])  # goal held at some step
     keep, length, solved = demos.episode_outcomes(done, success, 2)  # cut at 2 steps
-    np.testing.assert_array_equal(keep, [False, False, False])
-    np.testing.assert_array_equal(solved, [False, True, False])
+    np.testing.assert_array_equal(keep, [False, False, False, False])
+    np.testing.assert_array_equal(solved, [False, True, False, True])
     assert not demos.stage_sequence_ok(np.array([1, 1, 2, 1, 3]), 5)  # revisits stage 1
     assert not demos.stage_sequence_ok(np.array([1, 1, 3]), 5)  # skips stage 2
     assert demos.stage_sequence_ok(np.array([1, 2, 2, 3]), 5)
+    # every fine stage once, but the study's "Place the alphabet soup" (fine 1, 2) is split
+    # by the tomato sauce's: kept demos must be valid under every annotation set
+    assert not demos.stage_sequence_ok(np.array([1, 3, 4, 2, 5]), 0)
+    assert demos.stage_sequence_ok(np.array([3, 4, 1, 2, 5]), 0)  # swapped subgoals are fine
 
 
 @pytest.mark.slow
@@ -268,15 +316,19 @@ def test_pretrain_corpus_is_single_stage_subtasks(generated, tmp_path):
     assert info["episodes"] == 2 * (NUM_STAGES[5] + NUM_STAGES[9])
     meta = json.loads((tmp_path / "corpus.json").read_text())
     instr = meta["instructions"]
-    # own instructions: the stage phrases lowercased, never a LIBERO-10 long-horizon instruction
-    assert "pick up the book" in instr and "retract arms" in instr
-    assert not set(instr) & set(LIBERO10)
-    expected = {p.lower() for t in (5, 9) for p in STAGE_PHRASES[t]}
-    assert set(instr) == expected
+    # own instructions: templated sub-task prompts, never a LIBERO-10 instruction or a
+    # stage phrase (the whole vocabulary's disjointness: tests/test_pretrain_corpus.py)
+    assert set(instr) <= set(P.corpus_prompts([5, 9]))
+    assert not {i.lower() for i in instr} & ({p.lower() for t in STAGE_PHRASES for p in t}
+                                            | set(LIBERO10))
     per = {}
     for r in meta["episodes"]:
         per[(r["task_id"], r["stage"])] = per.get((r["task_id"], r["stage"]), 0) + 1
-        assert instr[r["instruction_id"]] == STAGE_PHRASES[r["task_id"]][r["stage"] - 1].lower()
+        sub = P.SUBTASKS[r["task_id"]][r["stage"] - 1]
+        assert instr[r["instruction_id"]] == P.subtask_prompts(sub)[r["template"]]
+        assert instr[r["instruction_id"]] == P.episode_prompts(
+            cfg.data.corpus_seed, r["task_id"], [r["source_demo"]], [r["stage"]])[0]
+    assert any("book" in i for i in instr) and any("microwave door" in i for i in instr)
     assert set(per.values()) == {2} and len(per) == NUM_STAGES[5] + NUM_STAGES[9]
     with np.load(tmp_path / "task9.npz") as f, np.load(demos_out / "task9.npz") as d:
         for s, n, k in zip(f["episode_start"], f["episode_length"], f["segment_stage"]):

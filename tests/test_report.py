@@ -28,7 +28,10 @@ def _rows(arrangement, successes, tasks=(0, 1), per_task=10):
                              "train_seed": seed, "task_id": t, "task": f"task {t} text",
                              "episode": e, "init_state": e % 50,
                              "success": int(pos in successes[iface][r]), "steps": 100,
-                             "final_stage": 1, "K": 3, "advance_steps": "", "rollout_seed": 7001})
+                             "final_stage": 1, "K": 3, "advance_steps": "", "rollout_seed": 7001,
+                             # one goal term per task, holding exactly when the episode succeeds
+                             "goal_terms": f"Goal{t}()={int(pos in successes[iface][r])}",
+                             "failed_terms": "" if pos in successes[iface][r] else f"Goal{t}()"})
     return rows
 
 
@@ -265,3 +268,63 @@ RESULTS = Path(__file__).resolve().parents[1] / "experiments" / "results"
                     reason="no protocol results committed under experiments/results yet")
 def test_readme_tables_are_the_ones_rebuilt_from_the_committed_csvs():
     assert report.readme_matches(RESULTS.parent.parent / "README.md", RESULTS)
+
+
+SOUP, SAUCE = ("In(alphabet_soup_1,basket_1_contain_region)",
+               "In(tomato_sauce_1,basket_1_contain_region)")
+STOVE, MOKA = "Turnon(flat_stove_1)", "On(moka_pot_1,flat_stove_1_cook_region)"
+
+
+def test_failing_terms_table_of_a_hand_made_csv(tmp_path):
+    """Known failures: task 0 (two basket terms) and task 2 (stove, moka pot), one run.
+
+    original, task 0: 4 episodes: success, sauce only, sauce only, both -> {sauce: 2, both: 1}
+    taskctx,  task 0: 4 episodes: soup only, success, success, success -> {soup: 1}
+    original, task 2: 2 episodes: moka only, stove + moka              -> {moka: 1, both: 1}
+    taskctx,  task 2: 2 episodes: success, success                     -> {}
+    """
+    def row(iface, t, e, held):
+        names = (SOUP, SAUCE) if t == 0 else (STOVE, MOKA)
+        return {"arrangement": "direct", "interface": iface, "run": 1, "train_seed": 101,
+                "task_id": t, "task": f"task {t} text", "episode": e, "init_state": e,
+                "success": int(all(held)), "steps": 520, "final_stage": 1, "K": 3,
+                "advance_steps": "", "rollout_seed": 7001,
+                "goal_terms": ";".join(f"{n}={h}" for n, h in zip(names, held)),
+                "failed_terms": ";".join(n for n, h in zip(names, held) if not h)}
+
+    rows = [row("original", 0, e, h) for e, h in enumerate([(1, 1), (1, 0), (1, 0), (0, 0)])]
+    rows += [row("taskctx", 0, e, h) for e, h in enumerate([(0, 1), (1, 1), (1, 1), (1, 1)])]
+    rows += [row("original", 2, e, h) for e, h in enumerate([(1, 0), (0, 0)])]
+    rows += [row("taskctx", 2, e, h) for e, h in enumerate([(1, 1), (1, 1)])]
+    d = tmp_path / "direct"
+    write_rows(d / "episodes.csv", rows)
+    written = report.build(d, resamples=100, plots=False)
+    lines = Path(written["failing_terms.csv"]).read_text().splitlines()
+    assert lines == [
+        "task_id,task,failed_terms,interface,episodes_ending_so,episodes",
+        f'0,task 0 text,"{SOUP}",original,0,4', f'0,task 0 text,"{SOUP}",taskctx,1,4',
+        f'0,task 0 text,"{SAUCE}",original,2,4', f'0,task 0 text,"{SAUCE}",taskctx,0,4',
+        f'0,task 0 text,"{SOUP};{SAUCE}",original,1,4',
+        f'0,task 0 text,"{SOUP};{SAUCE}",taskctx,0,4',
+        f'2,task 2 text,"{MOKA}",original,1,2', f'2,task 2 text,"{MOKA}",taskctx,0,2',
+        f'2,task 2 text,"{STOVE};{MOKA}",original,1,2',
+        f'2,task 2 text,"{STOVE};{MOKA}",taskctx,0,2']
+    md = (d / "report.md").read_text()
+    section = md[md.index("## Goal terms that failed"):]
+    assert "| Task | Terms not holding | Original | TaskCtx |" in section
+    assert f"| 0: task 0 text | `{SAUCE}` | 2/4 | 0/4 |" in section
+    assert f"| 0: task 0 text | `{SOUP}` + `{SAUCE}` | 1/4 | 0/4 |" in section
+    assert f"| 2: task 2 text | `{STOVE}` + `{MOKA}` | 1/2 | 0/2 |" in section
+
+
+def test_failing_terms_of_an_old_csv_are_reported_as_not_recorded(tmp_path):
+    d = tmp_path / "direct"
+    rows = _rows("direct", {i: [_first(3)] * 3 for i in IFACES})
+    legacy = [c for c in COLUMNS if c not in ("goal_terms", "failed_terms")]
+    d.mkdir()
+    text = ",".join(legacy) + "\n" + "".join(
+        ",".join(str(r[c]) for c in legacy) + "\n" for r in rows)
+    (d / "episodes.csv").write_text(text)
+    written = report.build(d, resamples=100, plots=False)
+    assert "failing_terms.csv" not in written
+    assert "predates the `goal_terms` column" in (d / "report.md").read_text()

@@ -71,6 +71,35 @@ def test_success_ends_episode_at_first_goal_step_and_masks_the_rest():
     np.testing.assert_allclose(x[0, 6:], x[0, 5])
 
 
+def test_goal_terms_are_those_of_the_success_step_or_of_the_last_step():
+    """Two terms, x >= LOW[task] and x <= 0.65, at full speed (x = 0.1 t). Task 0 reaches
+    both at t = 6 (x = 0.6) and would leave the window at t = 7, so only a loop that keeps
+    the success step's terms reports (1, 1). Task 1 never succeeds: at the end of 5 steps
+    (x = 0.5) the window term holds, after 40 (x = 4.0) it no longer does."""
+    low = jnp.array([0.55, 100.0], jnp.float32)
+    base = _toy_env()
+
+    def terms(s):
+        return jnp.stack([s["x"] >= low[s["task"]] - 1e-6, s["x"] <= 0.65 + 1e-6])
+
+    env = base._replace(success=lambda s: jnp.bool_(False), goal_terms=terms)  # success unused
+    agent = _toy_agent(lambda obs, k: jnp.float32(0.0))
+    got = {}
+    for max_steps in (5, 40):
+        spec = loop.LoopSpec(max_steps=max_steps, wait_steps=3, k_max=6)
+        fn = jax.jit(lambda t, i, k: loop.run_batch(env, agent, spec, jnp.array([3, 3]), t, i, k))
+        got[max_steps] = jax.tree_util.tree_map(
+            np.asarray, fn(jnp.array([0, 1], jnp.int32), jnp.zeros(2, jnp.float32), _keys(2)))
+    r = got[40]
+    assert r.success.tolist() == [True, False] and r.steps.tolist() == [6, 40]
+    assert r.goal_terms.tolist() == [[True, True], [False, False]]
+    assert got[5].goal_terms.tolist() == [[False, True], [False, True]]
+    assert got[5].success.tolist() == [False, False]
+    # Without goal_terms the one recorded term is success itself.
+    plain = _run(spec, [0, 1], [0.0, 0.0], _keys(2))
+    assert plain.goal_terms.tolist() == [[True], [False]]
+
+
 def test_wait_steps_hold_still_with_gripper_open_and_do_not_count():
     spec = loop.LoopSpec(max_steps=16, wait_steps=10, k_max=6, record_frames=True)
     # The progress model here reports the gripper command seen in its first observation,
@@ -330,6 +359,14 @@ def test_real_env_csv_identical_for_n_envs_2_and_5(real_setup, tmp_path):
         recs.append(rec)
     assert texts[0] == texts[1]
     rec = recs[0]
+    # Goal terms in LIBERO's names, consistent with success (read_rows checks that too).
+    back = ecsv.read_rows(tmp_path / "n2.csv")
+    assert [list(r["goal_terms"]) for r in back[:3]] == [[
+        "In(alphabet_soup_1,basket_1_contain_region)",
+        "In(tomato_sauce_1,basket_1_contain_region)"]] * 3
+    assert list(back[3]["goal_terms"]) == ["Turnon(flat_stove_1)",
+                                           "On(moka_pot_1,flat_stove_1_cook_region)"]
+    assert all(bool(r["failed_terms"]) == (r["success"] == 0) for r in back)
     assert len(rec) == 6 and rec.task_id.tolist() == [0, 0, 0, 2, 2, 2]
     assert rec.init_state.tolist() == [0, 1, 2, 0, 1, 2]
     assert (rec.steps >= 1).all() and (rec.steps <= cfg.rollout.max_steps).all()
@@ -362,3 +399,37 @@ def test_real_env_video_pass_retraces_the_evaluation(real_setup, tmp_path):
     outcome = ["success" if s else "failure" for s in rec.success]
     assert names == [f"taskctx_task2_init01_ep001_{outcome[0]}.mp4",
                      f"taskctx_task2_init01_ep051_{outcome[1]}.mp4"]
+
+
+@pytest.mark.slow
+def test_real_env_records_the_goal_term_that_held(tmp_path):
+    """Task 0 with the alphabet soup set by hand into the basket (at LIBERO's
+    basket_1_contain_region site, init state 0) and the tomato sauce left on the table: the
+    episode fails, and its row says exactly which term held."""
+    import dataclasses
+
+    from stagejax import sim
+    from stagejax.rollout import csv as ecsv
+    from stagejax.rollout import evaluation
+
+    cfg = C.get_preset("smoke")
+    scene = sim.build_scene(cfg.sim)
+    init = jax.tree_util.tree_map(lambda x: np.asarray(x[:1]), sim.libero_init_states(scene, 0))
+    pos = init.slot_pos.copy()
+    pos[0, sim.TASKS[0].slot_of("alphabet_soup_1")] = [-0.0021, 0.269, 0.54]  # the site's xy
+    init = dataclasses.replace(init, slot_pos=pos)
+    # the real goal terms; no cameras (the stub agent holds still, gripper open)
+    env = evaluation.make_env(scene, cfg)._replace(observe=lambda s: {})
+    agent = loop.AgentFns(lambda o, t, k, key: jnp.zeros((1, 7)).at[:, 6].set(-1.0),
+                          lambda o, t, k: jnp.float32(0))
+    spec = loop.LoopSpec(action_stride=1, progress_stride=1, max_steps=2, wait_steps=0, k_max=6)
+    fn = jax.jit(lambda t, i, k: loop.run_batch(env, agent, spec, jnp.full(10, 5), t, i, k))
+    res = jax.tree_util.tree_map(np.asarray, fn(jnp.zeros(1, jnp.int32), init,
+                                                jax.random.split(jax.random.key(0), 1)))
+    assert res.success.tolist() == [False] and res.steps.tolist() == [2]
+    assert res.goal_terms.tolist() == [[True, False, True]]  # soup in, sauce out, pad
+    rec = evaluation._records(np.zeros(1, np.int32), np.zeros(1, np.int32), res, 0, cfg)
+    (row,) = ecsv.records_to_rows(rec, arrangement="direct", run=1, train_seed=101)
+    assert row["goal_terms"] == ("In(alphabet_soup_1,basket_1_contain_region)=1;"
+                                 "In(tomato_sauce_1,basket_1_contain_region)=0")
+    assert row["failed_terms"] == "In(tomato_sauce_1,basket_1_contain_region)"

@@ -41,6 +41,16 @@ def test_on_region_height_window_xy_and_contact():
     assert not bool(E.pred_on_region(z(0.05), site, r, size, False))
 
 
+def test_on_region_multiplies_by_the_site_matrix_itself():
+    """LIBERO's SiteObject.under takes d = xmat @ (p - c), not xmat.T (kit README). With a site
+    turned 90 deg about y (like the cabinet drawers), an object 3 cm along world -x of the site
+    has d = (0, 0, 0.03): inside the height window; xmat.T would give d_z = -0.03: outside."""
+    site, size = jnp.array([0.0, 0.2, 0.9]), jnp.array([0.05, 0.05, 0.01])
+    turned_y = jnp.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    assert bool(E.pred_on_region(site + jnp.array([-0.03, 0.0, 0.0]), site, turned_y, size, True))
+    assert not bool(E.pred_on_region(site + jnp.array([0.03, 0.0, 0.0]), site, turned_y, size, True))
+
+
 @pytest.mark.parametrize("joint,kind,inside,outside", [
     ("microwave_door", "Open", -1.3 - EPS, -1.3 + EPS),
     ("microwave_door", "Close", -0.005 + EPS, -0.005 - EPS),

@@ -4,7 +4,7 @@ The file (`annotations.json`) is an input to everything downstream and a user ma
 (e.g. with a VLM's segmentation), so `load` checks every rule and names the file, task, demo
 and field of the first violation:
 
-    {"format": "stagejax-annotations/1", "k_max": 6, "fps": 20,
+    {"format": "stagejax-annotations/1", "k_max": 6, "fps": 20, "set": "study",
      "tasks": [{"task_id": 0, "task": "<instruction>",
                 "phrases": [{"index": 1, "phrase": "..."}, ...],   # canonical (rollout) order
                 "demos": [{"demo": 0, "length": T,
@@ -15,6 +15,9 @@ Rules: b_1 = 0, b_{k+1} = e_k, e_K = length, e_k > b_k; 1 <= K <= k_max; phrases
 indices one-based and consecutive; seconds = frames / fps (to half a frame). A demo may list
 its stages in another order than the task's canonical phrases (independent subgoals are done
 in random order); each demo stage keeps its own phrase and the phrase's canonical index.
+"set" (optional) names the annotation set (`data.stages.ANNOTATION_SETS`) the file was built
+from; a user's file may leave it out. `build_set` makes a set's annotations from the demos'
+per-frame fine stage indices (what the experts record).
 """
 
 from __future__ import annotations
@@ -28,7 +31,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from stagejax.data.stages import K_MAX
+from stagejax.data.stages import K_MAX, AnnotationSet, annotation_set
 from stagejax.errors import AnnotationError
 
 FORMAT = "stagejax-annotations/1"
@@ -76,6 +79,7 @@ class Annotations:
     k_max: int
     fps: float
     tasks: tuple[TaskAnnotation, ...]
+    set_name: str | None = None  # the annotation set it was built from (None: not recorded)
 
     def task(self, task_id: int) -> TaskAnnotation:
         for t in self.tasks:
@@ -139,6 +143,7 @@ def build(
     tasks: Mapping[int, tuple[str, Sequence[str], Sequence[Sequence[int]]]],
     fps: float = 20.0,
     k_max: int = K_MAX,
+    set_name: str | None = None,
 ) -> Annotations:
     """Annotations from {task_id: (instruction, canonical phrases, [per-demo stage sequence])}.
 
@@ -152,17 +157,34 @@ def build(
             DemoAnnotation(demo=i, length=int(len(seq)), stages=spans_from_sequence(seq, phrases))
             for i, seq in enumerate(sequences))
         out.append(TaskAnnotation(int(task_id), task, tuple(phrases), demos))
-    ann = Annotations(k_max=int(k_max), fps=float(fps), tasks=tuple(out))
+    ann = Annotations(k_max=int(k_max), fps=float(fps), tasks=tuple(out), set_name=set_name)
     validate_dict(to_dict(ann), "<built annotations>", k_max=k_max)
     return ann
 
 
+def build_set(
+    tasks: Mapping[int, tuple[str, Sequence[Sequence[int]]]],
+    stage_set: str | AnnotationSet,
+    fps: float = 20.0,
+    k_max: int = K_MAX,
+) -> Annotations:
+    """A named set's annotations from {task_id: (instruction, [per-demo fine stage sequence])}.
+
+    The fine sequence is the experts' per-frame stage index (`task{N}.npz["stage"]`); the set
+    maps each fine stage onto its own stage (`AnnotationSet.stage_sequence`), so a set stage's
+    frames are the union of its fine stages' frames."""
+    s = annotation_set(stage_set) if isinstance(stage_set, str) else stage_set
+    return build({tid: (task, s.phrases[tid], [s.stage_sequence(tid, seq) for seq in seqs])
+                  for tid, (task, seqs) in tasks.items()}, fps=fps, k_max=k_max, set_name=s.name)
+
+
 def to_dict(ann: Annotations) -> dict:
     fps = ann.fps
+    head = {"format": FORMAT, "k_max": ann.k_max, "fps": int(fps) if float(fps).is_integer() else fps}
+    if ann.set_name is not None:
+        head["set"] = ann.set_name
     return {
-        "format": FORMAT,
-        "k_max": ann.k_max,
-        "fps": int(fps) if float(fps).is_integer() else fps,
+        **head,
         "tasks": [{
             "task_id": t.task_id,
             "task": t.task,
@@ -257,6 +279,11 @@ def validate_dict(raw, path: str, k_max: int = K_MAX) -> Annotations:
     fps = need(raw, "fps", float, "")
     if fps <= 0:
         fail("", "fps", f"must be positive, got {fps}")
+    set_name = None
+    if "set" in raw:
+        set_name = need(raw, "set", str, "")
+        if not set_name.strip():
+            fail("", "set", "is empty (leave the field out of a file that no set made)")
     tasks_raw = need(raw, "tasks", list, "")
     if not tasks_raw:
         fail("", "tasks", "is empty")
@@ -350,4 +377,4 @@ def validate_dict(raw, path: str, k_max: int = K_MAX) -> Annotations:
                 prev_end = e
             demos.append(DemoAnnotation(demo_id, length, tuple(spans)))
         tasks.append(TaskAnnotation(task_id, task, tuple(phrases), tuple(demos)))
-    return Annotations(k_max=file_k_max, fps=float(fps), tasks=tuple(tasks))
+    return Annotations(k_max=file_k_max, fps=float(fps), tasks=tuple(tasks), set_name=set_name)

@@ -2,13 +2,15 @@
 
 `generate_demos(cfg, demos_dir)` writes, into `demos_dir` (the runner's `OUT/demos/`):
   task{N}.npz     uint8 images (T_total, C, H, W, 3), state (T, 8), action (T, 7), stage (T,)
-                  (canonical phrase index from the expert, one-based), episode_start,
+                  (the expert's *fine* stage index, one-based, `stages.STAGE_PHRASES`, so
+                  any annotation set can be derived from the file), episode_start,
                   episode_length, init_index (which sampled init state made each demo)
   manifest.json   config hash, versions, per-task counts, lengths, discards, timings
   summary.json    per task: task_id, task, expert_success_sampled, expert_success_libero_init,
                   mean_length, discarded
-  annotations.json, norm_stats.json (first `demos_per_task` demos of every task),
-  videos/task{N}.mp4 (first demo, active stage phrase overlaid)
+  annotations.json (the set `data.annotations` names, mapped from the fine stages),
+  norm_stats.json (first `demos_per_task` demos of every task),
+  videos/task{N}.mp4 (first demo, active stage phrase of that set overlaid)
 and prints a table. Tasks whose file and manifest entry exist (same config hash) are skipped,
 so a killed run resumes per task.
 
@@ -39,11 +41,12 @@ import numpy as np
 from stagejax import config as config_mod
 from stagejax.data import annotations as ann_lib
 from stagejax.data.dataset import NormStats, atomic_write_json
-from stagejax.data.stages import NUM_STAGES, STAGE_PHRASES
+from stagejax.data.stages import ANNOTATION_SETS, NUM_STAGES, STAGE_PHRASES, annotation_set
 from stagejax.errors import ConfigError, StagejaxError
 
 CHUNK = 32  # control steps per compiled scan; the host checks for completion between chunks
-FORMAT = "stagejax-demos/1"
+# /2: LIBERO's region boxes (site rotation) and its success rule for keeping a demo
+FORMAT = "stagejax-demos/2"
 LIBERO_KEY_OFFSET = 1 << 20  # expert-variety keys of the LIBERO-state evaluation episodes
 
 
@@ -192,19 +195,27 @@ class Recorder:
 
 def episode_outcomes(done: np.ndarray, success: np.ndarray, max_steps: int):
     """(keep bool[B], length i[B], solved bool[B]). A demo ends at the first step its expert is
-    done (after the retract) and is kept if the env succeeds at that step; `solved` is
-    LIBERO's success (the goal holds at some step within `max_steps`), used for the rates."""
+    done (after the retract) and is kept if the goal held at some step up to then: LIBERO ends
+    an episode as a success at the first step the goal holds, and some goals hold only in
+    passing (task 5's book is inside LIBERO's box while it is lowered, not at rest). `solved`
+    is LIBERO's success (the goal holds at some step within `max_steps`), used for the rates."""
     done, success = done[:, :max_steps], success[:, :max_steps]
     any_done = done.any(1)
     first = np.where(any_done, done.argmax(1), done.shape[1] - 1)
-    keep = any_done & success[np.arange(len(first)), first]
+    upto = np.arange(success.shape[1])[None, :] <= first[:, None]
+    keep = any_done & (success & upto).any(1)
     return keep, first + 1, success.any(1)
 
 
 def stage_sequence_ok(stage: np.ndarray, task_id: int) -> bool:
-    """Each of the task's stages appears, as one contiguous run."""
+    """Each of the task's fine stages appears, as one contiguous run, and so does every
+    stage of every annotation set (checked for all sets, so which demos are kept never
+    depends on the set selected)."""
     try:
         spans = ann_lib.spans_from_sequence(stage, STAGE_PHRASES[task_id])
+        for stage_set in ANNOTATION_SETS.values():
+            ann_lib.spans_from_sequence(stage_set.stage_sequence(task_id, stage),
+                                        stage_set.phrases[task_id])
     except StagejaxError:
         return False
     return sorted(s.canonical_index for s in spans) == list(range(1, NUM_STAGES[task_id] + 1))
@@ -408,11 +419,13 @@ def task_language(task_id: int, sim=None) -> str:
 
 
 def write_video(path: str, task_id: int, images: np.ndarray, stage: np.ndarray, fps: float,
-                task: str = "") -> str:
-    """First demo of a task as mp4 (via sim.video): both cameras, active stage phrase overlaid."""
+                task: str = "", phrases=None) -> str:
+    """First demo of a task as mp4 (via sim.video): both cameras, active stage phrase overlaid.
+
+    `stage` indexes `phrases` (one-based; default the fine phrases `STAGE_PHRASES[task_id]`)."""
     from stagejax.sim import video
 
-    phrases = STAGE_PHRASES[task_id]
+    phrases = STAGE_PHRASES[task_id] if phrases is None else phrases
     lines = [f"{int(k)}/{len(phrases)} {phrases[int(k) - 1]}" for k in stage]
     done = np.arange(len(stage)) == len(stage) - 1  # a kept demo has succeeded by its last frame
     return video.write_episode(path, np.asarray(images, np.uint8), task, success=done,
@@ -433,6 +446,7 @@ def generate_demos(cfg, demos_dir, tasks=None, log=print, recorder: Recorder | N
                    videos: bool = True) -> list[dict]:
     """Generate, store and summarise the demos of `tasks` (default all ten) in `demos_dir`."""
     demos_dir = os.fspath(demos_dir)
+    annotation_set(cfg.data.annotations)  # an unknown set fails before any demo is recorded
     os.makedirs(demos_dir, exist_ok=True)
     tasks = list(range(10)) if tasks is None else [int(t) for t in tasks]
     if cfg.data.demos_per_task > cfg.data.demos_generated:
@@ -495,6 +509,7 @@ def finalize(cfg, demos_dir, tasks, manifest, log=print, videos: bool = True, si
     from stagejax._optional import available
 
     fps = cfg.sim.control_hz
+    stage_set = annotation_set(cfg.data.annotations)
     videos = videos and available("cv2", "demo videos")
     ann_in, states, actions, summary = {}, [], [], []
     for tid in tasks:
@@ -502,7 +517,7 @@ def finalize(cfg, demos_dir, tasks, manifest, log=print, videos: bool = True, si
             starts, lens = f["episode_start"], f["episode_length"]
             stage, st, act = f["stage"], f["state"], f["action"]
             seqs = [stage[s:s + n] for s, n in zip(starts, lens)]
-            ann_in[tid] = (task_language(tid, sim), STAGE_PHRASES[tid], seqs)
+            ann_in[tid] = (task_language(tid, sim), seqs)  # fine stages; build_set maps them
             ntr = cfg.data.demos_per_task
             end = int(starts[ntr - 1] + lens[ntr - 1])
             states.append(st[:end])
@@ -510,18 +525,21 @@ def finalize(cfg, demos_dir, tasks, manifest, log=print, videos: bool = True, si
             if videos:
                 n0 = int(lens[0])
                 write_video(os.path.join(demos_dir, "videos", f"task{tid}.mp4"), tid,
-                            f["images"][:n0], stage[:n0], fps, task_language(tid, sim))
+                            f["images"][:n0], stage_set.stage_sequence(tid, stage[:n0]), fps,
+                            task_language(tid, sim), phrases=stage_set.phrases[tid])
         e = manifest["tasks"][str(tid)]
         summary.append({"task_id": tid, "task": e["task"],
                         "expert_success_sampled": e["expert_success_sampled"],
                         "expert_success_libero_init": e["expert_success_libero_init"],
                         "mean_length": float(np.mean(e["lengths"])), "discarded": e["discarded"]})
-    ann_lib.save(os.path.join(demos_dir, "annotations.json"), ann_lib.build(ann_in, fps=fps, k_max=cfg.data.k_max))
+    ann_lib.save(os.path.join(demos_dir, "annotations.json"),
+                 ann_lib.build_set(ann_in, stage_set, fps=fps, k_max=cfg.data.k_max))
     NormStats.compute(np.concatenate(states), np.concatenate(actions)).save(
         os.path.join(demos_dir, "norm_stats.json"))
     manifest["counts"] = {"tasks": len(tasks), "demos": sum(manifest["tasks"][str(t)]["demos"] for t in tasks),
                           "frames": sum(manifest["tasks"][str(t)]["frames"] for t in tasks),
                           "training_demos_per_task": cfg.data.demos_per_task}
+    manifest["annotations"] = stage_set.name
     atomic_write_json(os.path.join(demos_dir, "manifest.json"), manifest)
     atomic_write_json(os.path.join(demos_dir, "summary.json"), summary)
     print_table(summary, log)

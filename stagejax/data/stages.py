@@ -1,14 +1,63 @@
-"""Ordered stage phrases per LIBERO-10 task, in the study's style (its Table 1).
+"""Stage phrases per LIBERO-10 task, as named annotation sets (`ANNOTATION_SETS`).
 
-A stage is one subgoal: "Pick up X" (approach, grasp, lift) ends with X held; "Place X ..."
-(transport, place, release) ends with X at its goal. K_tau <= K_MAX for every task and the
-largest K_tau is exactly K_MAX = 6, as in the study. These are the canonical phrases used at
-rollout; a demo's annotation may list the same phrases in another order where the
-instruction allows it.
+The scripted experts (`data.experts`) tag every phase with a *fine* stage index (one-based,
+`STAGE_PHRASES` / `NUM_STAGES` below): every pick apart from its place, so task 2 has four
+fine stages and most tasks five. The demos record that fine index per frame
+(`task{N}.npz["stage"]`), and an annotation set maps it onto its own stages: a set is a
+grouping of each task's fine stages into consecutive runs, with one phrase per group. So the
+experts and demos never change with the annotation, and any set can be derived from the
+recorded demos (`AnnotationSet.stage_sequence`).
+
+Sets (`DataConfig.annotations`, the CLI's `--annotations NAME`):
+
+* "study" (default): the study's granularity. "Adjacent low-level motions are grouped into
+  semantic stages, so one stage can include approach, grasp, transport, and placement motions
+  when they serve the same subgoal" (paper, Sec. Action Segmentation): one stage per subgoal
+  of the instruction, plus the final "Retract arms". Task 2's three phrases are the paper's
+  Table 1, verbatim (its spelling "PressButton" included); the other tasks' phrases are
+  written in the same style ("Place the <object> <relation> <target>"). Per task:
+
+  0-1, 4, 6-8  two objects, two subgoals: "Place A ...", "Place B ...", "Retract arms".
+        Each "Place" stage is the fine pick + place (+ the back-off that releases it):
+        approach, grasp, transport and placement of one object serve one subgoal.
+        fine {1, 2} -> 1, {3, 4} -> 2, {5} -> 3.
+  2     "PressButton the stove" (the knob push, fine 1), "Place the moka pot on the stove"
+        (pick + place, fine {2, 3}), "Retract arms" (fine 4): the paper's Table 1.
+  3     "Place the black bowl in the bottom drawer" (pick + place, fine {1, 2}), "Close the
+        bottom drawer" (fine 3), "Retract arms" (fine 4): the instruction's two subgoals.
+  5     "Place the book in the back compartment of the caddy" (pick + place, fine {1, 2}),
+        "Retract arms" (fine 3): one subgoal, so two stages.
+  9     "Place the yellow and white mug in the microwave" (pick, place and the withdrawal
+        out of the microwave, fine {1, 2, 3}), "Close the microwave door" (over the door and
+        push it shut, fine {4, 5}), "Retract arms" (fine 6). The withdrawal is the back-off
+        that ends the placement in every other task (the hand leaving the placed object),
+        so it closes the mug's stage; the door's stage begins when the hand heads for the
+        door.
+
+  Every task has K_tau <= 3.
+
+* "fine": the experts' own split (`STAGE_PHRASES`): "Pick up X" (approach, grasp, lift) ends
+  with X held, "Place X ..." (transport, place, release) ends with X at its goal; task 9 also
+  splits the door into withdraw / move behind / push. K_tau up to 6.
+
+Whatever the set, z uses K_MAX = 6: the paper defines K_max = max_tau K_tau = 6 for LIBERO-10
+(Sec. Stage-State), the normalisation constant of the Stage-State interface, which does not
+change with the annotation.
 """
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from stagejax.errors import AnnotationError, ConfigError
 
 K_MAX = 6
 
+# The experts' fine stages (also the "fine" annotation set). `stage_k` of `data.experts` is
+# a one-based index into these; a demo may do two independent subgoals in the other order
+# (`data.swap_prob`), each keeping its own fine index.
 STAGE_PHRASES: tuple[tuple[str, ...], ...] = (
     # 0 put both the alphabet soup and the tomato sauce in the basket
     ("Pick up the alphabet soup", "Place the alphabet soup in the basket",
@@ -44,6 +93,133 @@ STAGE_PHRASES: tuple[tuple[str, ...], ...] = (
      "Push the microwave door closed", "Retract arms"),
 )
 
-NUM_STAGES: tuple[int, ...] = tuple(len(p) for p in STAGE_PHRASES)
+NUM_STAGES: tuple[int, ...] = tuple(len(p) for p in STAGE_PHRASES)  # fine stages per task
+FINE_STAGE_PHRASES = STAGE_PHRASES
 
 assert max(NUM_STAGES) == K_MAX and all(1 <= k <= K_MAX for k in NUM_STAGES)
+
+
+@dataclass(frozen=True)
+class AnnotationSet:
+    """Named stage phrases per task, each stage a consecutive run of the experts' fine stages.
+
+    `groups[t][j]` are the fine stage indices (one-based, ascending, consecutive) that make
+    stage j+1 of task t; `phrases[t][j]` is its phrase, in the canonical (rollout) order."""
+
+    name: str
+    description: str
+    phrases: tuple[tuple[str, ...], ...]
+    groups: tuple[tuple[tuple[int, ...], ...], ...]
+
+    def num_stages(self, task_id: int) -> int:
+        return len(self.phrases[task_id])
+
+    @property
+    def stages_per_task(self) -> tuple[int, ...]:
+        return tuple(len(p) for p in self.phrases)
+
+    def fine_to_stage(self, task_id: int) -> np.ndarray:
+        """int32[NUM_STAGES[t] + 1]: entry f is the set's stage of fine stage f (entry 0 is 0)."""
+        table = np.zeros(NUM_STAGES[task_id] + 1, np.int32)
+        for j, group in enumerate(self.groups[task_id]):
+            table[list(group)] = j + 1
+        return table
+
+    def stage_sequence(self, task_id: int, fine_per_frame) -> np.ndarray:
+        """A demo's per-frame stage index in this set from its per-frame fine stage index."""
+        fine = np.asarray(fine_per_frame, np.int64)
+        if fine.size and (fine.min() < 1 or fine.max() > NUM_STAGES[task_id]):
+            raise AnnotationError(f"annotation set {self.name!r}, task {task_id}: fine stage "
+                              f"indices must lie in 1..{NUM_STAGES[task_id]}, got "
+                              f"{sorted(set(fine.tolist()))}")
+        return self.fine_to_stage(task_id)[fine]
+
+
+def _pairs(n_objects: int) -> tuple[tuple[int, ...], ...]:
+    """Pick + place of object i (fine 2i-1, 2i) as one stage, then the retract."""
+    return tuple((2 * i + 1, 2 * i + 2) for i in range(n_objects)) + ((2 * n_objects + 1,),)
+
+
+STUDY = AnnotationSet(
+    name="study",
+    description="one stage per subgoal plus Retract arms (the study's Table 1 granularity)",
+    phrases=(
+        ("Place the alphabet soup in the basket", "Place the tomato sauce in the basket",
+         "Retract arms"),
+        ("Place the cream cheese box in the basket", "Place the butter in the basket",
+         "Retract arms"),
+        ("PressButton the stove", "Place the moka pot on the stove", "Retract arms"),  # Table 1
+        ("Place the black bowl in the bottom drawer", "Close the bottom drawer", "Retract arms"),
+        ("Place the white mug on the left plate",
+         "Place the yellow and white mug on the right plate", "Retract arms"),
+        ("Place the book in the back compartment of the caddy", "Retract arms"),
+        ("Place the white mug on the plate", "Place the chocolate pudding to the right of the plate",
+         "Retract arms"),
+        ("Place the alphabet soup in the basket", "Place the cream cheese box in the basket",
+         "Retract arms"),
+        ("Place the left moka pot on the stove", "Place the right moka pot on the stove",
+         "Retract arms"),
+        ("Place the yellow and white mug in the microwave", "Close the microwave door",
+         "Retract arms"),
+    ),
+    groups=(
+        _pairs(2), _pairs(2),
+        ((1,), (2, 3), (4,)),
+        ((1, 2), (3,), (4,)),
+        _pairs(2),
+        _pairs(1),
+        _pairs(2), _pairs(2), _pairs(2),
+        ((1, 2, 3), (4, 5), (6,)),
+    ),
+)
+
+FINE = AnnotationSet(
+    name="fine",
+    description="the scripted experts' split: every pick apart from its place",
+    phrases=STAGE_PHRASES,
+    groups=tuple(tuple((f,) for f in range(1, n + 1)) for n in NUM_STAGES),
+)
+
+ANNOTATION_SETS: dict[str, AnnotationSet] = {s.name: s for s in (STUDY, FINE)}
+DEFAULT_ANNOTATION_SET = "study"
+
+
+def annotation_set(name: str) -> AnnotationSet:
+    """The named set; ConfigError naming the choices for an unknown name."""
+    try:
+        return ANNOTATION_SETS[name]
+    except (KeyError, TypeError):
+        raise ConfigError(f"unknown annotation set {name!r}; choose one of "
+                          f"{', '.join(ANNOTATION_SETS)} (or pass an annotation file)") from None
+
+
+def all_phrases() -> tuple[str, ...]:
+    """Every phrase of every set (the tokenizer's vocabulary covers them all)."""
+    return tuple(p for s in ANNOTATION_SETS.values() for phrases in s.phrases for p in phrases)
+
+
+def _check(s: AnnotationSet) -> None:
+    # Host, at import: a set that breaks these would only fail deep inside the demos step.
+    if len(s.phrases) != len(NUM_STAGES) or len(s.groups) != len(NUM_STAGES):
+        raise ValueError(f"annotation set {s.name!r}: needs phrases and groups for all "
+                         f"{len(NUM_STAGES)} tasks")
+    for t, (phrases, groups) in enumerate(zip(s.phrases, s.groups)):
+        where = f"annotation set {s.name!r}, task {t}"
+        if not 1 <= len(phrases) <= K_MAX or len(phrases) != len(groups):
+            raise ValueError(f"{where}: {len(phrases)} phrases for {len(groups)} groups "
+                             f"(K_tau must be 1..{K_MAX})")
+        if len(set(phrases)) != len(phrases) or not all(p.strip() for p in phrases):
+            raise ValueError(f"{where}: phrases must be non-empty and distinct: {phrases}")
+        flat = [f for g in groups for f in g]
+        # consecutive runs in order: a demo's fine runs then map onto one run per stage
+        if flat != list(range(1, NUM_STAGES[t] + 1)) or any(
+                list(g) != list(range(g[0], g[0] + len(g))) for g in groups if g):
+            raise ValueError(f"{where}: groups {groups} must split fine stages "
+                             f"1..{NUM_STAGES[t]} into consecutive runs, in order")
+        if groups[-1] != (NUM_STAGES[t],) or phrases[-1] != "Retract arms":
+            raise ValueError(f"{where}: the last stage must be the fine retract alone, "
+                             f"'Retract arms'")
+
+
+for _s in ANNOTATION_SETS.values():
+    _check(_s)

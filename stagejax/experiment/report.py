@@ -11,6 +11,11 @@
                          excludes zero), k/n with Wilson 95%
                          intervals per cell, and the per-task success table
   per_task.csv, cells.csv, differences.csv   the same numbers as CSV
+  (report.md's header and table.md's note name the stage annotation the run used, from
+  `<dir>/annotation_set.json`, which the runner writes beside episodes.csv)
+  failing_terms.csv      per task, the combinations of LIBERO goal terms that did not hold
+                         at the end of failed episodes, counted per interface (report.md's
+                         "Goal terms that failed" table; from the CSV's goal_terms column)
   per_task.png           per-task success by interface (pooled over runs, Wilson bars)
   pointer.png            the stage pointer over time for a few episodes against the
                          annotated stage boundaries of a demonstration
@@ -355,6 +360,71 @@ def per_task_rows(res: Results):
     return rows
 
 
+NOT_RECORDED = "(not recorded)"
+
+
+def failing_terms_rows(rows: list[dict]) -> list[list] | None:
+    """Per task and combination of goal terms that did not hold at the end of a failed
+    episode: [task_id, task, failed terms (';'-joined, goal order), interface, episodes ending
+    so (pooled over runs), episodes of the task]. One row per (task, combination, interface),
+    tasks in order, combinations by number of terms, then goal order. None when the CSV
+    predates the goal_terms column; failures without terms count as NOT_RECORDED."""
+    if rows and all(r.get("goal_terms") is None for r in rows):
+        return None
+    order: dict[int, list[str]] = {}  # task -> its goal terms in goal order
+    for r in rows:
+        order.setdefault(r["task_id"], [])
+        for name in r.get("goal_terms") or {}:
+            if name not in order[r["task_id"]]:
+                order[r["task_id"]].append(name)
+    total: dict = {}  # (task, interface) -> episodes
+    count: dict = {}  # (task, combination, interface) -> failed episodes ending so
+    for r in rows:
+        t, i = r["task_id"], r["interface"]
+        total[(t, i)] = total.get((t, i), 0) + 1
+        if r["success"]:
+            continue
+        combo = tuple(r["failed_terms"] or ()) or (NOT_RECORDED,)
+        count[(t, combo, i)] = count.get((t, combo, i), 0) + 1
+    names = {r["task_id"]: r["task"] for r in rows}
+    interfaces = [i for i in INTERFACES if any(r["interface"] == i for r in rows)]
+
+    def rank(t, combo):
+        pos = [order[t].index(n) if n in order[t] else len(order[t]) for n in combo]
+        return len(combo), pos
+
+    out = []
+    for t in sorted(order):
+        combos = sorted({c for (tt, c, _) in count if tt == t}, key=lambda c: rank(t, c))
+        for combo in combos:
+            for i in interfaces:
+                out.append([t, names[t], ";".join(combo), i, count.get((t, combo, i), 0),
+                            total.get((t, i), 0)])
+    return out
+
+
+def failing_terms_md(rows: list[dict]) -> str:
+    """report.md's table of the goal terms that failed, per task (pooled over runs)."""
+    table = failing_terms_rows(rows)
+    if table is None:
+        return ("Not recorded: this `episodes.csv` predates the `goal_terms` column (re-run "
+                "the evaluation to fill it).\n")
+    if not table:
+        return "No failed episodes.\n"
+    interfaces = [i for i in INTERFACES if any(r[3] == i for r in table)]
+    cells: dict = {}
+    for t, name, combo, i, k, n in table:
+        cells.setdefault((t, name, combo), {})[i] = f"{k}/{n}"
+    md = [[f"{t}: {name}", " + ".join(f"`{c}`" for c in combo.split(";")) if combo != NOT_RECORDED
+           else combo, *[v.get(i, "0/0") for i in interfaces]]
+          for (t, name, combo), v in cells.items()]
+    return ("Failed episodes by the LIBERO goal terms that did not hold at their last step "
+            "(pooled over runs): each cell is the interface's episodes of the task that ended "
+            "with exactly those terms unmet, of all its episodes of the task.\n\n"
+            + _md_table(["Task", "Terms not holding", *[INTERFACE_LABELS[i] for i in interfaces]],
+                        md))
+
+
 # ----------------------------------------------------------------------------- building
 
 
@@ -364,9 +434,37 @@ def _write(path: Path, text: str | bytes) -> Path:
     return atomic_write_bytes(path, text.encode() if isinstance(text, str) else text)
 
 
-def table_markdown(res: Results) -> str:
+ANNOTATION_INFO = "annotation_set.json"  # the runner writes it beside episodes.csv
+
+
+def annotation_note(arrangement_dir) -> str:
+    """One sentence naming the stage annotation the run used, from
+    `<dir>/annotation_set.json` ('' when the folder does not record it)."""
+    path = Path(arrangement_dir) / ANNOTATION_INFO
+    if not path.is_file():
+        return ""
+    try:
+        info = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise InputError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(info, dict) or not (info.get("set") or info.get("file")):
+        raise InputError(f"{path}: field 'set' or 'file' must name the annotation used")
+    per_task = info.get("stages_per_task") or {}
+    counts = " ".join(f"{t}:{per_task[t]}" for t in sorted(per_task, key=int))  # task:K_tau
+    detail = f"K_tau per task {counts}; K_max {info.get('k_max', '?')}" if counts else ""
+    if info.get("file"):
+        made = f", built as set `{info['file_set']}`" if info.get("file_set") else ""
+        what = (f"Stage annotations: file `{info['file']}` (sha256 "
+                f"`{str(info.get('sha256', ''))[:12]}`{made}")
+        return what + (f"; {detail})." if detail else ").")
+    return f"Stage annotations: set `{info['set']}`" + (f" ({detail})." if detail else ".")
+
+
+def table_markdown(res: Results, annotations: str = "") -> str:
+    """The study's table after its note; `annotations` (`annotation_note`) names the stages."""
     header, md, _ = main_table(res)
-    return f"{episodes_note(res)}\n\n" + _md_table(header, md)
+    note = episodes_note(res) + (f" {annotations}" if annotations else "")
+    return f"{note}\n\n" + _md_table(header, md)
 
 
 def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = BOOTSTRAP_SEED,
@@ -380,7 +478,8 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
     arrangement = res.arrangement if res.arrangement in ARRANGEMENTS else d.name
     written = {}
     header, md, csv_rows = main_table(res)
-    written["table.md"] = _write(d / "table.md", table_markdown(res))
+    ann_note = annotation_note(d)
+    written["table.md"] = _write(d / "table.md", table_markdown(res, ann_note))
     written["table.csv"] = _write(d / "table.csv", _csv_text(csv_rows[0], csv_rows[1:]))
     diffs = difference_rows(res, resamples=resamples, seed=seed)
     diff_header = ["a", "b", *[f"run_{j + 1}" for j in range(len(res.seeds))], "mean",
@@ -399,7 +498,8 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
         pt_header += [f"{i}_successes", f"{i}_episodes", f"{i}_rate"]
     written["per_task.csv"] = _write(d / "per_task.csv", _csv_text(pt_header, per_task))
 
-    parts = [f"# {arrangement}: success rates from `{csv_path.name}`\n\n", table_markdown(res)]
+    parts = [f"# {arrangement}: success rates from `{csv_path.name}`\n\n",
+             *([f"{ann_note}\n\n"] if ann_note else []), table_markdown(res)]
     if arrangement in PUBLISHED:
         parts += ["\n## The study's published table\n\n", published_table(arrangement)]
     parts += ["\n## Paired differences per run\n\n",
@@ -419,6 +519,13 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
                 for j in range(len(res.interfaces))]
         pt_md.append([f"{row[0]}: {row[1]}", *cols])
     parts += ["\n## Per-task success (pooled over runs), % (k/n)\n\n", _md_table(pt_md_header, pt_md)]
+    episode_rows = load_rows(csv_path)
+    failing = failing_terms_rows(episode_rows)
+    if failing is not None:
+        written["failing_terms.csv"] = _write(d / "failing_terms.csv", _csv_text(
+            ["task_id", "task", "failed_terms", "interface", "episodes_ending_so", "episodes"],
+            failing))
+    parts += ["\n## Goal terms that failed, per task\n\n", failing_terms_md(episode_rows)]
     from stagejax._optional import available
 
     if plots and available("matplotlib", "report plots"):
@@ -487,7 +594,8 @@ def readme_block(out_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = B
         res = Results(load_rows(p), str(p))
         diffs = difference_rows(res, resamples=resamples, seed=seed)
         title = {"direct": "Direct fine-tuning", "continuation": "Baseline-first continuation"}
-        parts += [f"### {title[arrangement]} ({arrangement})\n\n", "Ours. ", table_markdown(res),
+        parts += [f"### {title[arrangement]} ({arrangement})\n\n", "Ours. ",
+                  table_markdown(res, annotation_note(out / arrangement)),
                   "\nThe study's published table:\n\n", published_table(arrangement),
                   "\nPaired differences (points) with paired bootstrap 95% intervals:\n\n",
                   differences_md(diffs, len(res.seeds)), "\n",

@@ -61,6 +61,7 @@ class RunOptions:
     annotations: Path | None = None  # a user's annotation file instead of the generated one
     report: bool = True  # assemble episodes.csv and table.md at the end
     train_group: str | None = None  # cell | seed | all (vmapped); None: cfg.train.group
+    tensorboard: bool = False  # also TensorBoard event files under OUT/tensorboard/
 
 
 class Runner:
@@ -184,7 +185,9 @@ class Runner:
         """The artifact key of a step: selected config fields + upstream hashes + extras."""
         cfg = self.cfg
         if step in ("demos", "corpus"):
-            return art.artifact_key(cfg, SPECS[step])
+            # The format names the code's version of the artifact, so a folder made by older
+            # code (another keep rule, other prompts) is rebuilt, not silently reused.
+            return art.artifact_key(cfg, SPECS[step], format=_formats()[step])
         up = {"demos": art.hash_key(self.key("demos"))}
         ann = self._annotation_hash()
         if ann:
@@ -213,7 +216,8 @@ class Runner:
             if len(members) > 1:  # one vmapped program: records differ in float rounding
                 more["group"] = [list(m) for m in members]
             return art.artifact_key(cfg, SPECS["eval"], up, arrangement=arrangement,
-                                    seed=extra["seed"], interface=extra["interface"], **more)
+                                    seed=extra["seed"], interface=extra["interface"],
+                                    format=_formats()["eval"], **more)
         raise ValueError(step)
 
     # ------------------------------------------------------------------ folders
@@ -532,6 +536,8 @@ class Runner:
         dest = art.step_dir(self.out, arrangement, "episodes.csv")
         art.atomic_write_text(dest, buf.getvalue())
         art.write_config(dest.parent, self.cfg)
+        art.atomic_write_json(dest.parent / ANNOTATION_INFO,
+                              _annotation_info(self, self.folder("demos")))
         return dest
 
     # ------------------------------------------------------------------ one checkpoint
@@ -592,6 +598,15 @@ TOKENIZER_FILE = "tokenizer.json"
 TRAIN_LOG = "train_log.json"
 
 
+def _formats() -> dict:
+    """Format versions of the artifacts whose content changes with the code, not the config."""
+    from stagejax.data import demos, pretrain_corpus
+    from stagejax.rollout import csv as rollout_csv
+
+    return {"demos": demos.FORMAT, "corpus": pretrain_corpus.FORMAT,
+            "eval": rollout_csv.FORMAT}
+
+
 def _cached(r: Runner, name, make):
     if name not in r._cache:
         r._cache[name] = make()
@@ -640,14 +655,39 @@ def _finetune_data(r: Runner, demos_dir: Path):
 
 def _stage_phrases(r: Runner, demos_dir: Path) -> list:
     """Every LIBERO-10 task's stage phrases: from the annotation file in use (which may be a
-    user's), the project's own for tasks it leaves out."""
+    user's), the selected annotation set's (`data.annotations`) for tasks it leaves out."""
     from stagejax.data import annotations
-    from stagejax.data.stages import STAGE_PHRASES
+    from stagejax.data.stages import annotation_set
 
+    fallback = annotation_set(r.cfg.data.annotations).phrases
     ann = annotations.load(_annotations_path(r, demos_dir), k_max=r.cfg.data.k_max)
     have = set(ann.task_ids)
-    return [ann.task(t).phrases if t in have else STAGE_PHRASES[t]
-            for t in range(len(STAGE_PHRASES))]
+    return [ann.task(t).phrases if t in have else fallback[t] for t in range(len(fallback))]
+
+
+ANNOTATION_INFO = "annotation_set.json"  # beside episodes.csv: the stages the run used
+
+
+def _annotation_info(r: Runner, demos_dir: Path) -> dict:
+    """Which stage annotation a run used, for its report: the set's name, or the user's file
+    (with its sha256, and the set named inside it, if any); stages per task."""
+    import hashlib
+
+    from stagejax.data import annotations
+    from stagejax.data.stages import annotation_set
+
+    path = _annotations_path(r, demos_dir)
+    info = {"set": r.cfg.data.annotations, "file": None, "file_set": None, "sha256": None,
+            "k_max": r.cfg.data.k_max,
+            "stages_per_task": {str(t): k for t, k in
+                                enumerate(annotation_set(r.cfg.data.annotations).stages_per_task)}}
+    if r.opts.annotations:
+        info.update(set=None, file=str(Path(r.opts.annotations).resolve()))
+    if Path(path).is_file():  # the file in use (always there after a real run)
+        ann = annotations.load(path, k_max=r.cfg.data.k_max)
+        info.update(file_set=ann.set_name, sha256=hashlib.sha256(Path(path).read_bytes()).hexdigest(),
+                    stages_per_task={str(t.task_id): len(t.phrases) for t in ann.tasks})
+    return info
 
 
 def _task_prompts(r: Runner, tok, demos_dir: Path):
@@ -684,8 +724,26 @@ def _save_checkpoint(folder: Path, result, cfg: StudyConfig, tok, extra: dict) -
 
 
 def _drop(snapshot) -> None:
-    """Remove a finished step's training snapshot."""
+    """Remove a finished step's training snapshot (and a group's live train log)."""
     Path(snapshot.path).unlink(missing_ok=True)
+    Path(snapshot.path + ".train_log.jsonl").unlink(missing_ok=True)
+
+
+def _watch(r: Runner, snapshot, jsonl_dir: Path | None = None) -> dict:
+    """`train.train` keywords for the live logs: `train_log.jsonl` in the folder being built
+    (jsonl_dir, so it is published with the checkpoint; a group, trained before its members'
+    folders exist, keeps it beside its snapshot) and, with --tensorboard, event files under
+    OUT/tensorboard/<the step's path> (e.g. direct/101/original/ckpt)."""
+    if snapshot is None:  # (callers outside the runner's steps)
+        return {"jsonl_path": None if jsonl_dir is None else Path(jsonl_dir) / "train_log.jsonl"}
+    snap = Path(snapshot.path)
+    jsonl = (Path(jsonl_dir) / "train_log.jsonl" if jsonl_dir is not None
+             else Path(snapshot.path + ".train_log.jsonl"))
+    tb = None
+    if r.opts.tensorboard:
+        step = snap.name.removeprefix(".").removesuffix(".snapshot")
+        tb = r.out / "tensorboard" / snap.parent.relative_to(r.out) / step
+    return {"jsonl_path": jsonl, "tensorboard": tb}
 
 
 def _train_pretrain(r: Runner, corpus_dir: Path, tmp: Path, snapshot=None) -> dict:
@@ -704,7 +762,8 @@ def _train_pretrain(r: Runner, corpus_dir: Path, tmp: Path, snapshot=None) -> di
     mask = policy.trainable_mask(params, "pretrain")
     result = train.train(params, mask, "flow", corpus.dataset, prompts, "original", cfg,
                          cfg.train.pretrain_steps, cfg.train.pretrain_seed, None,
-                         lr=cfg.train.pretrain_lr, name="pretrain", snapshot=snapshot)
+                         lr=cfg.train.pretrain_lr, name="pretrain", snapshot=snapshot,
+                         **_watch(r, snapshot, tmp))
     return _save_checkpoint(tmp, result, cfg, tok, {"phase": "pretrain"})
 
 
@@ -719,7 +778,7 @@ def _train_progress(r: Runner, demos_dir: Path, source: Path, tmp: Path, snapsho
     mask = policy.trainable_mask(params, "progress")
     result = train.train(params, mask, "progress", dataset, prompts, "original", cfg,
                          cfg.train.progress_steps, cfg.train.progress_seed, None,
-                         name="progress", snapshot=snapshot)
+                         name="progress", snapshot=snapshot, **_watch(r, snapshot, tmp))
     return _save_checkpoint(tmp, result, cfg, tok, {"phase": "progress"})
 
 
@@ -734,7 +793,8 @@ def _train_finetune(r: Runner, demos_dir: Path, init_ckpt: Path, tmp: Path, inte
     params = _load_params(init_ckpt, cfg)
     mask = policy.trainable_mask(params, "finetune")
     result = train.train(params, mask, "flow", dataset, prompts, interface, cfg, steps, seed,
-                         None, name=f"finetune {seed} {interface}", snapshot=snapshot)
+                         None, name=f"finetune {seed} {interface}", snapshot=snapshot,
+                         **_watch(r, snapshot, tmp))
     return _save_checkpoint(tmp, result, cfg, tok,
                             {"phase": "finetune", "interface": interface, "seed": seed,
                              "init": str(init_ckpt)})
@@ -767,7 +827,7 @@ def _train_group(r: Runner, demos_dir: Path, inits: list[Path], members, steps: 
     result = train.train_many(params, mask, "flow", dataset, prompts, [i for _, i in members],
                               cfg, steps, [s for s, _ in members], None,
                               name=f"finetune x{len(members)}", devices=r._devices(),
-                              snapshot=snapshot)
+                              snapshot=snapshot, **_watch(r, snapshot))
     per_member = [train.TrainResult(train.member(result.params, j),
                                     train.member(result.opt_state, j), result.step, result.log)
                   for j in range(len(members))]

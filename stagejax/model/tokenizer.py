@@ -1,7 +1,9 @@
 """Deterministic word-level tokenizer over the project's own vocabulary (nothing downloaded).
 
 Ids: 0 = pad, 1 = unk, then the base vocabulary (every word of the ten LIBERO-10 instructions
-and of `STAGE_PHRASES`, sorted), then words that only occur in extra corpus strings (sorted).
+and of every annotation set's stage phrases, `stages.all_phrases()`, sorted), then words that
+only occur in extra corpus strings (sorted). One vocabulary for every set, so a tokenizer
+never depends on which set a run uses.
 Base ids never depend on the corpus, so a tokenizer built with the pretraining instructions
 and one built without them agree on every fine-tuning prompt.
 """
@@ -16,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from stagejax.data.stages import STAGE_PHRASES
+from stagejax.data.stages import all_phrases
 from stagejax.errors import InputError
 
 PAD_ID = 0
@@ -53,8 +55,8 @@ class Tokenizer:
 
     @classmethod
     def build(cls, corpus: tuple[str, ...] | list[str] = ()) -> "Tokenizer":
-        """Vocabulary from the LIBERO-10 instructions + stage phrases, plus `corpus` strings."""
-        base_text = list(task_languages()) + [p for phrases in STAGE_PHRASES for p in phrases]
+        """Vocabulary from the LIBERO-10 instructions + every set's stage phrases, plus `corpus`."""
+        base_text = list(task_languages()) + list(all_phrases())
         # "." joins task and phrase in TaskCtx / progress prompts
         base = sorted({w for s in base_text for w in split_words(s)} | {".", ","})
         extra = sorted({w for s in corpus for w in split_words(s)} - set(base))

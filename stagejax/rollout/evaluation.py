@@ -59,6 +59,14 @@ class EpisodeRecords:
     stage: np.ndarray  # i32[N, R] pointer that conditioned each request (0: ended)
     interface: int
     rollout_seed: int
+    # bool[N, G] LIBERO goal terms at the end (success step, or last step), in
+    # `sim.tasks.libero_goal_names(task)` order, padded with True to G = sim.MAX_TERMS;
+    # None (records made without them) becomes bool[N, 0]: not recorded.
+    goal_terms: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.goal_terms is None:
+            object.__setattr__(self, "goal_terms", np.ones((len(self), 0), bool))
 
     def __len__(self) -> int:
         return int(self.task_id.shape[0])
@@ -166,7 +174,19 @@ def make_env(scene, cfg) -> loop.EnvFns:
         step=lambda state, action: sim.step(scene, state, action),
         observe=lambda state: sim.observe(scene, state, cfg.camera),
         success=lambda state: sim.success(scene, state)["success"],
+        goal_terms=lambda state: _goal_vector(sim.success(scene, state)),
     )
+
+
+def _goal_vector(terms: dict):
+    """bool[MAX_TERMS] of `sim.success`'s traced-task form (goal_0.., padded with True)."""
+    from stagejax.sim.env import MAX_TERMS
+
+    names = [f"goal_{k}" for k in range(MAX_TERMS)]
+    if not all(n in terms for n in names):  # a concrete task id: run under jit / vmap
+        raise ConfigError(f"rollout needs sim.success with a traced task id (goal_0..goal_"
+                          f"{MAX_TERMS - 1}); got terms {sorted(terms)}")
+    return jnp.stack([terms[n] for n in names])
 
 
 # ----------------------------------------------------------------------------- batches
@@ -255,17 +275,26 @@ def _init_rows(scene, task_ids, init_idx):
 
 def run_episodes(scene, policy_params, progress_params, interface, prompts, norm_stats, cfg,
                  task_ids, episodes, *, n_envs=None, devices=None, record_frames=False,
-                 log=None, label=""):
+                 log=None, label="", inits=None):
     """Run explicit (task_ids[i], episodes[i]) pairs; returns (EpisodeResult as numpy, wall s).
 
-    Used by `evaluate` and by the video pass (`record_frames=True`)."""
+    Used by `evaluate` and by the video pass (`record_frames=True`). inits: an InitState with
+    one row per pair (e.g. the demos' sampled training states) instead of LIBERO's state
+    episodes[i] mod 50; the episode key is unchanged."""
     code = interface_code(interface)
     task_ids = np.asarray(task_ids, np.int32)
     episodes = np.asarray(episodes, np.int32)
     mesh = _mesh(devices)
     spec = loop.LoopSpec.from_config(cfg, record_frames=record_frames)
     fn = _batch_fn(scene, cfg, spec, mesh)
-    inits = _init_rows(scene, task_ids, episodes % NUM_INIT_STATES)
+    if inits is None:
+        inits = _init_rows(scene, task_ids, episodes % NUM_INIT_STATES)
+    else:
+        rows = {np.shape(a)[0] if np.ndim(a) else None for a in jax.tree_util.tree_leaves(inits)}
+        if rows != {len(task_ids)}:
+            raise InputError(f"run_episodes: inits must have one row per episode "
+                             f"({len(task_ids)}), got leading axes {sorted(map(str, rows))}")
+        inits = jax.tree_util.tree_map(np.asarray, inits)
     keys = episode_keys(cfg.rollout.rollout_seed, task_ids, episodes)
     consts = (policy_params, progress_params, jnp.int32(code), prompts, norm_stats)
     return drive(fn, consts, task_ids, inits, keys, n_envs=int(n_envs or cfg.rollout.n_envs),
@@ -404,7 +433,7 @@ def _records(task_ids, eps, res, code: int, cfg) -> EpisodeRecords:
         final_stage=res.final_stage.astype(np.int32), num_stages=res.num_stages.astype(np.int32),
         advance_steps=res.advance_steps.astype(np.int32), progress=res.progress,
         stage=res.stage.astype(np.int32), interface=code,
-        rollout_seed=int(cfg.rollout.rollout_seed))
+        rollout_seed=int(cfg.rollout.rollout_seed), goal_terms=res.goal_terms.astype(bool))
 
 
 def _check_prompts(prompts, task_ids):

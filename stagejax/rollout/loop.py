@@ -13,6 +13,9 @@ hold the arm still with the gripper open and do not count toward `max_steps`):
         the first step where it holds, or after max_steps; later steps are masked
         frames += control steps executed
 
+The goal's terms (LIBERO's `In(...)`, `On(...)`, ...) are carried too: at the end of an
+episode they are those of its success step, or of its last step for a failure.
+
 Progress never reaches the policy: `act` sees only the pointer. The pointer used at t + s is
 the one updated from o_t (the study's pipeline: progress runs while the chunk executes).
 
@@ -41,6 +44,10 @@ class EnvFns(NamedTuple):
     step: Callable  # (state, action f32[7] in [-1, 1]) -> state
     observe: Callable  # state -> obs pytree (images, state)
     success: Callable  # state -> bool[]
+    # state -> bool[G] goal terms (the goal is their conjunction). When given, the loop calls
+    # it instead of `success` (one goal evaluation per step) and records the terms; without
+    # it the one "term" recorded is success itself.
+    goal_terms: Callable | None = None
 
 
 class AgentFns(NamedTuple):
@@ -103,6 +110,7 @@ class EpisodeCarry:
     done: jax.Array  # bool[] goal reached or steps exhausted
     success: jax.Array  # bool[]
     steps: jax.Array  # i32[] control steps used (the success step, or t at the end)
+    goal_terms: jax.Array  # bool[G] goal terms after the last executed step
     advance_steps: jax.Array  # i32[k_max - 1] t of each pointer advance, -1 padded
     num_advances: jax.Array  # i32[]
     key: jax.Array  # this episode's key; request j uses fold_in(key, j)
@@ -117,6 +125,7 @@ class EpisodeResult:
     steps: jax.Array  # i32[]
     final_stage: jax.Array  # i32[]
     num_stages: jax.Array  # i32[] K_tau
+    goal_terms: jax.Array  # bool[G] terms at the success step, or at the last step
     advance_steps: jax.Array  # i32[k_max - 1]
     progress: jax.Array  # f32[num_requests] p_hat per request (nan where not queried/done)
     stage: jax.Array  # i32[num_requests] pointer that conditioned each request
@@ -125,6 +134,15 @@ class EpisodeResult:
 
 def _select(pred, new, old):
     return jax.tree_util.tree_map(lambda a, b: jnp.where(pred, a, b), new, old)
+
+
+def _goal(env: EnvFns, state):
+    """(success bool[], goal terms bool[G]) of one state, from one goal evaluation."""
+    if env.goal_terms is None:
+        ok = jnp.asarray(env.success(state), jnp.bool_)
+        return ok, ok[None]
+    terms = jnp.asarray(env.goal_terms(state), jnp.bool_)
+    return jnp.all(terms), terms
 
 
 def run_episode(env: EnvFns, agent: AgentFns, spec: LoopSpec, num_stages, task_id, init, key):
@@ -139,13 +157,15 @@ def run_episode(env: EnvFns, agent: AgentFns, spec: LoopSpec, num_stages, task_i
     carry = EpisodeCarry(
         env=state, k=jnp.int32(1), frames_in_stage=jnp.int32(0), t=jnp.int32(0),
         done=jnp.bool_(False), success=jnp.bool_(False), steps=jnp.int32(0),
+        goal_terms=_goal(env, state)[1],  # replaced at the first step (max_steps >= 1)
         advance_steps=jnp.full((spec.k_max - 1,), -1, jnp.int32), num_advances=jnp.int32(0),
         key=key)
 
     def control_step(c: EpisodeCarry, action):
         active = ~c.done & (c.t < spec.max_steps)
         stepped = env.step(c.env, action)
-        reached = active & env.success(stepped)
+        holds, terms = _goal(env, stepped)
+        reached = active & holds
         new = EpisodeCarry(
             env=_select(active, stepped, c.env),
             k=c.k,
@@ -154,6 +174,7 @@ def run_episode(env: EnvFns, agent: AgentFns, spec: LoopSpec, num_stages, task_i
             done=c.done | reached,
             success=c.success | reached,
             steps=jnp.where(active, c.t + 1, c.steps),
+            goal_terms=jnp.where(active, terms, c.goal_terms),
             advance_steps=c.advance_steps, num_advances=c.num_advances, key=c.key)
         frame = env.observe(new.env) if spec.record_frames else None
         return new, frame
@@ -174,7 +195,7 @@ def run_episode(env: EnvFns, agent: AgentFns, spec: LoopSpec, num_stages, task_i
             env=c.env,
             k=jnp.where(advanced, new_k, c.k),
             frames_in_stage=jnp.where(advanced, new_frames, c.frames_in_stage),
-            t=c.t, done=c.done, success=c.success, steps=c.steps,
+            t=c.t, done=c.done, success=c.success, steps=c.steps, goal_terms=c.goal_terms,
             advance_steps=jnp.where(
                 advanced, c.advance_steps.at[c.num_advances].set(c.t, mode="drop"),
                 c.advance_steps),
@@ -190,7 +211,8 @@ def run_episode(env: EnvFns, agent: AgentFns, spec: LoopSpec, num_stages, task_i
         request, carry, jnp.arange(spec.num_requests, dtype=jnp.int32))
     return EpisodeResult(
         success=final.success, steps=final.steps, final_stage=final.k, num_stages=k_tau,
-        advance_steps=final.advance_steps, progress=p_trace, stage=k_trace, frames=frames)
+        goal_terms=final.goal_terms, advance_steps=final.advance_steps, progress=p_trace,
+        stage=k_trace, frames=frames)
 
 
 def run_batch(env: EnvFns, agent: AgentFns, spec: LoopSpec, num_stages, task_ids, inits, keys):

@@ -62,8 +62,9 @@ def save_videos(scene, policy_params, progress_params, interface, prompts, norm_
     """Re-run the selected episodes of `records` with frames and write one mp4 each: both
     cameras, with the task, step, success, active stage and progress estimate overlaid.
 
-    `phrases[t]` are task t's stage phrases (default: the project's own, `STAGE_PHRASES`)."""
-    from stagejax.data.stages import STAGE_PHRASES
+    `phrases[t]` are task t's stage phrases, as the prompts were built (default: the
+    selected annotation set's, `cfg.data.annotations`)."""
+    from stagejax.data.stages import annotation_set
     from stagejax.model.interfaces import interface_code
     from stagejax.rollout import evaluation
     from stagejax.sim import video as sim_video
@@ -83,7 +84,7 @@ def save_videos(scene, policy_params, progress_params, interface, prompts, norm_
         log(f"[video] warning: {len(mismatch)} re-run episode(s) differ from the evaluation "
             f"(first: task {sub.task_id[mismatch[0]]}, episode {sub.episode[mismatch[0]]})")
     fps = int(fps or round(cfg.sim.control_hz))
-    phrases = STAGE_PHRASES if phrases is None else phrases
+    phrases = annotation_set(cfg.data.annotations).phrases if phrases is None else phrases
     stride = cfg.rollout.action_stride
     paths = []
     for j in range(len(sub)):

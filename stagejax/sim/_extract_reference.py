@@ -9,6 +9,19 @@ import os
 import sys
 
 
+# per site: world pose at init state 0 (xmat: region boxes follow the site's own rotation) and
+# the pose in its own LIBERO body (local_*: tests cross-check the replica's local rotation);
+# the world quat is dropped, it repeats xmat
+_SITE_KEYS = ("name", "pos", "size", "type", "body", "xmat", "local_pos", "local_quat")
+
+
+def _site(site: dict) -> dict:
+    missing = [k for k in _SITE_KEYS if k not in site]
+    if missing:
+        raise KeyError(f"reference.json site {site.get('name')!r} lacks {missing}; use a kit that has site xmat/local_*")
+    return {k: site[k] for k in _SITE_KEYS}
+
+
 def main(kit: str) -> None:
     ref = json.load(open(os.path.join(kit, "reference.json")))
     panda = json.load(open(os.path.join(kit, "panda.json")))
@@ -18,7 +31,7 @@ def main(kit: str) -> None:
             "index": t["index"], "name": t["name"], "language": t["language"], "bddl": t["bddl"],
             "bodies": [b for b in t["bodies"] if not b["body"].startswith(("robot0", "gripper0", "mount0"))],
             "robot_base": next(b for b in t["bodies"] if b["body"] == "robot0_base"),
-            "joints": t["joints"], "sites": t["sites"],
+            "joints": t["joints"], "sites": [_site(s) for s in t["sites"]],
             "cameras": [c for c in t["cameras"] if c["name"] in ("agentview", "robot0_eye_in_hand")],
             "init_states": t["init_states"], "eef_site_pos_at_init0": t["eef_site_pos_at_init0"],
         })

@@ -261,11 +261,14 @@ def robot_state(scene: Scene, state: EnvState) -> jax.Array:
 
 
 def _regions(scene, d, tp):
+    """World centre, AABB half-extents and site rotation of every region (LIBERO's in_box:
+    half-extents |R_site| @ size, R_site the site's own world rotation)."""
     body_p = d.xpos[tp.region_body]
     body_r = d.xmat[tp.region_body]
     c = body_p + jnp.einsum("rij,rj->ri", body_r, tp.region_pos)
-    ext = jnp.einsum("rij,rj->ri", jnp.abs(body_r), tp.region_size)
-    return c, ext, body_r
+    site_r = jnp.einsum("rij,rjk->rik", body_r, tp.region_rot)
+    ext = jnp.einsum("rij,rj->ri", jnp.abs(site_r), tp.region_size)
+    return c, ext, site_r
 
 
 def privileged(scene: Scene, state: EnvState) -> Privileged:
@@ -310,7 +313,10 @@ def pred_on_object(p_obj, p_plate, in_contact):
 
 
 def pred_on_region(p_obj, site_c, site_r, site_size, in_contact):
-    dl = site_r.T @ (p_obj - site_c)
+    # Replicates LIBERO as it is (SiteObject.under): d = site_xmat @ (p - c), the matrix
+    # itself, not its transpose (which would be the site-frame offset). The two agree for
+    # the unrotated sites of today's On goals; a user's task on a rotated site gets LIBERO's.
+    dl = site_r @ (p_obj - site_c)
     z_ok = (dl[2] > site_size[2] - ON_REGION_Z_LO) & (dl[2] < site_size[2] + ON_REGION_Z_HI)
     xy_ok = jnp.all(jnp.abs(dl[:2]) < site_size[:2])
     return z_ok & xy_ok & in_contact
@@ -330,7 +336,7 @@ def _task_success(scene, state, ti):
     ids = scene.ids
     qi, _ = _slot_indices(scene)
     sq = d.qpos[qi]
-    c, ext, body_r = _regions(scene, d, tp)
+    c, ext, site_r = _regions(scene, d, tp)
     terms = {}
     for term in TASKS[ti].goal:
         kind = term[0]
@@ -347,7 +353,7 @@ def _task_success(scene, state, ti):
             a = jnp.asarray(ids.geom_slot == term[1])
             gid = ids.burner_geom if term[2] == "stove_cook" else ids.table_geom
             b = jnp.asarray(np.arange(len(ids.geom_slot)) == gid)
-            terms[key] = pred_on_region(sq[term[1], :3], c[r], body_r[r], tp.region_size[r],
+            terms[key] = pred_on_region(sq[term[1], :3], c[r], site_r[r], tp.region_size[r],
                                         touching(scene, d, a, b))
         else:
             q = d.qpos[ids.fixture_qadr[FIXTURE_JOINTS.index(term[1])]]

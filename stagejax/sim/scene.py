@@ -331,7 +331,8 @@ class TaskParams:
     slot_half: jax.Array  # f32[10,S,3] object box half-extents (body frame; basket: overall AABB)
     slot_center: jax.Array  # f32[10,S,3] box center in the body frame
     region_body: jax.Array  # i32[10,R] body id a region rides on (0 = world)
-    region_pos: jax.Array  # f32[10,R,3] local offset in that body's frame
+    region_pos: jax.Array  # f32[10,R,3] site position in that body's frame
+    region_rot: jax.Array  # f32[10,R,3,3] site rotation in that body's frame (world R = R_body @ this)
     region_size: jax.Array  # f32[10,R,3]
     region_valid: jax.Array  # bool[10,R]
     agent_cam_pos: jax.Array  # f32[10,3]
@@ -377,10 +378,37 @@ class Scene:
         return id(self)
 
 
+def _carrier_pose0(t, lay, on):
+    """World pose (p, R) at LIBERO's init state 0 of the replica body a region rides on."""
+    if on == "table":
+        return np.zeros(3), np.eye(3)
+    if on == "basket":  # the replica's basket root is LIBERO's basket_1_main body
+        b = _body(t, "basket_1_main")
+        return np.array(b["pos"]), quat_to_mat_np(b["quat"])
+    if on.startswith("drawer_"):  # drawers slide along the cabinet's local y from its frame
+        lvl = on.split("_")[1]
+        r_cab = quat_to_mat_np(lay.fixture_quat["cabinet"])
+        q0 = _joint_q0(t, f"white_cabinet_1_{lvl}_level")
+        return lay.fixture_pos["cabinet"] + r_cab @ np.array([0.0, q0, 0.0]), r_cab
+    return np.asarray(lay.fixture_pos[on], float), quat_to_mat_np(lay.fixture_quat[on])
+
+
 def _region_table(data, lay_list, ids, mj):
+    """Every goal/placement region as a pose in the replica body that carries it.
+
+    LIBERO's region boxes follow the site's own rotation (several sites are turned relative
+    to their body: the cabinet drawers by 90 deg about y, the caddy's compartments), so each
+    region keeps its site's position and rotation relative to the carrying body, both taken
+    from the kit's world site pose at init state 0: local_R = R_body0^T @ site_xmat0.
+    The boxes are LIBERO's exactly. One consequence, LIBERO's own: a book resting on the caddy's
+    back-compartment floor (top 0.9008) has its root (2.2 mm under its box) at 0.8986, 3.5 mm
+    below In's lowered bottom (0.9021), so In(book, caddy_back) holds while the book is
+    lowered in, and LIBERO's first-success rule ends the episode there.
+    """
     nt, nr = 10, len(REGIONS)
     body = np.zeros((nt, nr), np.int32)
     pos = np.zeros((nt, nr, 3), np.float32)
+    rot = np.tile(np.eye(3, dtype=np.float32), (nt, nr, 1, 1))
     size = np.full((nt, nr, 3), 0.01, np.float32)
     valid = np.zeros((nt, nr), bool)
     body_ids = {"basket": ids.slot_body[BASKET_SLOT], "table": 0, **{f: ids.fixture_body[i] for i, f in enumerate(FIXTURES)},
@@ -392,27 +420,12 @@ def _region_table(data, lay_list, ids, mj):
                 continue
             rname, on = LIBERO_REGIONS[s["name"]]
             r = REGIONS.index(rname)
-            world = np.array(s["pos"])
-            if on == "table":
-                local = world
-            elif on == "basket":
-                b = _body(t, "basket_1_main")
-                local = quat_to_mat_np(b["quat"]).T @ (world - np.array(b["pos"]))
-            elif on.startswith("drawer_"):
-                lvl = on.split("_")[1]
-                q0 = _joint_q0(t, f"white_cabinet_1_{lvl}_level")
-                local = world - lay.fixture_pos["cabinet"] - np.array([0, q0, 0])
-            else:
-                local = quat_to_mat_np(lay.fixture_quat[on]).T @ (world - lay.fixture_pos[on])
-            body[ti, r], pos[ti, r], size[ti, r], valid[ti, r] = body_ids[on], local, s["size"], True
-            if rname == "caddy_back":
-                # Deliberate deviation (data/experts engineer): in LIBERO's own geometry a book
-                # resting on this compartment's floor (top 0.9008) has its root 2.2 mm under its
-                # box, z 0.8986, below In's bottom (0.9121 - 0.01), so In holds only while the
-                # book is lowered in. Extend the region 6 mm down so a resting book counts.
-                pos[ti, r, 2] -= 0.003
-                size[ti, r, 2] += 0.003
-    return body, pos, size, valid
+            p_b, r_b = _carrier_pose0(t, lay, on)
+            body[ti, r] = body_ids[on]
+            pos[ti, r] = r_b.T @ (np.array(s["pos"]) - p_b)
+            rot[ti, r] = r_b.T @ np.reshape(s["xmat"], (3, 3))
+            size[ti, r], valid[ti, r] = s["size"], True
+    return body, pos, rot, size, valid
 
 
 def build_scene(cfg) -> Scene:
@@ -456,7 +469,7 @@ def build_scene(cfg) -> Scene:
         hand_mocap=int(m0.body_mocapid[name(B, "hand")]),
         drawer_bodies={f"drawer_{l}": name(B, f"drawer_{l}") for l in ("top", "middle", "bottom")},
     )
-    rb, rp, rs, rv = _region_table(data, lays, ids, m0)
+    rb, rp, rr, rs, rv = _region_table(data, lays, ids, m0)
     vis = np.ones((10, m0.ngeom), bool)
     vis[:, name(G, "table")] = False  # the collision plane; the camera sees table_vis
     half = np.zeros((10, N_SLOTS, 3), np.float32)
@@ -484,7 +497,8 @@ def build_scene(cfg) -> Scene:
                                     for l in lays], np.float32)),
         slot_in_use=jnp.asarray(np.array([l.slot_in_use for l in lays])),
         slot_half=jnp.asarray(half), slot_center=jnp.asarray(cen),
-        region_body=jnp.asarray(rb), region_pos=jnp.asarray(rp), region_size=jnp.asarray(rs),
+        region_body=jnp.asarray(rb), region_pos=jnp.asarray(rp), region_rot=jnp.asarray(rr),
+        region_size=jnp.asarray(rs),
         region_valid=jnp.asarray(rv),
         agent_cam_pos=jnp.asarray(np.array([c["pos"] for c in cams], np.float32)),
         agent_cam_xmat=jnp.asarray(np.array([np.reshape(c["xmat"], (3, 3)) for c in cams], np.float32)),

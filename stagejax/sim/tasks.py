@@ -140,3 +140,35 @@ def goal_term_name(term) -> str:
     if kind in ("Open", "Close", "TurnOn"):
         return f"{kind}({term[1]})"
     return f"{kind}(slot{term[1]},{term[2]})"
+
+
+# Goal predicates and fixture arguments as LIBERO's BDDL `:goal` spells them (its `Turnon`,
+# `On` for both object and region targets; `Close` of a drawer names the drawer's region).
+_LIBERO_PREDICATE = {"In": "In", "OnObj": "On", "OnRegion": "On", "Open": "Open",
+                     "Close": "Close", "TurnOn": "Turnon"}
+_LIBERO_JOINT_ARG = {"drawer_top": "white_cabinet_1_top_region",
+                     "drawer_middle": "white_cabinet_1_middle_region",
+                     "drawer_bottom": "white_cabinet_1_bottom_region",
+                     "stove_knob": "flat_stove_1", "microwave_door": "microwave_1"}
+_LIBERO_REGION_SITE = {ours: site for site, (ours, _) in LIBERO_REGIONS.items()}
+
+
+def libero_goal_name(task: "Task", term) -> str:
+    """A goal term in LIBERO's names, e.g. `In(alphabet_soup_1,basket_1_contain_region)`,
+    `Turnon(flat_stove_1)`: the BDDL `:goal` clause `(In alphabet_soup_1 ...)` as a call."""
+    kind = term[0]
+    if kind in ("Open", "Close", "TurnOn"):
+        args = (_LIBERO_JOINT_ARG[term[1]],)
+    else:
+        obj = task.objects[task.slots.index(term[1])]
+        target = (task.objects[task.slots.index(term[2])] if kind == "OnObj"
+                  else _LIBERO_REGION_SITE[term[2]])
+        args = (obj, target)
+    return f"{_LIBERO_PREDICATE[kind]}({','.join(args)})"
+
+
+def libero_goal_names(task_id) -> tuple[str, ...]:
+    """LIBERO names of a task's goal terms, in `TASKS[task_id].goal` order (the order of
+    `sim.success`'s goal_0..goal_2)."""
+    task = TASKS[check_task_id(task_id)]
+    return tuple(libero_goal_name(task, term) for term in task.goal)
