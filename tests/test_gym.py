@@ -126,6 +126,68 @@ def test_default_horizon_is_libero_520(toy):
 
 def test_single_env_passes_gymnasium_checker_toy(toy):
     check_env(sgym.LiberoEnv(preset="smoke", resolution=RES), skip_render_check=True)
+    check_env(sgym.LiberoEnv(preset="smoke", resolution=RES, image_keys="libero"),
+              skip_render_check=True)
+
+
+LIBERO10_HORIZON = 520  # LIBERO's libero_10 evaluation: at most 520 control steps
+
+
+def test_specs_carry_libero_horizon_and_it_is_the_only_one(toy):
+    from stagejax.sim.tasks import TASKS
+
+    for t in TASKS:
+        for env_id in (sgym.ENV_ID.format(t.index), f"stagejax/{t.name}-v0"):
+            assert gymnasium.spec(env_id).max_episode_steps == LIBERO10_HORIZON
+    # The smoke preset's own horizon is 48 steps; through the spec the one horizon is 520,
+    # applied by gymnasium's TimeLimit (the env itself never truncates).
+    env = gymnasium.make("stagejax/LIBERO10-Task1-v0", preset="smoke", resolution=RES)
+    assert isinstance(env, gymnasium.wrappers.TimeLimit) or any(
+        isinstance(w, gymnasium.wrappers.TimeLimit) for w in _wrappers(env))
+    env.reset(options={"init_state": 0})
+    still = np.zeros(7, np.float32)
+    truncs = [env.step(still)[3] for _ in range(LIBERO10_HORIZON)]
+    assert truncs[-1] and not any(truncs[:-1])
+    short = gymnasium.make("stagejax/LIBERO10-Task1-v0", preset="smoke", resolution=RES,
+                           max_episode_steps=5)
+    short.reset(options={"init_state": 0})
+    assert [short.step(still)[3] for _ in range(5)] == [False] * 4 + [True]
+    venv = gymnasium.make_vec("stagejax/LIBERO10-Task1-v0", num_envs=2, preset="smoke",
+                              resolution=RES)
+    assert venv.max_episode_steps == LIBERO10_HORIZON
+
+
+def _wrappers(env):
+    while isinstance(env, gymnasium.Wrapper):
+        yield env
+        env = env.env
+
+
+def test_info_task_is_the_instruction(toy):
+    from stagejax.sim.tasks import TASKS
+
+    env = sgym.LiberoEnv(task=4, preset="smoke", resolution=RES)
+    _, info = env.reset(seed=0)
+    assert info["task"] == TASKS[4].language and isinstance(info["task"], str)
+    assert env.step(np.zeros(7, np.float32))[4]["task"] == TASKS[4].language
+    venv = sgym.LiberoVectorEnv(2, task=[0, 9], preset="smoke", resolution=RES)
+    _, info = venv.reset(seed=0)
+    assert list(info["task"]) == [TASKS[0].language, TASKS[9].language]
+
+
+def test_libero_camera_names_option(toy):
+    stacked = sgym.LiberoVectorEnv(2, preset="smoke", resolution=RES)
+    named = sgym.LiberoVectorEnv(2, preset="smoke", resolution=RES, image_keys="libero")
+    assert set(named.single_observation_space.spaces) == {
+        "agentview_image", "robot0_eye_in_hand_image", "state"}
+    assert named.single_observation_space["agentview_image"].shape == (RES, RES, 3)
+    a, _ = stacked.reset(options={"init_state": [3, 7]})
+    b, _ = named.reset(options={"init_state": [3, 7]})
+    assert b in named.observation_space
+    np.testing.assert_array_equal(b["agentview_image"], a["images"][:, 0])
+    np.testing.assert_array_equal(b["robot0_eye_in_hand_image"], a["images"][:, 1])
+    with pytest.raises(InputError, match="image_keys"):
+        sgym.LiberoVectorEnv(1, preset="smoke", resolution=RES, image_keys="robosuite")
 
 
 @pytest.mark.slow

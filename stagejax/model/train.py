@@ -2,6 +2,10 @@
 device from the `Dataset` with `fold_in(key, step)`), progress lines between chunks, a JSON
 log and a loss-curve PNG.
 
+While it runs, training can append one JSON line per chunk to a `train_log.jsonl` (see
+`TrainWatch`; `tail -f` it) and write TensorBoard event files (tensorboardX, the
+`tensorboard` extra).
+
 Loss names: "flow" (policy, GR00T flow matching through an interface) and "progress"
 (Smooth L1 of the progress head). Frozen params (mask False) get `stop_gradient` in the loss
 (so XLA drops their backward pass) and `optax.set_to_zero` updates in the optimizer: they stay
@@ -49,6 +53,81 @@ class Snapshot(NamedTuple):
     path: str
     tag: str
     every_s: float = 60.0
+
+
+class TrainWatch:
+    """Live training logs, written after every compiled chunk of `cfg.train.log_every` steps.
+
+    jsonl_path: one JSON line per chunk: `step` (the global step at the chunk's end), `steps`
+    (steps in the chunk), `loss` and `grad_norm` (means over the chunk's steps; for
+    `train_many` one value per member), `lr` (at the chunk's last step), `steps_per_s` (this
+    chunk's rate, compile excluded) and `train_s` (this process's training seconds so far).
+    The lines are kept in the log as `log["chunks"]`: at the start the file is rewritten from
+    them (empty, or the lines up to the step a snapshot resumes from: what a killed run wrote
+    after its last snapshot is dropped, because those steps are trained again), then each
+    chunk appends one.
+    tensorboard: a folder for TensorBoard event files (scalars `loss`, `grad_norm`, `lr`,
+    `steps_per_s`; `loss/member_i` for `train_many`); a resumed run purges the events after
+    its resume step. Without tensorboardX this warns once and skips them.
+    """
+
+    def __init__(self, jsonl_path=None, tensorboard=None, *, chunks: list, resume_step: int,
+                 members: int | None):
+        self.members = members
+        self.jsonl_path = None if jsonl_path is None else os.fspath(jsonl_path)
+        self._jsonl = self._tb = None
+        if self.jsonl_path is not None:
+            _write_jsonl(self.jsonl_path, chunks)
+            self._jsonl = open(self.jsonl_path, "a")
+        if tensorboard is not None:
+            try:
+                from tensorboardX import SummaryWriter  # noqa: PLC0415
+            except ImportError:
+                if not _TB_WARNED:
+                    _TB_WARNED.append(True)
+                    print("warning: tensorboardX is not installed; skipping TensorBoard event "
+                          "files (pip install 'stagejax[tensorboard]')", file=sys.stderr,
+                          flush=True)
+            else:
+                os.makedirs(tensorboard, exist_ok=True)
+                self._tb = SummaryWriter(os.fspath(tensorboard),
+                                         purge_step=resume_step + 1 if resume_step else None)
+
+    def chunk(self, record: dict) -> None:
+        if self._jsonl is not None:
+            self._jsonl.write(json.dumps(record) + "\n")
+            self._jsonl.flush()
+        if self._tb is not None:
+            step = record["step"]
+            for name in ("loss", "grad_norm"):
+                value = record[name]
+                if isinstance(value, list):
+                    for i, v in enumerate(value):
+                        self._tb.add_scalar(f"{name}/member_{i}", v, step)
+                else:
+                    self._tb.add_scalar(name, value, step)
+            self._tb.add_scalar("lr", record["lr"], step)
+            self._tb.add_scalar("steps_per_s", record["steps_per_s"], step)
+            self._tb.flush()
+
+    def close(self) -> None:
+        if self._jsonl is not None:
+            self._jsonl.close()
+        if self._tb is not None:
+            self._tb.close()
+
+
+_TB_WARNED: list = []  # warn once per process that tensorboardX is missing
+
+
+def _write_jsonl(path: str, chunks: list) -> None:
+    """The whole jsonl from the log's chunk records, atomically."""
+    folder = os.path.dirname(os.path.abspath(path))
+    os.makedirs(folder, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".jsonl.tmp")
+    with os.fdopen(fd, "w") as f:
+        f.writelines(json.dumps(r) + "\n" for r in chunks)
+    os.replace(tmp, path)
 
 
 class TrainResult(NamedTuple):
@@ -222,14 +301,51 @@ def _load_snapshot(snap: Snapshot, state, steps: int, out):
 
 
 def _run_loop(name, state, chunk_fns, dataset, prompts, codes, base_key, steps, chunk, schedule,
-              start_step, log_path, cfg, extra_log, out=sys.stdout, snapshot: Snapshot | None = None,
-              on_chunk: Callable | None = None):
+              start_step, log_path, cfg, extra_log, out=None, snapshot: Snapshot | None = None,
+              on_chunk: Callable | None = None, jsonl_path=None, tensorboard=None,
+              members: int | None = None):
+    out = sys.stdout if out is None else out  # looked up now: the CLI may have replaced it
     log = {"step": [], "loss": [], "lr": [], "grad_norm": [], **extra_log}
-    done, t_start, t_run = 0, time.perf_counter(), 0.0
+    done, t_start = 0, time.perf_counter()
     if snapshot is not None:
         loaded = _load_snapshot(snapshot, state, steps, out)
         if loaded is not None:
             state, done, log = loaded
+    log.setdefault("chunks", [])  # (a snapshot from before the jsonl lacks it)
+    if jsonl_path is None and log_path is not None:
+        jsonl_path = os.path.splitext(os.fspath(log_path))[0] + ".jsonl"
+    watch = TrainWatch(jsonl_path, tensorboard, chunks=log["chunks"],
+                       resume_step=start_step + done if done else 0, members=members)
+    try:
+        state, log = _train_chunks(name, state, chunk_fns, dataset, prompts, codes, base_key,
+                                   steps, chunk, schedule, start_step, log, done, t_start, out,
+                                   snapshot, on_chunk, watch, members)
+    finally:
+        watch.close()
+    log["config_hash"] = config_hash(cfg)
+    log["config"] = to_dict(cfg)
+    if log_path is not None:
+        write_log(log_path, log)
+    return state, log
+
+
+def _chunk_record(log: dict, n: int, rate: float, t_run: float, members: int | None) -> dict:
+    """The jsonl line of the chunk whose n steps were just appended to `log`."""
+    loss = np.asarray(log["loss"][-n:], np.float64)
+    gnorm = np.asarray(log["grad_norm"][-n:], np.float64)
+    if loss.ndim > 1:  # (n, members): one value per member, padding members dropped
+        k = loss.shape[1] if members is None else members
+        mean_loss, mean_gn = loss.mean(0)[:k].tolist(), gnorm.mean(0)[:k].tolist()
+    else:
+        mean_loss, mean_gn = float(loss.mean()), float(gnorm.mean())
+    return {"step": log["step"][-1], "steps": n, "loss": mean_loss, "grad_norm": mean_gn,
+            "lr": log["lr"][-1], "steps_per_s": rate, "train_s": t_run}
+
+
+def _train_chunks(name, state, chunk_fns, dataset, prompts, codes, base_key, steps, chunk,
+                  schedule, start_step, log, done, t_start, out, snapshot, on_chunk, watch,
+                  members):
+    t_run = 0.0
     resumed_at, last_save = done, time.perf_counter()
     compile_s = {}
     while done < steps:
@@ -242,7 +358,8 @@ def _run_loop(name, state, chunk_fns, dataset, prompts, codes, base_key, steps, 
         state, metrics = chunk_fns[n](state, dataset, prompts, codes, base_key)
         loss = np.asarray(metrics["loss"])  # (n,) or (members, n): the one host sync per chunk
         gnorm = np.asarray(metrics["grad_norm"])
-        t_run += time.perf_counter() - t0
+        t_chunk = time.perf_counter() - t0
+        t_run += t_chunk
         done += n
         loss_t = loss.reshape(-1, n) if loss.ndim > 1 else loss[None]
         gn_t = gnorm.reshape(-1, n) if gnorm.ndim > 1 else gnorm[None]
@@ -253,6 +370,9 @@ def _run_loop(name, state, chunk_fns, dataset, prompts, codes, base_key, steps, 
             log["grad_norm"].append(gn_t[:, i].tolist() if loss.ndim > 1 else float(gn_t[0, i]))
             log["lr"].append(float(schedule(done - n + i)))
         rate = (done - resumed_at) / max(t_run, 1e-9)
+        record = _chunk_record(log, n, n / max(t_chunk, 1e-9), t_run, members)
+        log["chunks"].append(record)
+        watch.chunk(record)
         print(f"[{name}] step {start_step + done}/{start_step + steps} loss {loss_t[:, -1].mean():.5f}"
               f" lr {float(schedule(done - 1)):.2e} {rate:.1f} steps/s"
               f" ETA {_fmt_time((steps - done) / rate)}", file=out, flush=True)
@@ -266,10 +386,6 @@ def _run_loop(name, state, chunk_fns, dataset, prompts, codes, base_key, steps, 
     log["wall_s"] = time.perf_counter() - t_start
     log["steps_per_s"] = (steps - resumed_at) / max(t_run, 1e-9)
     log["resumed_at_step"] = resumed_at
-    log["config_hash"] = config_hash(cfg)
-    log["config"] = to_dict(cfg)
-    if log_path is not None:
-        write_log(log_path, log)
     return state, log
 
 
@@ -290,7 +406,7 @@ def train(params, mask, loss_name: str, dataset, prompts, interface, cfg, steps:
           log_path=None, *, lr: float | None = None, opt_state=None, start_step: int = 0,
           batch_size: int | None = None, sample_fn: Callable | None = None,
           name: str = "train", snapshot: Snapshot | None = None,
-          on_chunk: Callable | None = None) -> TrainResult:
+          on_chunk: Callable | None = None, jsonl_path=None, tensorboard=None) -> TrainResult:
     """Train `steps` steps from `params` (AdamW with warmup+cosine over these `steps`).
 
     interface: a name/code, or a list of them (each example draws one uniformly).
@@ -299,6 +415,8 @@ def train(params, mask, loss_name: str, dataset, prompts, interface, cfg, steps:
     start_step: only offsets the printed/logged step numbers.
     sample_fn: `(dataset, key, batch_size) -> Batch`, default `data.dataset.sample_batch`.
     Writes `log_path` (JSON) and the loss curve beside it (same name, .png) when given.
+    jsonl_path / tensorboard: live logs while training (see `TrainWatch`); jsonl_path defaults
+    to `log_path` with the suffix .jsonl.
     snapshot: keep the state there while training and resume from it (see `Snapshot`).
     on_chunk: `(steps_done, TrainState)` after every compiled chunk of `cfg.train.log_every`
     steps (host side, between chunks; the state is donated to the next chunk, so copy what
@@ -316,7 +434,8 @@ def train(params, mask, loss_name: str, dataset, prompts, interface, cfg, steps:
                            cfg.train.log_every, schedule, start_step, log_path, cfg,
                            {"loss_name": loss_name, "seed": seed,
                             "interface": codes.tolist(), "batch_size": batch_size},
-                           snapshot=snapshot, on_chunk=on_chunk)
+                           snapshot=snapshot, on_chunk=on_chunk, jsonl_path=jsonl_path,
+                           tensorboard=tensorboard)
     return TrainResult(state.params, state.opt_state, start_step + steps, log)
 
 
@@ -324,7 +443,8 @@ def train_many(params, mask, loss_name: str, dataset, prompts, interfaces_: Sequ
                cfg, steps: int, seeds: Sequence[int], log_path=None, *, lr: float | None = None,
                batch_size: int | None = None, sample_fn: Callable | None = None,
                name: str = "train_many", devices=None,
-               snapshot: Snapshot | None = None) -> TrainResult:
+               snapshot: Snapshot | None = None, jsonl_path=None,
+               tensorboard=None) -> TrainResult:
     """Train N members as one vmapped program. Member i uses seeds[i] and interfaces_[i].
 
     params: one tree (every member starts from it) or a tree stacked on a leading N axis.
@@ -334,6 +454,7 @@ def train_many(params, mask, loss_name: str, dataset, prompts, interfaces_: Sequ
     N is padded to a multiple of the device count with copies of the last member, which are
     dropped again. The parameters equal the one-device run's up to float rounding only (XLA's
     kernels round differently for another per-device member count or thread split).
+    jsonl_path / tensorboard: as `train` (per-member values in each line).
     """
     n = len(seeds)
     if len(interfaces_) != n:
@@ -370,7 +491,8 @@ def train_many(params, mask, loss_name: str, dataset, prompts, interfaces_: Sequ
                            cfg.train.log_every, schedule, 0, log_path, cfg,
                            {"loss_name": loss_name, "seeds": list(seeds),
                             "interfaces": codes[:n, 0].tolist(), "batch_size": batch_size,
-                            "devices": max(1, len(devices))}, snapshot=snapshot)
+                            "devices": max(1, len(devices))}, snapshot=snapshot,
+                           jsonl_path=jsonl_path, tensorboard=tensorboard, members=n)
     if pad:
         state = jax.tree_util.tree_map(lambda x: x[:n], state)
         for name_ in ("loss", "grad_norm"):
@@ -387,7 +509,8 @@ def member(tree, i: int):
 
 # ---------------------------------------------------------------- log files
 def write_log(log_path, log: dict) -> None:
-    """JSON log and a loss-curve PNG beside it, both written atomically."""
+    """JSON log, its per-chunk lines (same name, .jsonl; see `TrainWatch`) and a loss-curve
+    PNG beside it, all written atomically."""
     log_path = os.fspath(log_path)
     folder = os.path.dirname(os.path.abspath(log_path))
     os.makedirs(folder, exist_ok=True)
@@ -395,6 +518,8 @@ def write_log(log_path, log: dict) -> None:
     with os.fdopen(fd, "w") as f:
         json.dump(log, f)
     os.replace(tmp, log_path)
+    if "chunks" in log:
+        _write_jsonl(os.path.splitext(log_path)[0] + ".jsonl", log["chunks"])
     plot_loss(log, os.path.splitext(log_path)[0] + ".png")
 
 

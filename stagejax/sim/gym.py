@@ -5,11 +5,19 @@ batch, NEXT_STEP autoreset), `LiberoEnv` the single-env `gymnasium.Env` view. Im
 module registers the ten tasks: ``gymnasium.make_vec("stagejax/LIBERO10-Task0-v0",
 num_envs=8)`` or, by LIBERO's task name, ``gymnasium.make("stagejax/<LIBERO name>-v0")``.
 
-Observations follow LIBERO: {"images": u8[C,H,W,3] (agentview, robot0_eye_in_hand),
-"state": f32[8]}; the action is Box(-1, 1, (7,)). `reset(seed=..., options={"init_state":
-i})` picks one of LIBERO's 50 fixed evaluation states (i may be an int or one per env);
-`terminated` is LIBERO's success, `truncated` comes at `max_episode_steps` (520), and the
-reward is 1.0 on the success step, else 0.0 (LIBERO's sparse reward).
+Observations: {"images": u8[C,H,W,3] (agentview, robot0_eye_in_hand), "state": f32[8]}, or
+with `image_keys="libero"` LIBERO's own names, {"agentview_image": u8[H,W,3],
+"robot0_eye_in_hand_image": u8[H,W,3], "state": f32[8]}. The action is Box(-1, 1, (7,)).
+`reset(seed=..., options={"init_state": i})` picks one of LIBERO's 50 fixed evaluation states
+(i may be an int or one per env); `info["task"]` is the task's instruction.
+`terminated` is LIBERO's success, and the reward is 1.0 on the success step, else 0.0
+(LIBERO's sparse reward).
+
+One horizon: the registered specs carry `max_episode_steps=520` (libero_10's evaluation
+horizon). `gymnasium.make` applies it as gymnasium's `TimeLimit` (the single env never
+truncates by itself); `gymnasium.make_vec` passes it to `LiberoVectorEnv`, which truncates
+there itself (a vector entry point takes no wrappers). Override it with
+`make(..., max_episode_steps=N)` / `make_vec(..., max_episode_steps=N)`.
 """
 
 from __future__ import annotations
@@ -30,6 +38,8 @@ from stagejax.errors import InputError, UnknownTaskError
 
 N_INIT_STATES = 50  # LIBERO's fixed evaluation states per task
 ENV_ID = "stagejax/LIBERO10-Task{}-v0"
+MAX_EPISODE_STEPS = _config.SimConfig().max_episode_steps  # 520: libero_10's horizon
+IMAGE_KEYS = ("stacked", "libero")  # observation layouts (see the module docstring)
 
 
 # ----------------------------------------------------------------------------- shared, cached
@@ -112,11 +122,16 @@ def resolve_task(task) -> int:
                            f"(e.g. {TASKS[0].name!r}) or its instruction")
 
 
-def _spaces(n_cams: int, resolution: int):
-    obs = spaces.Dict({
-        "images": spaces.Box(0, 255, (n_cams, resolution, resolution, 3), np.uint8),
-        "state": spaces.Box(-np.inf, np.inf, (8,), np.float32),
-    })
+def _spaces(cameras, resolution: int, image_keys: str):
+    state = spaces.Box(-np.inf, np.inf, (8,), np.float32)
+    if image_keys == "libero":
+        image = spaces.Box(0, 255, (resolution, resolution, 3), np.uint8)
+        obs = spaces.Dict({**{f"{cam}_image": image for cam in cameras}, "state": state})
+    else:
+        obs = spaces.Dict({
+            "images": spaces.Box(0, 255, (len(cameras), resolution, resolution, 3), np.uint8),
+            "state": state,
+        })
     return obs, spaces.Box(-1.0, 1.0, (7,), np.float32)
 
 
@@ -142,7 +157,10 @@ class LiberoVectorEnv(VectorEnv):
     """`num_envs` LIBERO-10 envs stepped together by one compiled program.
 
     task: one task (id, LIBERO name or instruction) or one per env. preset: a preset name or
-    a `StudyConfig` (sim physics and default camera resolution). Autoreset is NEXT_STEP
+    a `StudyConfig` (sim physics and default camera resolution). max_episode_steps: the
+    horizon (`make_vec` passes the spec's 520; default the preset's `sim.max_episode_steps`).
+    image_keys: "stacked" (one `images` array) or "libero" (`agentview_image`, ...).
+    Autoreset is NEXT_STEP
     (gymnasium's default): the step after an episode ends resets that env, ignoring its
     action, and returns the new episode's first observation with reward 0.
     """
@@ -151,25 +169,33 @@ class LiberoVectorEnv(VectorEnv):
                 "render_fps": 20}
 
     def __init__(self, num_envs: int = 1, task=0, preset="auto", resolution: int | None = None,
-                 max_episode_steps: int | None = None, render_mode: str | None = None):
+                 max_episode_steps: int | None = None, render_mode: str | None = None,
+                 image_keys: str = "stacked"):
         if isinstance(num_envs, bool) or not isinstance(num_envs, (int, np.integer)) or num_envs < 1:
             raise InputError(f"num_envs must be a positive int, got {num_envs!r}")
         if render_mode not in (None, "rgb_array"):
             raise InputError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        if image_keys not in IMAGE_KEYS:
+            raise InputError(f"image_keys must be one of {IMAGE_KEYS}, got {image_keys!r}")
+        self.image_keys = image_keys
         self.cfg, self.resolution, self.max_episode_steps = _resolve_cfg(
             preset, resolution, max_episode_steps)
         tasks = [task] * num_envs if np.ndim(task) == 0 else list(task)
         if len(tasks) != num_envs:
             raise InputError(f"task: got {len(tasks)} tasks for num_envs={num_envs}")
         self.task_ids = np.array([resolve_task(t) for t in tasks], np.int32)
+        from stagejax.sim.tasks import TASKS
+
+        self.tasks = np.array([TASKS[t].language for t in self.task_ids], object)
         self.num_envs = int(num_envs)
         self.render_mode = render_mode
         self._backend = backend(self.cfg.sim, self.resolution)
         self.scene = self._backend.scene
         self._reset_fn, self._step_fn, self._select = (
             self._backend.reset, self._backend.step, self._backend.select)
-        n_cams = len(self.cfg.camera.cameras)
-        self.single_observation_space, self.single_action_space = _spaces(n_cams, self.resolution)
+        self.cameras = tuple(self.cfg.camera.cameras)
+        self.single_observation_space, self.single_action_space = _spaces(
+            self.cameras, self.resolution, image_keys)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self._states = None
@@ -201,7 +227,16 @@ class LiberoVectorEnv(VectorEnv):
 
     def _info(self, success):
         return {"success": success.copy(), "init_state": self._init_idx.copy(),
-                "task_id": self.task_ids.copy(), "step": self._t.copy()}
+                "task_id": self.task_ids.copy(), "task": self.tasks.copy(),
+                "step": self._t.copy()}
+
+    def _observation(self):
+        """The host observation in the chosen layout (`self._obs` keeps the stacked one)."""
+        if self.image_keys == "stacked":
+            return self._obs
+        images = self._obs["images"]
+        return {**{f"{cam}_image": images[:, c] for c, cam in enumerate(self.cameras)},
+                "state": self._obs["state"]}
 
     # --- gymnasium API
     def reset(self, *, seed=None, options=None):
@@ -212,7 +247,7 @@ class LiberoVectorEnv(VectorEnv):
         self._obs = _to_host(obs)
         self._t[:] = 0
         self._done[:] = False
-        return self._obs, self._info(np.zeros(self.num_envs, bool))
+        return self._observation(), self._info(np.zeros(self.num_envs, bool))
 
     def step(self, actions):
         if self._states is None:
@@ -239,10 +274,13 @@ class LiberoVectorEnv(VectorEnv):
         self._states = states
         self._obs = _to_host(obs)
         terminated = success
-        truncated = (self._t >= self.max_episode_steps) & ~terminated & ~restart
+        if self.max_episode_steps is None:  # the single env: gymnasium's TimeLimit truncates
+            truncated = np.zeros(self.num_envs, bool)
+        else:
+            truncated = (self._t >= self.max_episode_steps) & ~terminated & ~restart
         self._done = terminated | truncated
         rewards = terminated.astype(np.float64)
-        return self._obs, rewards, terminated, truncated, self._info(success)
+        return self._observation(), rewards, terminated, truncated, self._info(success)
 
     def render(self):
         if self.render_mode != "rgb_array" or self._obs is None:
@@ -259,13 +297,18 @@ class LiberoVectorEnv(VectorEnv):
 
 
 class LiberoEnv(gymnasium.Env):
-    """One LIBERO-10 env (the batch-1 program of `LiberoVectorEnv`, without autoreset)."""
+    """One LIBERO-10 env (the batch-1 program of `LiberoVectorEnv`, without autoreset).
+
+    It has no horizon of its own: `gymnasium.make` wraps it in `TimeLimit` with the spec's
+    `max_episode_steps` (520), so that is the one place an episode is truncated.
+    """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(self, task=0, preset="auto", resolution: int | None = None,
-                 max_episode_steps: int | None = None, render_mode: str | None = None):
-        self._vec = LiberoVectorEnv(1, task, preset, resolution, max_episode_steps, render_mode)
+                 render_mode: str | None = None, image_keys: str = "stacked"):
+        self._vec = LiberoVectorEnv(1, task, preset, resolution, None, render_mode, image_keys)
+        self._vec.max_episode_steps = None  # never truncate here: TimeLimit does
         self.observation_space = self._vec.single_observation_space
         self.action_space = self._vec.single_action_space
         self.render_mode = render_mode
@@ -314,6 +357,7 @@ def register_all() -> list[str]:
             if env_id not in gymnasium.registry:
                 gymnasium.register(id=env_id, entry_point="stagejax.sim.gym:LiberoEnv",
                                    vector_entry_point="stagejax.sim.gym:LiberoVectorEnv",
+                                   max_episode_steps=MAX_EPISODE_STEPS,
                                    kwargs={"task": t.index})
             ids.append(env_id)
     return ids

@@ -1,12 +1,18 @@
 """Episode videos for people: both cameras side by side, upscaled, with a text overlay.
 
 `compose_frame(images, ...)` -> one RGB uint8 frame; `write_episode(path, images, ...)`
-writes an mp4 with opencv (atomically: a temp file in the same folder, then `os.replace`).
+writes an mp4 atomically (a temp file in the same folder, then `os.replace`).
+
+Codec: H.264 (yuv420p, `+faststart`), which browsers and GitHub play, through PyAV (`pip
+install 'stagejax[video]'`); AV1 when that PyAV build has no H.264 encoder. Without PyAV the
+video falls back to opencv's MPEG-4 Part 2 (`mp4v`, playable by VLC/ffmpeg but not by
+browsers), with one warning. The overlay is drawn with opencv either way.
 """
 
 from __future__ import annotations
 
 import os
+import sys
 import tempfile
 
 import numpy as np
@@ -18,10 +24,99 @@ BAR = 22  # height of one text line in the overlay band
 _FONT_SCALE = 0.45
 
 
-def _cv2():
-    import cv2  # opencv-python-headless; imported lazily so the sim imports without it
+# Browser-playable encoders in order of preference (PyAV's manylinux wheels ship libx264
+# and SVT-AV1; a PyAV built on a system ffmpeg may have only some of them).
+ENCODERS = ("libx264", "libopenh264", "libsvtav1", "libaom-av1")
+_warned: set[str] = set()
 
+
+def _cv2():
+    try:
+        import cv2  # opencv-python-headless; imported lazily so the sim imports without it
+    except ImportError:
+        raise InputError("episode videos need opencv for the overlay: "
+                         "pip install 'stagejax[video]'") from None
     return cv2
+
+
+def _warn_once(key: str, msg: str) -> None:
+    if key not in _warned:
+        _warned.add(key)
+        print(f"warning: {msg}", file=sys.stderr, flush=True)
+
+
+def browser_encoder() -> str | None:
+    """The first of `ENCODERS` this PyAV can write, or None (no PyAV, or none of them)."""
+    try:
+        import av
+    except ImportError:
+        return None
+    for name in ENCODERS:
+        try:
+            av.codec.Codec(name, "w")
+        except Exception:  # av.codec.codec.UnknownCodecError: not in this ffmpeg build
+            continue
+        return name
+    return None
+
+
+class _PyAVWriter:
+    """H.264/AV1 mp4 through PyAV; frames are RGB. Odd sizes are padded to even (yuv420p)."""
+
+    def __init__(self, path: str, fps: int, width: int, height: int, encoder: str):
+        import av
+
+        self._av = av
+        self.width, self.height = width + width % 2, height + height % 2
+        self.container = av.open(path, mode="w", format="mp4",
+                                 options={"movflags": "+faststart"})  # playable while loading
+        self.stream = self.container.add_stream(encoder, rate=fps)
+        self.stream.width, self.stream.height = self.width, self.height
+        self.stream.pix_fmt = "yuv420p"  # what browsers decode
+        if encoder == "libx264":
+            self.stream.options = {"crf": "20", "preset": "fast"}
+
+    def write(self, rgb: np.ndarray) -> None:
+        if rgb.shape[:2] != (self.height, self.width):
+            pad = ((0, self.height - rgb.shape[0]), (0, self.width - rgb.shape[1]), (0, 0))
+            rgb = np.pad(rgb, pad, mode="edge")
+        frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+        for packet in self.stream.encode(frame):
+            self.container.mux(packet)
+
+    def close(self) -> None:
+        for packet in self.stream.encode():  # flush the encoder's delayed frames
+            self.container.mux(packet)
+        self.container.close()
+
+
+class _OpenCVWriter:
+    """The fallback: opencv's MPEG-4 Part 2 (`mp4v`)."""
+
+    def __init__(self, path: str, fps: int, width: int, height: int):
+        cv2 = _cv2()
+        self.writer = cv2.VideoWriter(path, cv2.VideoWriter_fourcc(*"mp4v"), fps, (width, height))
+        if not self.writer.isOpened():
+            raise OSError(f"opencv cannot open an mp4 writer for {path}")
+
+    def write(self, rgb: np.ndarray) -> None:
+        self.writer.write(np.ascontiguousarray(rgb[..., ::-1]))  # opencv wants BGR
+
+    def close(self) -> None:
+        self.writer.release()
+
+
+def _open_writer(path: str, fps: int, width: int, height: int):
+    encoder = browser_encoder()
+    if encoder is not None:
+        return _PyAVWriter(path, fps, width, height, encoder)
+    try:
+        import av  # noqa: F401
+        why = f"this PyAV has none of the encoders {', '.join(ENCODERS)}"
+    except ImportError:
+        why = "PyAV is not installed (pip install 'stagejax[video]')"
+    _warn_once("mp4v", f"{why}; writing MPEG-4 Part 2 (mp4v) videos, which browsers do not play")
+    return _OpenCVWriter(path, fps, width, height)
 
 
 def _fit(text: str, width: int) -> str:
@@ -63,12 +158,12 @@ def episode_lines(task: str, step: int, success: bool, stage: str | None = None)
 
 def write_episode(path, images, task: str, success=False, stages=None, fps: int = 20,
                   panel: int = PANEL, start_step: int = 0) -> str:
-    """Write one episode as an mp4 and return its path.
+    """Write one episode as an mp4 (H.264 with the `video` extra, see the module docstring)
+    and return its path.
 
     images: u8[T, C, H, W, 3]; success: bool or bool[T] (per frame; e.g. the success flag
     after each step); stages: None or T phrases (the active stage phrase per frame).
     """
-    cv2 = _cv2()
     images = np.asarray(images)
     if images.ndim != 5 or images.shape[-1] != 3 or images.dtype != np.uint8:
         raise InputError(f"write_episode({path}): images must be uint8 [T,C,H,W,3], "
@@ -87,21 +182,25 @@ def write_episode(path, images, task: str, success=False, stages=None, fps: int 
     os.makedirs(folder, exist_ok=True)
     fd, tmp = tempfile.mkstemp(suffix=".mp4", prefix=".tmp-", dir=folder)
     os.close(fd)
+    writer = None
     try:
-        writer = None
         for t in range(T):
             lines = episode_lines(task, start_step + t, bool(succ[t]),
                                   None if stages is None else stages[t])
             frame = compose_frame(images[t], lines, panel, bool(succ[t]))
             if writer is None:
                 h, w = frame.shape[:2]
-                writer = cv2.VideoWriter(tmp, cv2.VideoWriter_fourcc(*"mp4v"), fps, (w, h))
-                if not writer.isOpened():
-                    raise OSError(f"opencv cannot open an mp4 writer for {path}")
-            writer.write(frame[..., ::-1].copy())  # opencv wants BGR
-        writer.release()
+                writer = _open_writer(tmp, fps, w, h)
+            writer.write(frame)
+        writer.close()
+        writer = None
         os.replace(tmp, path)
     except BaseException:
+        if writer is not None:
+            try:
+                writer.close()
+            except Exception:  # already failing: the first error is the one to report
+                pass
         if os.path.exists(tmp):
             os.remove(tmp)
         raise
