@@ -22,7 +22,7 @@ def test_tiny_model_overfits_eight_examples():
     cfg = dataclasses.replace(CFG, train=dataclasses.replace(CFG.train, lr=3e-3, warmup_ratio=0.02))
     params = policy.init(jax.random.PRNGKey(0), cfg.model)
     mask = policy.trainable_mask(params, "pretrain")
-    steps = 150
+    steps = 300  # 150 sufficed for one random init; the vocabulary (init) changed with the annotation sets
     tx, _ = train.make_optimizer(cfg.train, mask, steps)
     batch = sample_all(DATA, None, 8)
     tokens, s64 = interfaces.policy_inputs(2, PROMPTS, batch.prompt_id, batch.stage, batch.state,

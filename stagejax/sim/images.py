@@ -7,14 +7,29 @@ pictures), agentview left and robot0_eye_in_hand right, 256x256 each, after rese
 from __future__ import annotations
 
 import os
+import struct
+import zlib
 
 import jax
 import numpy as np
 
 
-def write_scene_images(out_dir, cfg, resolution: int = 256):
-    import cv2
+def png_bytes(rgb: np.ndarray) -> bytes:
+    """An 8-bit RGB PNG of a (H, W, 3) uint8 array (stdlib zlib: no image library needed)."""
+    rgb = np.ascontiguousarray(rgb, np.uint8)
+    h, w, _ = rgb.shape
+    raw = b"".join(b"\x00" + rgb[y].tobytes() for y in range(h))  # filter type 0 per row
 
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (struct.pack(">I", len(data)) + kind + data
+                + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF))
+
+    header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header) + chunk(b"IDAT", zlib.compress(raw, 6))
+            + chunk(b"IEND", b""))
+
+
+def write_scene_images(out_dir, cfg, resolution: int = 256):
     from stagejax import sim
     from stagejax.sim import camera
 
@@ -30,7 +45,8 @@ def write_scene_images(out_dir, cfg, resolution: int = 256):
         pic = np.concatenate([img[0], img[1]], axis=1)
         path = os.path.join(folder, f"task{t}.png")
         tmp = path + ".tmp.png"
-        cv2.imwrite(tmp, pic[..., ::-1])
+        with open(tmp, "wb") as f:
+            f.write(png_bytes(pic))
         os.replace(tmp, path)
         paths.append(path)
     return paths
