@@ -1,8 +1,9 @@
-"""Time the whole protocol: `direct` then `continuation` for a preset, from an empty folder.
+"""Time the whole protocol: `direct`, `continuation` (and `matched`) for a preset, from scratch.
 
     python benchmarks/protocol.py --preset smoke            # CPU check
     python benchmarks/protocol.py --preset paper            # one GPU (the issue-7 target)
     python benchmarks/protocol.py --preset paper --devices 8
+    python benchmarks/protocol.py --preset smoke --arrangements direct,continuation,matched
     timeout 540 python benchmarks/protocol.py --preset paper --out OUT --resume   # in pieces
 
 With `--resume` the run may be cut into calls (a machine that kills jobs after 10 minutes):
@@ -61,7 +62,22 @@ def main(argv=None) -> int:
                    help="continue a run in --out cut by an earlier call (see the module doc)")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="SECTION.FIELD=VALUE", help="config override passed to the runner")
+    p.add_argument("--arrangements", default="direct,continuation",
+                   help="comma-separated arrangements run in this order (direct and "
+                        "continuation always; add matched for the matched budget)")
+    p.add_argument("--seeds", default=None,
+                   help="the runner's --seeds (a list, or a count N < 101: 101*i, i = 1..N)")
     args = p.parse_args(argv)
+    arrangements = [a.strip() for a in args.arrangements.split(",") if a.strip()]
+    from stagejax.experiment.runner import ARRANGEMENTS
+
+    unknown = [a for a in arrangements if a not in ARRANGEMENTS]
+    if unknown or not {"direct", "continuation"} <= set(arrangements) \
+            or len(set(arrangements)) != len(arrangements):
+        print(f"error: --arrangements {args.arrangements!r}: name each of "
+              f"{', '.join(ARRANGEMENTS)} at most once, direct and continuation included "
+              "(the report heads its tables with both walls)", file=sys.stderr)
+        return 2
 
     if args.cold:
         os.environ["STAGEJAX_JAX_CACHE"] = "off"
@@ -87,6 +103,8 @@ def main(argv=None) -> int:
         common += ["--set", item]
     if args.devices:
         common += ["--devices", str(args.devices)]
+    if args.seeds:
+        common += ["--seeds", args.seeds]
 
     call = {"started": time.strftime("%Y-%m-%dT%H:%M:%S"), "wall_s": {}, "completed": False}
     ledger["calls"].append(call)
@@ -101,7 +119,7 @@ def main(argv=None) -> int:
             sys.exit(124)
 
     signal.signal(signal.SIGTERM, record)
-    for command in ("direct", "continuation"):
+    for command in arrangements:
         t0 = time.perf_counter()
         rc = run.main([command, *common])
         call["wall_s"][command] = round(time.perf_counter() - t0, 1)
@@ -111,8 +129,7 @@ def main(argv=None) -> int:
             return rc
     call["completed"] = True
     record()
-    walls = {c: sum(k["wall_s"].get(c, 0.0) for k in ledger["calls"])
-             for c in ("direct", "continuation")}
+    walls = {c: sum(k["wall_s"].get(c, 0.0) for k in ledger["calls"]) for c in arrangements}
     # A killed call's wall counts too (its unfinished step is lost work): the total is every
     # call's wall, which can exceed direct + continuation.
     total_wall = sum(k.get("total_wall_s", 0.0) for k in ledger["calls"])
@@ -161,8 +178,8 @@ def main(argv=None) -> int:
         print(f"{r['step']:<34} {r['wall_s'] or 0:>8.1f} {r['compile_s'] or 0:>9.1f} "
               f"{'' if r['peak_device_gib'] is None else r['peak_device_gib']:>8} "
               f"{'' if env is None else env:>9} {r['success'] or '':>9}")
-    print(f"direct {walls['direct']:.1f} s + continuation {walls['continuation']:.1f} s; "
-          f"{result['total_wall_s']} s wall over {result['calls']} call(s); wrote {dest}")
+    print(" + ".join(f"{c} {w:.1f} s" for c, w in walls.items())
+          + f"; {result['total_wall_s']} s wall over {result['calls']} call(s); wrote {dest}")
     return 0
 
 

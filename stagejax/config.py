@@ -18,6 +18,7 @@ from stagejax.errors import ConfigError
 
 INTERFACES = ("original", "taskctx", "stage_state")
 EVAL_GROUPS = ("cell", "seed", "all")
+POINTERS = ("learned", "oracle")  # rollout.pointer: the stage pointer's source
 INTERFACE_LABELS = {
     "original": "Original",
     "taskctx": "TaskCtx",
@@ -138,6 +139,13 @@ class TrainConfig:
     # Fine-tunes trained together as one vmapped program: each (seed, interface) alone
     # ("cell"), the interfaces of a seed ("seed"), or every cell of the arrangement ("all").
     group: str = "cell"
+    # At most this many members per vmapped fine-tune program (0: no cap): a group larger
+    # than the device's memory holds (30 seeds x 3 interfaces) is cut into even consecutive
+    # parts (experiment.runner.split_group). The members enter the checkpoint keys.
+    group_size: int = 0
+    # The same cap for the evaluation groups of `rollout.eval_group` (kept here, beside
+    # group_size; a member costs n_envs envs of device memory).
+    eval_group_size: int = 0
 
 
 @dataclass(frozen=True)
@@ -162,11 +170,18 @@ class RolloutConfig:
     # interface) alone ("cell"), the interfaces of a seed ("seed"), or every cell of the
     # arrangement ("all"). A group's records equal its cells' alone up to float rounding.
     eval_group: str = "cell"
+    # Which stage pointer the interfaces see: "learned" (the progress model, the study's) or
+    # "oracle" (the simulator's stage predicates, rollout/oracle.py: same min_stage_frames and
+    # progress_stride). Learned runs also record the oracle's stage beside each request.
+    pointer: str = "learned"
 
     def __post_init__(self):
         if self.eval_group not in EVAL_GROUPS:
             raise ConfigError(f"rollout.eval_group {self.eval_group!r}: choose one of "
                               f"{', '.join(EVAL_GROUPS)}")
+        if self.pointer not in POINTERS:
+            raise ConfigError(f"rollout.pointer {self.pointer!r}: choose one of "
+                              f"{', '.join(POINTERS)}")
 
 
 @dataclass(frozen=True)

@@ -1,6 +1,6 @@
 """The stagejax command line: `python -m stagejax.run COMMAND [options]`.
 
-Commands: scenes, demos, pretrain, progress, direct, continuation, eval, report.
+Commands: scenes, demos, pretrain, progress, direct, continuation, matched, eval, report.
 Every command caches its results under `--out` (default `runs/<preset>`), so a rerun reuses
 finished steps and a killed run picks up where it stopped, and appends what it prints (stdout
 and stderr) to `OUT/logs/<command>.log`. User errors (unknown preset, task,
@@ -23,7 +23,8 @@ from pathlib import Path
 from stagejax import config as config_mod
 from stagejax.errors import ConfigError, StagejaxError, UnknownTaskError
 
-COMMANDS = ("scenes", "demos", "pretrain", "progress", "direct", "continuation", "eval", "report")
+COMMANDS = ("scenes", "demos", "pretrain", "progress", "direct", "continuation", "matched", "eval",
+            "report")
 NUM_TASKS = 10
 EXIT_USER_ERROR = 2
 ANNOTATIONS_HELP = ("stage annotations: a set name, study (default: one stage per subgoal + "
@@ -40,11 +41,30 @@ def _split(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 
 
+SEED_STEP = 101  # the study's seeds are 101, 202, 303: seed i of a count is 101 * i
+SEEDS_HELP = ("training seeds: a comma-separated list (101,202,303), or a count N < 101 "
+              "meaning the seeds 101*i for i = 1..N (--seeds 30 is 101, 202, ..., 3030). A "
+              "single number >= 101 is one seed; for one seed below 101 add a comma "
+              "(--seeds 7,)")
+
+
 def parse_seeds(text: str) -> tuple[int, ...]:
+    """`--seeds`: a list when the text has a comma, else one integer: a count N (1 <= N <
+    SEED_STEP) of the seeds SEED_STEP * i, i = 1..N, or (N >= SEED_STEP) that one seed."""
+    if "," not in text and text.strip().lstrip("+-").isdigit():
+        n = int(text)
+        if n >= SEED_STEP:
+            return (n,)
+        if n < 1:
+            raise ConfigError(f"--seeds {text!r}: a single number below {SEED_STEP} is a "
+                              f"count of seeds (1..{SEED_STEP - 1}); for the one seed {n} "
+                              f"write --seeds {n},")
+        return tuple(SEED_STEP * i for i in range(1, n + 1))
     try:
         seeds = tuple(int(s) for s in _split(text))
     except ValueError:
-        raise ConfigError(f"--seeds {text!r}: expected comma-separated integers, e.g. 101,202")
+        raise ConfigError(f"--seeds {text!r}: expected comma-separated integers (101,202) "
+                          f"or a count below {SEED_STEP} (30)")
     if not seeds:
         raise ConfigError("--seeds is empty")
     if len(set(seeds)) != len(seeds):
@@ -137,10 +157,18 @@ def resolve_config(args) -> config_mod.StudyConfig:
         train["seeds"] = parse_seeds(args.seeds)
     if getattr(args, "train_group", None):
         train["group"] = args.train_group
+    for flag, name in (("--group-size", "group_size"), ("--eval-group-size", "eval_group_size")):
+        value = getattr(args, name, None)
+        if value is not None:
+            if value < 0:
+                raise ConfigError(f"{flag} {value}: give a positive cap, or 0 for none")
+            train[name] = value
     if getattr(args, "tasks", None):
         rollout["tasks"] = parse_tasks(args.tasks)
     if getattr(args, "eval_group", None):
         rollout["eval_group"] = args.eval_group
+    if getattr(args, "pointer", None):
+        rollout["pointer"] = args.pointer
     if _positive("--episodes", getattr(args, "episodes", None)) is not None:
         if args.episodes > 50:
             raise ConfigError(f"--episodes {args.episodes}: LIBERO has 50 evaluation init states "
@@ -250,6 +278,9 @@ def build_parser() -> argparse.ArgumentParser:
                    "checkpoint, then evaluate."),
         ("continuation", "Continuation arrangement: continue each seed's Original direct "
                          "checkpoint with every interface, then evaluate."),
+        ("matched", "Matched-budget arrangement: fine-tune Original alone from the source "
+                    "checkpoint for direct + continuation steps (the continuation cells' "
+                    "budget; same seeds and data stream as direct), then evaluate."),
         ("eval", "Evaluate one checkpoint with one interface."),
     ):
         sp = add(name, text)
@@ -261,6 +292,11 @@ def build_parser() -> argparse.ArgumentParser:
                         help="write episode videos")
         sp.add_argument("--annotations", default=None, metavar="SET|FILE",
                         help=ANNOTATIONS_HELP)
+        sp.add_argument("--pointer", choices=config_mod.POINTERS, default=None,
+                        help="stage pointer the interfaces see: learned (progress model, "
+                             "default) or oracle (the simulator's stage predicates, "
+                             "rollout/oracle.py); rollout.pointer. Oracle cells go to "
+                             "eval-oracle/ beside eval/, and the report shows both")
         if name == "eval":
             sp.add_argument("--ckpt", type=Path, required=True, help="checkpoint folder")
             sp.add_argument("--interface", required=True,
@@ -270,7 +306,7 @@ def build_parser() -> argparse.ArgumentParser:
             sp.add_argument("--arrangement", default="eval",
                             help="value of the CSV's arrangement column")
         else:
-            sp.add_argument("--seeds", default=None, help="comma-separated training seeds")
+            sp.add_argument("--seeds", default=None, help=SEEDS_HELP)
             sp.add_argument("--interfaces", default=None,
                             help="comma-separated interfaces (original,taskctx,stage_state)")
             sp.add_argument("--only", choices=("train", "eval"), default=None,
@@ -285,6 +321,12 @@ def build_parser() -> argparse.ArgumentParser:
                                  "grouped as --train-group (default: the preset's "
                                  "rollout.eval_group; a group's records equal each "
                                  "cell's alone up to float rounding)")
+            sp.add_argument("--group-size", type=int, default=None, metavar="N",
+                            help="at most N fine-tunes per vmapped program: a larger "
+                                 "--train-group is cut into even consecutive parts (default: "
+                                 "the preset's train.group_size; 0 = no cap)")
+            sp.add_argument("--eval-group-size", type=int, default=None, metavar="N",
+                            help="the same cap for --eval-group (train.eval_group_size)")
             sp.add_argument("--no-report", action="store_true",
                             help="skip assembling episodes.csv and table.md")
             add_tensorboard(sp)
@@ -430,6 +472,8 @@ def _dispatch(args, start_log=lambda out: None) -> int:
         r.direct()
     elif args.command == "continuation":
         r.continuation()
+    elif args.command == "matched":
+        r.matched()
     elif args.command == "eval":
         r.eval_checkpoint(args.ckpt, args.interface, dest=args.dest,
                           arrangement=args.arrangement)

@@ -12,7 +12,7 @@ from stagejax.rollout.evaluation import EpisodeRecords
 
 STUDY_COLUMNS = ["arrangement", "interface", "run", "train_seed", "task_id", "task", "episode",
                  "init_state", "success", "steps", "final_stage", "K", "advance_steps",
-                 "rollout_seed", "goal_terms", "failed_terms"]
+                 "rollout_seed", "goal_terms", "failed_terms", "pointer"]
 SOUP = "In(alphabet_soup_1,basket_1_contain_region)"  # LIBERO's BDDL goal of task 0
 SAUCE = "In(tomato_sauce_1,basket_1_contain_region)"
 
@@ -38,12 +38,12 @@ def test_rows_have_the_studys_columns_in_order(tmp_path):
     lines = path.read_text().splitlines()
     assert lines[0] == ",".join(STUDY_COLUMNS)
     assert lines[1] == (f'direct,stage_state,2,202,0,instruction 0,0,0,1,212,3,5,16;88,7001,'
-                        f'"{SOUP}=1;{SAUCE}=1",')
+                        f'"{SOUP}=1;{SAUCE}=1",,learned')
     assert lines[2] == (f'direct,stage_state,2,202,0,instruction 0,51,1,0,520,1,5,,7001,'
-                        f'"{SOUP}=1;{SAUCE}=0","{SAUCE}"')
+                        f'"{SOUP}=1;{SAUCE}=0","{SAUCE}",learned')
     assert lines[3].endswith(',9,instruction 9,3,3,1,77,6,6,16;32;48;56;72,7001,'
                              '"In(white_yellow_mug_1,microwave_1_heating_region)=1;'
-                             'Close(microwave_1)=1",')
+                             'Close(microwave_1)=1",,learned')
     assert [p.name for p in path.parent.iterdir()] == ["episodes.csv"]  # no temp files left
     back = ecsv.read_rows(path)
     assert back[0]["advance_steps"] == [16, 88] and back[1]["advance_steps"] == []

@@ -320,7 +320,7 @@ def test_failing_terms_table_of_a_hand_made_csv(tmp_path):
 def test_failing_terms_of_an_old_csv_are_reported_as_not_recorded(tmp_path):
     d = tmp_path / "direct"
     rows = _rows("direct", {i: [_first(3)] * 3 for i in IFACES})
-    legacy = [c for c in COLUMNS if c not in ("goal_terms", "failed_terms")]
+    legacy = [c for c in COLUMNS if c not in ("goal_terms", "failed_terms", "pointer")]
     d.mkdir()
     text = ",".join(legacy) + "\n" + "".join(
         ",".join(str(r[c]) for c in legacy) + "\n" for r in rows)

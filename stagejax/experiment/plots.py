@@ -1,5 +1,7 @@
-"""Report figures (matplotlib, Agg backend): per-task success by interface, and the stage
-pointer over time against a demonstration's annotated stage boundaries."""
+"""Report figures (matplotlib, Agg backend): per-task success by interface, the stage
+pointer over time against a demonstration's annotated stage boundaries, the headline bar chart
+(mean +- sample std per interface and arrangement, each run's dot), a forest plot of the paired
+differences beside the study's, and a stage funnel. Every figure is written as PNG and SVG."""
 
 from __future__ import annotations
 
@@ -23,12 +25,21 @@ def _pyplot():
     return plt
 
 
-def _save(fig, path) -> Path:
+def _save(fig, path, svg: bool = False) -> Path:
+    """PNG at `path` (and, with svg, the same figure beside it as .svg)."""
     from stagejax.experiment.artifacts import atomic_write_bytes
 
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120, bbox_inches="tight",
                 metadata={"Software": None})  # no version stamp: same CSV -> same bytes
+    if svg:
+        vec = io.BytesIO()
+        # a fixed hash salt and no date keep the SVG's bytes a function of the CSV alone
+        import matplotlib
+
+        with matplotlib.rc_context({"svg.hashsalt": "stagejax"}):
+            fig.savefig(vec, format="svg", bbox_inches="tight", metadata={"Date": None})
+        atomic_write_bytes(Path(path).with_suffix(".svg"), vec.getvalue())
     _pyplot().close(fig)
     return atomic_write_bytes(path, buf.getvalue())
 
@@ -129,4 +140,94 @@ def pointer_plot(rows, path, annotations_path=None, max_episodes: int = 4) -> Pa
     return _save(fig, path)
 
 
-__all__ = ["per_task_plot", "pointer_plot", "pointer_trace"]
+def headline_plot(results: dict, path) -> Path:
+    """Bars: mean success (%) over runs per interface, grouped by arrangement, sample-std
+    whiskers, each run's rate as a dot. results: {arrangement: Results}."""
+    plt = _pyplot()
+    arrangements = list(results)
+    fig, ax = plt.subplots(figsize=(2.4 + 2.2 * len(arrangements), 3.6))
+    interfaces = [i for i in INTERFACE_LABELS if any(i in r.interfaces for r in results.values())]
+    width = 0.8 / max(1, len(interfaces))
+    for g, arr in enumerate(arrangements):
+        res = results[arr]
+        for j, i in enumerate(interfaces):
+            if i not in res.interfaces:
+                continue
+            rates = np.array(res.run_rates(i), np.float64)
+            x = g + (j - (len(interfaces) - 1) / 2) * width
+            std = float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0
+            ax.bar(x, rates.mean(), width, color=COLORS.get(i), alpha=0.85,
+                   label=INTERFACE_LABELS[i] if g == 0 else None)
+            ax.errorbar(x, rates.mean(), yerr=std, fmt="none", ecolor="k", elinewidth=0.9,
+                        capsize=3)
+            spread = np.linspace(-0.25, 0.25, len(rates)) * width if len(rates) > 1 else [0.0]
+            ax.scatter(x + np.asarray(spread), rates, s=12, color="k", zorder=3)
+    ax.set_xticks(range(len(arrangements)), arrangements)
+    ax.set_ylabel("success (%), mean ± sample std over runs")
+    ax.set_ylim(0, 100)
+    ax.set_title("success per interface (dots: runs)")
+    ax.legend(fontsize=8, loc="upper right")
+    return _save(fig, path, svg=True)
+
+
+def forest_plot(diffs_by_arrangement: dict, published: dict, path) -> Path:
+    """Paired differences (points) with their paired bootstrap 95% intervals, one row per
+    (arrangement, pair), and the study's difference of means as a hollow marker.
+
+    diffs_by_arrangement: {arrangement: report.difference_rows(...)};
+    published: {arrangement: {interface: the study's mean %}} (may miss arrangements)."""
+    plt = _pyplot()
+    rows = [(arr, d) for arr, diffs in diffs_by_arrangement.items() for d in diffs]
+    fig, ax = plt.subplots(figsize=(6.4, 0.5 * len(rows) + 1.2))
+    for y, (arr, d) in enumerate(reversed(rows)):
+        lo, hi = d["boot_low"], d["boot_high"]
+        ax.plot([lo, hi], [y, y], color="k", lw=1.2)
+        ax.plot(d["mean"], y, "o", color=COLORS.get(d["a"], "k"),
+                label="ours (paired bootstrap 95% CI)" if y == 0 else None)
+        pub = published.get(arr, {})
+        if d["a"] in pub and d["b"] in pub:
+            ax.plot(pub[d["a"]] - pub[d["b"]], y, "D", mfc="none", mec="0.3",
+                    label="the study" if y == 0 else None)
+    ax.axvline(0, color="0.6", lw=0.8, ls=":")
+    ax.set_yticks(range(len(rows)), [f"{arr}: {INTERFACE_LABELS[d['a']]} − "
+                                     f"{INTERFACE_LABELS[d['b']]}" for arr, d in reversed(rows)],
+                  fontsize=8)
+    ax.set_xlabel("difference in success (points)")
+    ax.set_title("paired differences")
+    if rows:
+        ax.legend(fontsize=7, loc="lower right")
+    return _save(fig, path, svg=True)
+
+
+def funnel_fractions(rows) -> dict:
+    """{interface: fraction of episodes whose pointer reached stage k, k = 1..max K} from the
+    CSV rows' final_stage (the pointer never moves back, so reaching k means final >= k)."""
+    out = {}
+    k_max = max((r["K"] for r in rows), default=1)
+    for i in INTERFACE_LABELS:
+        finals = np.array([r["final_stage"] for r in rows if r["interface"] == i])
+        if finals.size:
+            out[i] = [float(np.mean(finals >= k)) for k in range(1, k_max + 1)]
+    return out
+
+
+def funnel_plot(rows, path, title: str = "") -> Path:
+    """Stage funnel: the fraction of episodes whose stage pointer reached each stage, per
+    interface (pooled over tasks and runs)."""
+    plt = _pyplot()
+    fr = funnel_fractions(rows)
+    fig, ax = plt.subplots(figsize=(5.6, 3.4))
+    for i, f in fr.items():
+        ax.plot(range(1, len(f) + 1), 100 * np.asarray(f), "o-", color=COLORS.get(i),
+                label=INTERFACE_LABELS[i])
+    ax.set_xlabel("stage k")
+    ax.set_ylabel("episodes whose pointer reached k (%)")
+    ax.set_ylim(0, 105)
+    ax.set_xticks(range(1, max((len(f) for f in fr.values()), default=1) + 1))
+    ax.set_title(title or "stage funnel")
+    ax.legend(fontsize=8)
+    return _save(fig, path, svg=True)
+
+
+__all__ = ["per_task_plot", "pointer_plot", "pointer_trace", "headline_plot", "forest_plot",
+           "funnel_fractions", "funnel_plot"]

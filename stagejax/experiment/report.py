@@ -16,12 +16,30 @@
   failing_terms.csv      per task, the combinations of LIBERO goal terms that did not hold
                          at the end of failed episodes, counted per interface (report.md's
                          "Goal terms that failed" table; from the CSV's goal_terms column)
+  pointer_source.csv     when the CSV holds both pointer sources (its `pointer` column:
+                         learned, oracle): success per interface with each, and oracle −
+                         learned (the cost of tracking errors). The study's tables use the
+                         learned pointer's rows.
+  pointer_diagnostics.csv  per task and interface, the learned pointer against the true
+                         stage (from each cell's eval/records.npz): match fraction, mean
+                         advance lag, premature and missed advances
   per_task.png           per-task success by interface (pooled over runs, Wilson bars)
   pointer.png            the stage pointer over time for a few episodes against the
                          annotated stage boundaries of a demonstration
                          (`<dir>/../demos/annotations.json`, if present)
-`build_report(out_dir)` does that for `out_dir/direct` and `out_dir/continuation` and writes
-`out_dir/README_tables.md` = `readme_block(out_dir)`, the README's results section.
+  precision.csv          per interface pair: the mean paired difference, its paired
+                         bootstrap 95% interval and half-width, the sample std (SD) of the
+                         per-run differences, and the paired seeds a ±3-point 95% interval
+                         needs, n = ceil((1.96 SD / 3)^2) (normal approximation, at least 2;
+                         report.md's "Precision of the paired differences")
+  matched_vs_continuation.csv   (continuation/ and matched/, when both CSVs exist) each
+                         continuation interface minus the matched arrangement's Original
+                         (Original trained directly for the same steps), paired by (train
+                         seed, task, episode) over the seeds both have; report.md's
+                         "Continuation against the matched budget"
+`build_report(out_dir)` does that for `out_dir/direct`, `out_dir/continuation` and
+`out_dir/matched` and writes `out_dir/README_tables.md` = `readme_block(out_dir)`, the
+README's results section.
 
 Paired bootstrap (documented, seeded): episodes are paired across interfaces by
 (run, task_id, episode) -- the same init state and rollout key. One resample draws R runs with
@@ -37,6 +55,7 @@ from __future__ import annotations
 import io
 import json
 import math
+import os
 from pathlib import Path
 
 import numpy as np
@@ -107,7 +126,13 @@ def fmt_signed(x: float) -> str:
 # ----------------------------------------------------------------------------- loading
 
 
-def load_rows(csv_path) -> list[dict]:
+POINTER_SOURCES = ("learned", "oracle")  # the CSV's pointer column (rollout.pointer)
+
+
+def load_rows(csv_path, *, all_pointers: bool = False) -> list[dict]:
+    """Rows of an evaluation CSV. A CSV may hold both pointer sources (the runner assembles
+    the oracle's cells beside the learned ones): the study's tables then use the learned
+    pointer's rows (the oracle's alone if there are no others); `all_pointers` keeps all."""
     from stagejax.rollout.csv import read_rows  # the CSV module imports no JAX
 
     rows = read_rows(csv_path)
@@ -116,17 +141,23 @@ def load_rows(csv_path) -> list[dict]:
     bad = sorted({r["interface"] for r in rows} - set(INTERFACES))
     if bad:
         raise InputError(f"{csv_path}: unknown interface(s) {bad}; expected {list(INTERFACES)}")
+    if not all_pointers:
+        present = [p for p in POINTER_SOURCES if any((r.get("pointer") or "learned") == p
+                                                     for r in rows)]
+        rows = [r for r in rows if (r.get("pointer") or "learned") == present[0]]
     return rows
 
 
 class Results:
     """Success indicators of one arrangement, indexed by (interface, train_seed, task, episode)."""
 
-    def __init__(self, rows: list[dict], source: str = "<rows>"):
+    def __init__(self, rows: list[dict], source: str = "<rows>", order=INTERFACES):
         self.source = source
         arr = sorted({r["arrangement"] for r in rows})
         self.arrangement = arr[0] if len(arr) == 1 else "+".join(arr)
-        self.interfaces = [i for i in INTERFACES if any(r["interface"] == i for r in rows)]
+        # `order`: the interfaces kept, in table order (a comparison across arrangements
+        # names its own, e.g. MATCHED_ORIGINAL)
+        self.interfaces = [i for i in order if any(r["interface"] == i for r in rows)]
         self.seeds = sorted({r["train_seed"] for r in rows})
         self.tasks = sorted({r["task_id"] for r in rows})
         self.task_names = {r["task_id"]: r["task"] for r in rows}
@@ -256,9 +287,10 @@ def published_table(arrangement: str) -> str:
     return _md_table(["Method", "Run 1", "Run 2", "Run 3", "Mean ± std"], rows)
 
 
-def difference_rows(res: Results, *, resamples=BOOTSTRAP_RESAMPLES, seed=BOOTSTRAP_SEED):
+def difference_rows(res: Results, *, resamples=BOOTSTRAP_RESAMPLES, seed=BOOTSTRAP_SEED,
+                    pairs=PAIRS):
     out = []
-    for a, b in PAIRS:
+    for a, b in pairs:
         if a not in res.interfaces or b not in res.interfaces:
             continue
         per_run = [res.rate(a, s) - res.rate(b, s) for s in res.seeds]
@@ -269,10 +301,10 @@ def difference_rows(res: Results, *, resamples=BOOTSTRAP_RESAMPLES, seed=BOOTSTR
     return out
 
 
-def differences_md(diffs, n_runs: int) -> str:
+def differences_md(diffs, n_runs: int, labels=INTERFACE_LABELS) -> str:
     header = ["Difference (points)", *[f"Run {j + 1}" for j in range(n_runs)], "Mean",
               "Paired bootstrap 95% CI", "Runs A > B"]
-    rows = [[f"{INTERFACE_LABELS[d['a']]} − {INTERFACE_LABELS[d['b']]}",
+    rows = [[f"{labels[d['a']]} − {labels[d['b']]}",
              *[fmt_signed(x) for x in d["per_run"]], fmt_signed(d["mean"]),
              f"[{fmt_signed(d['boot_low'])}, {fmt_signed(d['boot_high'])}]",
              f"{d['wins']}/{d['runs']}"] for d in diffs]
@@ -425,6 +457,282 @@ def failing_terms_md(rows: list[dict]) -> str:
                         md))
 
 
+# ----------------------------------------------------------------------------- precision
+
+HALF_WIDTH_GOAL = 3.0  # points: the target half-width of a paired difference's 95% interval
+
+
+def seeds_needed(sd: float, half_width: float = HALF_WIDTH_GOAL, z: float = Z95) -> int | None:
+    """Paired seeds (runs) whose mean difference has a 95% interval of +-`half_width` points
+    when the per-run paired differences spread with sample std `sd`: the normal
+    approximation z * sd / sqrt(n) <= half_width, so n = ceil((1.96 * sd / half_width)^2),
+    at least 2 (a spread needs two runs). None without a finite sd (fewer than two runs).
+    The study's direct Stage-State - Original (-19.0, +3.12, +6.6; sd 13.9) needs 83."""
+    if sd is None or not math.isfinite(sd):
+        return None
+    return max(2, math.ceil((z * sd / half_width) ** 2 - 1e-9))  # (no ceil(9.000000001) = 10)
+
+
+def precision_rows(diffs) -> list[dict]:
+    """Per difference (`difference_rows`): mean, paired bootstrap interval and its half-width,
+    the sample std of the per-run differences, the normal half-width z * sd / sqrt(R) of
+    the R runs, and the runs a +-HALF_WIDTH_GOAL-point interval needs (`seeds_needed`)."""
+    out = []
+    for d in diffs:
+        _, sd = mean_std(d["per_run"])
+        n = len(d["per_run"])
+        out.append({"a": d["a"], "b": d["b"], "runs": n, "mean": d["mean"],
+                    "boot_low": d["boot_low"], "boot_high": d["boot_high"],
+                    "boot_half_width": (d["boot_high"] - d["boot_low"]) / 2, "sd": sd,
+                    "normal_half_width": Z95 * sd / math.sqrt(n) if n else math.nan,
+                    "seeds_needed": seeds_needed(sd)})
+    return out
+
+
+PRECISION_HEADER = ["a", "b", "runs", "mean", "boot_low", "boot_high", "boot_half_width",
+                    "sd_runs", "normal_half_width", f"seeds_for_pm{HALF_WIDTH_GOAL:g}"]
+
+
+def precision_csv_rows(rows) -> list[list]:
+    return [[r["a"], r["b"], r["runs"], fmt(r["mean"]), fmt(r["boot_low"]), fmt(r["boot_high"]),
+             fmt(r["boot_half_width"]), fmt(r["sd"]), fmt(r["normal_half_width"]),
+             "" if r["seeds_needed"] is None else r["seeds_needed"]] for r in rows]
+
+
+def precision_md(rows, labels=INTERFACE_LABELS) -> str:
+    goal = f"{HALF_WIDTH_GOAL:g}"
+    header = ["Difference (points)", "Runs", "Mean", "Paired bootstrap 95% CI", "Half-width",
+              "SD over runs", f"Runs for ±{goal}"]
+    body = [[f"{labels[r['a']]} − {labels[r['b']]}", r["runs"], fmt_signed(r["mean"]),
+             f"[{fmt_signed(r['boot_low'])}, {fmt_signed(r['boot_high'])}]",
+             fmt(r["boot_half_width"]), fmt(r["sd"]),
+             "n/a" if r["seeds_needed"] is None else r["seeds_needed"]] for r in rows]
+    return (f"Half-width: half the paired bootstrap 95% interval. Runs for ±{goal}: paired "
+            f"seeds whose spread (the sample std of the per-run differences, SD) gives a "
+            f"95% interval of ±{goal} points, n = ceil((1.96 · SD / {goal})²) (normal "
+            "approximation, at least 2).\n\n" + _md_table(header, body))
+
+
+# ----------------------------------------------------------------------------- matched budget
+
+MATCHED = "matched"
+MATCHED_ORIGINAL = "matched_original"  # the matched arrangement's Original, beside continuation
+MATCHED_LABELS = {**{i: f"{INTERFACE_LABELS[i]} (continuation)" for i in INTERFACES},
+                  MATCHED_ORIGINAL: "Original (matched budget)"}
+# Each continuation interface against Original trained directly for the same steps: with the
+# same interface the difference is the restart (5k + 1k vs 6k at one schedule); with a stage
+# interface it is stage information at a matched budget.
+MATCHED_PAIRS = tuple((i, MATCHED_ORIGINAL) for i in INTERFACES)
+
+
+def matched_results(out_dir) -> Results | None:
+    """Continuation's cells and the matched Original in one Results (interface
+    MATCHED_ORIGINAL), over the train seeds both have; pairs are (seed, task, episode): the
+    same rollout keys and init states. None unless both CSVs exist."""
+    out = Path(out_dir)
+    cont, matched = out / "continuation" / "episodes.csv", out / MATCHED / "episodes.csv"
+    if not (cont.is_file() and matched.is_file()):
+        return None
+    c_rows = load_rows(cont)
+    m_rows = [r for r in load_rows(matched) if r["interface"] == "original"]
+    if not m_rows:
+        raise InputError(f"{matched}: no Original rows")
+    common = {r["train_seed"] for r in c_rows} & {r["train_seed"] for r in m_rows}
+    if not common:
+        raise InputError(f"{cont} and {matched} share no train seed; the matched comparison "
+                         "pairs runs by seed")
+    rows = [r for r in c_rows if r["train_seed"] in common]
+    rows += [{**r, "interface": MATCHED_ORIGINAL} for r in m_rows if r["train_seed"] in common]
+    return Results(rows, f"{cont} + {matched}", order=(*INTERFACES, MATCHED_ORIGINAL))
+
+
+def _budget_note(out: Path) -> str:
+    """The step budgets of both arrangements, from the matched folder's config.json."""
+    path = out / MATCHED / "config.json"
+    try:
+        train = json.loads(path.read_text())["train"]
+        d, c = int(train["direct_steps"]), int(train["continuation_steps"])
+    except (FileNotFoundError, json.JSONDecodeError, KeyError, TypeError, ValueError):
+        return ""
+    return (f" Continuation: {d} direct Original steps, then {c} with each interface; "
+            f"matched: Original for {d + c} steps from the source checkpoint.")
+
+
+def matched_rows(res: Results, *, resamples=BOOTSTRAP_RESAMPLES, seed=BOOTSTRAP_SEED):
+    """(table rows [label, *run rates, mean ± std], differences, precision rows)."""
+    table = []
+    for i in res.interfaces:
+        m, sd = mean_std(res.run_rates(i))
+        table.append([MATCHED_LABELS[i], *[fmt(x) for x in res.run_rates(i)],
+                      f"{fmt(m)} ± {fmt(sd)}"])
+    diffs = difference_rows(res, resamples=resamples, seed=seed, pairs=MATCHED_PAIRS)
+    return table, diffs, precision_rows(diffs)
+
+
+def matched_md(out_dir, *, resamples=BOOTSTRAP_RESAMPLES, seed=BOOTSTRAP_SEED) -> str:
+    """The matched budget beside continuation: success per run, the paired differences of
+    each continuation interface against the matched Original, and their precision ('' when
+    either CSV is missing)."""
+    out = Path(out_dir)
+    res = matched_results(out)
+    if res is None:
+        return ""
+    table, diffs, prec = matched_rows(res, resamples=resamples, seed=seed)
+    runs = [f"Run {j + 1}" for j in range(len(res.seeds))]
+    seeds = ", ".join(str(s) for s in res.seeds)
+    return (f"Success rate (%); runs = train seeds {seeds} (those of both arrangements).\n"
+            f"Same train seeds, so the first direct steps of both Originals see the same "
+            f"batches; same rollout keys, so episodes pair across the arrangements."
+            f"{_budget_note(out)}\n\n"
+            + _md_table(["Method", *runs, "Mean ± std"], table)
+            + "\nPaired differences against the matched Original (points):\n\n"
+            + differences_md(diffs, len(res.seeds), labels=MATCHED_LABELS)
+            + "\n" + precision_md(prec, labels=MATCHED_LABELS))
+
+
+def write_matched(out_dir, dest_dir, **kw) -> dict:
+    """`dest_dir/matched_vs_continuation.csv` (the precision rows of MATCHED_PAIRS, with the
+    per-run differences) when both CSVs exist. Returns {name: path}."""
+    res = matched_results(out_dir)
+    if res is None:
+        return {}
+    _, diffs, prec = matched_rows(res, **kw)
+    header = [*PRECISION_HEADER, *[f"run_{j + 1}" for j in range(len(res.seeds))]]
+    body = [[*row, *[fmt(x) for x in d["per_run"]]]
+            for row, d in zip(precision_csv_rows(prec), diffs)]
+    name = "matched_vs_continuation.csv"
+    return {name: _write(Path(dest_dir) / name, _csv_text(header, body))}
+
+
+# ----------------------------------------------------------------------------- pointer source
+
+
+def pointer_source_rows(rows: list[dict]) -> list[list] | None:
+    """Learned beside oracle pointer, per interface, pooled over runs and tasks: [interface,
+    learned k, n, rate %, oracle k, n, rate %, oracle − learned (points)]. The interfaces see
+    the same k from either source, so the difference is what the learned pointer's tracking
+    errors cost. None unless the rows hold both sources (`rollout.pointer`)."""
+    pointers = {r.get("pointer") or "learned" for r in rows}
+    if pointers != set(POINTER_SOURCES):
+        return None
+    out = []
+    for i in INTERFACES:
+        counts = {}
+        for p in POINTER_SOURCES:
+            vals = [r["success"] for r in rows
+                    if r["interface"] == i and (r.get("pointer") or "learned") == p]
+            counts[p] = (int(sum(vals)), len(vals))
+        if not any(n for _, n in counts.values()):
+            continue
+        rates = {p: 100.0 * k / n if n else math.nan for p, (k, n) in counts.items()}
+        out.append([i, *counts["learned"], fmt(rates["learned"]), *counts["oracle"],
+                    fmt(rates["oracle"]), fmt_signed(rates["oracle"] - rates["learned"])])
+    return out
+
+
+def pointer_source_md(table: list[list]) -> str:
+    return ("Success with the learned pointer (the progress model) and with the oracle pointer "
+            "(the simulator's stage predicates, `--pointer oracle`), pooled over runs and "
+            "tasks. The interfaces see the same k from either source, so oracle − learned "
+            "is the cost of the learned pointer's tracking errors.\n\n"
+            + _md_table(["Method", "Learned k/n", "Learned %", "Oracle k/n", "Oracle %",
+                         "Oracle − learned"],
+                        [[INTERFACE_LABELS[r[0]], f"{r[1]}/{r[2]}", r[3], f"{r[4]}/{r[5]}", r[6],
+                          r[7]] for r in table]))
+
+
+# ----------------------------------------------------------------------------- pointer diagnostics
+
+POINTER_RECORDS = "records.npz"  # the runner's EpisodeRecords beside each cell's episodes.csv
+
+
+def load_pointer_records(arrangement_dir) -> list[tuple[str, dict]]:
+    """(interface, arrays) of every learned-pointer cell's `<dir>/<seed>/<interface>/eval/
+    records.npz` that carries the true stage (records made before it carry none: skipped)."""
+    out = []
+    for path in sorted(Path(arrangement_dir).glob(f"*/*/eval/{POINTER_RECORDS}")):
+        interface = path.parent.parent.name
+        if interface not in INTERFACES:
+            continue
+        try:
+            with np.load(path) as z:
+                arrays = {k: z[k] for k in z.files}
+        except (OSError, ValueError) as e:
+            raise InputError(f"{path}: unreadable records ({e})") from None
+        if str(arrays.get("pointer", "learned")) != "learned" or "true_stage" not in arrays:
+            continue
+        if (np.asarray(arrays["true_stage"]) < 0).all():
+            continue
+        out.append((interface, arrays))
+    return out
+
+
+def pointer_diagnostics_rows(records) -> list[list]:
+    """Per (task, interface) over learned-pointer episodes (pooled over runs): [task_id,
+    interface, episodes, requests, requests with pointer == true stage, that fraction,
+    learned advances, advances the oracle also made, mean lag (control steps), premature
+    advances, oracle advances the pointer missed].
+
+    records: (interface, arrays) pairs with task_id [N], stage and true_stage [N, R] (0 where
+    the episode had ended, -1 where not recorded), advance_steps and true_advance_steps
+    [N, K_MAX - 1] (-1 padded). A request counts where both stages are >= 1. Advance j (into
+    stage j + 2) of the pointer at step a and of the oracle at step o: its lag is a − o
+    (positive: later than the truth); it is premature when the oracle had not made it by a
+    (o < 0 or o > a): the pointer ahead of the true stage."""
+    acc: dict = {}
+    for interface, rec in records:
+        task = np.asarray(rec["task_id"])
+        stage, true = np.asarray(rec["stage"]), np.asarray(rec["true_stage"])
+        adv, tadv = np.asarray(rec["advance_steps"]), np.asarray(rec["true_advance_steps"])
+        for e in range(task.shape[0]):
+            if (true[e] < 0).all():
+                continue
+            a = acc.setdefault((int(task[e]), interface), {
+                "episodes": 0, "requests": 0, "match": 0, "advances": 0, "lags": [],
+                "premature": 0, "missed": 0})
+            live = (stage[e] >= 1) & (true[e] >= 1)
+            a["episodes"] += 1
+            a["requests"] += int(live.sum())
+            a["match"] += int((live & (stage[e] == true[e])).sum())
+            for j in range(adv.shape[1]):
+                s, o = int(adv[e, j]), int(tadv[e, j])
+                if s >= 0:
+                    a["advances"] += 1
+                    if o >= 0:
+                        a["lags"].append(s - o)
+                    if o < 0 or o > s:
+                        a["premature"] += 1
+                elif o >= 0:
+                    a["missed"] += 1
+    order = {i: n for n, i in enumerate(INTERFACES)}
+    out = []
+    for (t, i), a in sorted(acc.items(), key=lambda kv: (kv[0][0], order[kv[0][1]])):
+        frac = a["match"] / a["requests"] if a["requests"] else math.nan
+        lag = float(np.mean(a["lags"])) if a["lags"] else math.nan
+        out.append([t, i, a["episodes"], a["requests"], a["match"], fmt(frac, 3),
+                    a["advances"], len(a["lags"]), fmt(lag, 1), a["premature"], a["missed"]])
+    return out
+
+
+POINTER_DIAGNOSTICS_HEADER = ["task_id", "interface", "episodes", "requests", "matching",
+                              "match_fraction", "advances", "paired_advances", "mean_lag_steps",
+                              "premature", "missed"]
+
+
+def pointer_diagnostics_md(table: list[list], task_names: dict) -> str:
+    return ("The learned pointer against the true stage (the oracle's k, computed alongside "
+            "and never fed to the policy), per task and interface, pooled over runs. Match: "
+            "the fraction of requests where the pointer equals the true stage. Lag: mean of "
+            "(pointer's advance step − oracle's advance step) in control steps, over advances "
+            "both made (positive: late). Premature: advances made before the oracle's (the "
+            "pointer ahead of the truth). Missed: oracle advances the pointer never made.\n\n"
+            + _md_table(["Task", "Method", "Match", "Lag (steps)", "Premature / advances",
+                         "Missed"],
+                        [[f"{r[0]}: {task_names.get(r[0], '')}", INTERFACE_LABELS[r[1]],
+                          f"{r[5]} ({r[4]}/{r[3]})", f"{r[8]} (n={r[7]})", f"{r[9]}/{r[6]}",
+                          r[10]] for r in table]))
+
+
 # ----------------------------------------------------------------------------- building
 
 
@@ -502,12 +810,24 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
              *([f"{ann_note}\n\n"] if ann_note else []), table_markdown(res)]
     if arrangement in PUBLISHED:
         parts += ["\n## The study's published table\n\n", published_table(arrangement)]
-    parts += ["\n## Paired differences per run\n\n",
-              f"A − B in percentage points. Paired bootstrap: {resamples} resamples, seed "
-              f"{seed}; runs resampled with replacement, then episodes within each task "
-              f"(pairs = same run, task and episode).\n\n", differences_md(diffs, len(res.seeds))]
+    if diffs:  # (none with one interface, e.g. the matched arrangement's Original)
+        parts += ["\n## Paired differences per run\n\n",
+                  f"A − B in percentage points. Paired bootstrap: {resamples} resamples, seed "
+                  f"{seed}; runs resampled with replacement, then episodes within each task "
+                  f"(pairs = same run, task and episode).\n\n",
+                  differences_md(diffs, len(res.seeds))]
     if arrangement in PUBLISHED:
         parts += ["\n## Orderings against the study\n\n", agreement_md(arrangement, res, diffs)]
+    if diffs:
+        precision = precision_rows(diffs)
+        written["precision.csv"] = _write(d / "precision.csv", _csv_text(
+            PRECISION_HEADER, precision_csv_rows(precision)))
+        parts += ["\n## Precision of the paired differences\n\n", precision_md(precision)]
+    if arrangement in ("continuation", MATCHED):  # the matched budget beside continuation
+        matched_text = matched_md(d.parent, resamples=resamples, seed=seed)
+        if matched_text:
+            written.update(write_matched(d.parent, d, resamples=resamples, seed=seed))
+            parts += ["\n## Continuation against the matched budget\n\n", matched_text]
     parts += ["\n## Success counts with Wilson 95% intervals\n\n",
               _md_table(["Method", "Run", "Train seed", "k/n", "Rate", "Wilson 95%"],
                         [[c[0], c[2], c[3], f"{c[4]}/{c[5]}", c[6], f"[{c[7]}, {c[8]}]"]
@@ -526,6 +846,19 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
             ["task_id", "task", "failed_terms", "interface", "episodes_ending_so", "episodes"],
             failing))
     parts += ["\n## Goal terms that failed, per task\n\n", failing_terms_md(episode_rows)]
+    source = pointer_source_rows(load_rows(csv_path, all_pointers=True))
+    if source is not None:
+        written["pointer_source.csv"] = _write(d / "pointer_source.csv", _csv_text(
+            ["interface", "learned_successes", "learned_episodes", "learned_rate",
+             "oracle_successes", "oracle_episodes", "oracle_rate", "oracle_minus_learned"],
+            source))
+        parts += ["\n## Pointer source: learned vs oracle\n\n", pointer_source_md(source)]
+    diagnostics = pointer_diagnostics_rows(load_pointer_records(d))
+    if diagnostics:
+        written["pointer_diagnostics.csv"] = _write(d / "pointer_diagnostics.csv", _csv_text(
+            POINTER_DIAGNOSTICS_HEADER, diagnostics))
+        parts += ["\n## Pointer diagnostics (learned pointer vs true stage)\n\n",
+                  pointer_diagnostics_md(diagnostics, res.task_names)]
     from stagejax._optional import available
 
     if plots and available("matplotlib", "report plots"):
@@ -535,9 +868,55 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
         ann = d.parent / "demos" / "annotations.json"
         written["pointer.png"] = plots_mod.pointer_plot(load_rows(csv_path), d / "pointer.png",
                                                         ann if ann.is_file() else None)
-        parts += ["\n![per-task success](per_task.png)\n", "\n![stage pointer](pointer.png)\n"]
+        written["funnel.png"] = plots_mod.funnel_plot(load_rows(csv_path), d / "funnel.png",
+                                                      f"{arrangement}: stage funnel")
+        parts += ["\n![per-task success](per_task.png)\n", "\n![stage pointer](pointer.png)\n",
+                  "\n![stage funnel](funnel.png)\n"]
     written["report.md"] = _write(d / "report.md", "".join(parts))
     return written
+
+
+HEADLINE_FIGURE, FOREST_FIGURE = "headline.png", "forest.png"
+
+
+def write_summary_figures(out_dir, *, resamples: int = BOOTSTRAP_RESAMPLES,
+                          seed: int = BOOTSTRAP_SEED) -> list[Path]:
+    """OUT/headline.png|svg (mean +- sample std per interface and arrangement, each run's dot)
+    and OUT/forest.png|svg (paired differences with bootstrap intervals beside the study's),
+    from the arrangements' CSVs alone; [] without matplotlib or CSVs."""
+    from stagejax._optional import available
+
+    out = Path(out_dir)
+    found = {a: Results(load_rows(out / a / "episodes.csv"), str(out / a / "episodes.csv"))
+             for a in ARRANGEMENTS if (out / a / "episodes.csv").is_file()}
+    if not found or not available("matplotlib", "report plots"):
+        return []
+    from stagejax.experiment import plots as plots_mod
+
+    diffs = {a: difference_rows(r, resamples=resamples, seed=seed) for a, r in found.items()}
+    return [plots_mod.headline_plot(found, out / HEADLINE_FIGURE),
+            plots_mod.forest_plot(diffs, {a: published_means(a) for a in found},
+                                  out / FOREST_FIGURE)]
+
+
+def _figure_links(out: Path, prefix: str) -> str:
+    """The README block's figure lines (paths relative to the file the block goes in)."""
+    if not (out / HEADLINE_FIGURE).is_file():
+        return ""
+    lines = [f"![mean success per interface and arrangement]({prefix}{HEADLINE_FIGURE})\n"]
+    if (out / FOREST_FIGURE).is_file():
+        lines.append(f"\n![paired differences beside the study's]({prefix}{FOREST_FIGURE})\n")
+    return "".join(lines) + "\n"
+
+
+def _rebase_figures(block: str, out_dir, readme_path) -> str:
+    """A README_tables.md block (figure links relative to OUT) with its figure links made
+    relative to the README."""
+    rel = os.path.relpath(Path(out_dir).resolve(), Path(readme_path).resolve().parent)
+    prefix = "" if rel == "." else rel.replace(os.sep, "/") + "/"
+    for name in (HEADLINE_FIGURE, FOREST_FIGURE):
+        block = block.replace(f"]({name})", f"]({prefix}{name})")
+    return block
 
 
 RUN_INFO = "run.json"  # benchmarks/protocol.py's result, copied beside the arrangements
@@ -569,7 +948,10 @@ def run_header(out_dir) -> str:
     return (f"Run {str(info['time'])[:10]} on {where}, preset `{info['preset']}`, "
             f"commit `{info['git_commit']}`. Wall time from an empty output folder, compilation "
             f"included: direct {_minutes(walls['direct'])}, continuation "
-            f"{_minutes(walls['continuation'])}; {_minutes(info['total_wall_s'])} in all over "
+            f"{_minutes(walls['continuation'])}"
+            + (f", matched {_minutes(walls[MATCHED])}"
+               if isinstance(walls.get(MATCHED), (int, float)) else "")
+            + f"; {_minutes(info['total_wall_s'])} in all over "
             f"{info['calls']} call(s) of `benchmarks/protocol.py`.")
 
 
@@ -585,6 +967,7 @@ def readme_block(out_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = B
     parts = [README_BEGIN + "\n"]
     if header:
         parts.append(header.rstrip("\n") + "\n\n")
+    parts.append(_figure_links(out, ""))
     found = False
     for arrangement in ARRANGEMENTS:
         p = out / arrangement / "episodes.csv"
@@ -601,6 +984,16 @@ def readme_block(out_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = B
                   differences_md(diffs, len(res.seeds)), "\n",
                   "Orderings against the study:\n\n", agreement_md(arrangement, res, diffs),
                   "\n"]
+        if len(res.seeds) > 1 and diffs:
+            parts += ["Precision:\n\n", precision_md(precision_rows(diffs)), "\n"]
+    matched_csv = out / MATCHED / "episodes.csv"
+    if matched_csv.is_file():
+        found = True
+        text = matched_md(out, resamples=resamples, seed=seed)
+        if not text:  # no continuation to compare with: the matched table alone
+            res = Results(load_rows(matched_csv), str(matched_csv))
+            text = table_markdown(res, annotation_note(out / MATCHED))
+        parts += [f"### Matched budget beside continuation ({MATCHED})\n\n", text, "\n"]
     if not found:
         raise InputError(f"no {' or '.join(a + '/episodes.csv' for a in ARRANGEMENTS)} under {out}")
     parts.append(README_END + "\n")
@@ -617,7 +1010,8 @@ def update_readme(readme_path, out_dir, block: str | None = None, **kw) -> bool:
                          f"{README_END}")
     lo = text.index(README_BEGIN)
     hi = text.index(README_END) + len(README_END) + 1
-    new = text[:lo] + (readme_block(out_dir, **kw) if block is None else block) + text[hi:]
+    block = readme_block(out_dir, **kw) if block is None else block
+    new = text[:lo] + _rebase_figures(block, out_dir, path) + text[hi:]
     if new != text:
         _write(path, new)
     return new != text
@@ -626,7 +1020,7 @@ def update_readme(readme_path, out_dir, block: str | None = None, **kw) -> bool:
 def readme_matches(readme_path, out_dir, **kw) -> bool:
     """Whether the README's results section equals the one rebuilt from the CSVs."""
     text = Path(readme_path).read_text()
-    return readme_block(out_dir, **kw) in text
+    return _rebase_figures(readme_block(out_dir, **kw), out_dir, readme_path) in text
 
 
 def build_report(out_dir, **kw) -> list[Path]:
@@ -635,7 +1029,7 @@ def build_report(out_dir, **kw) -> list[Path]:
     out = Path(out_dir)
     header = run_header(out)  # a bad run.json stops the report before anything is written
     done = []
-    for arrangement in ARRANGEMENTS:
+    for arrangement in (*ARRANGEMENTS, MATCHED):  # matched last: it reads continuation's CSV
         d = out / arrangement
         if (d / "episodes.csv").is_file():
             build(d, **kw)
@@ -643,5 +1037,7 @@ def build_report(out_dir, **kw) -> list[Path]:
     if not done:
         raise InputError(f"no {' or '.join(a + '/episodes.csv' for a in ARRANGEMENTS)} under {out}")
     header_kw = {k: v for k, v in kw.items() if k in ("resamples", "seed")}
+    if kw.get("plots", True):
+        write_summary_figures(out, **header_kw)
     _write(out / "README_tables.md", readme_block(out, header=header, **header_kw))
     return done

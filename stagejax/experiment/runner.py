@@ -4,7 +4,10 @@
 source checkpoint, then for every training seed and interface a fine-tune of
 `cfg.train.direct_steps` from the source checkpoint and its evaluation; then the shared
 progress model is used by every evaluation. `continuation()` continues each seed's Original
-direct checkpoint for `cfg.train.continuation_steps` with every interface. Each (seed,
+direct checkpoint for `cfg.train.continuation_steps` with every interface. `matched()` trains
+Original alone from the source checkpoint for direct + continuation steps (the continuation
+cells' budget; `ARRANGEMENT_SPECS` holds each arrangement's start, budget and interfaces).
+`train.group_size` / `train.eval_group_size` cap the vmapped groups (`split_group`). Each (seed,
 interface) evaluation writes its own CSV; `OUT/<arrangement>/episodes.csv` is assembled from
 them in a fixed order (seeds in config order, interfaces in the study's order), so a run killed
 at any point and started again ends with the same file as an uninterrupted run.
@@ -30,7 +33,41 @@ from stagejax.errors import ConfigError
 from stagejax.experiment import artifacts as art
 from stagejax.experiment.progress import Progress, Timer, fmt_seconds
 
-ARRANGEMENTS = ("direct", "continuation")
+
+
+@dataclass(frozen=True)
+class Arrangement:
+    """What makes one arrangement's checkpoints: where each seed's fine-tune starts, how many
+    steps it trains (the sum of the named TrainConfig budgets) and which interfaces it has
+    (None: every interface the config selects)."""
+
+    name: str
+    init: str  # "source": the pretrained checkpoint; "direct_original": the seed's Original direct
+    budget: tuple[str, ...]  # TrainConfig fields summed into the step count
+    interfaces: tuple[str, ...] | None = None
+    about: str = ""
+
+    def steps(self, train_cfg) -> int:
+        return sum(int(getattr(train_cfg, f)) for f in self.budget)
+
+    def cell_interfaces(self, cfg: StudyConfig) -> list[str]:
+        wanted = cfg.interfaces if self.interfaces is None else self.interfaces
+        return [i for i in INTERFACES if i in cfg.interfaces and i in wanted]
+
+
+ARRANGEMENT_SPECS = {a.name: a for a in (
+    Arrangement("direct", "source", ("direct_steps",),
+                about="every interface fine-tuned from the source checkpoint"),
+    Arrangement("continuation", "direct_original", ("continuation_steps",),
+                about="each seed's Original direct checkpoint continued with every interface"),
+    # The matched budget: Original alone for direct + continuation steps from the source, so
+    # that "more steps" and "stage information" separate. train.train draws step t's batch
+    # with fold_in(seed, t), so its first direct_steps batches are direct Original's; its
+    # cosine schedule spans the whole budget (a direct run of that length, not a restart).
+    Arrangement("matched", "source", ("direct_steps", "continuation_steps"), ("original",),
+                about="Original fine-tuned directly for direct + continuation steps"),
+)}
+ARRANGEMENTS = tuple(ARRANGEMENT_SPECS)
 _PARTIAL = object()  # a builder's answer: this piece is done, the artifact is not complete
 
 # Fields of the config that change each artifact. Anything not listed (rollout.n_envs, the
@@ -44,6 +81,7 @@ SPECS = {
     "progress": {"model": None, "train": _OPT + ["lr", "progress_steps", "progress_seed"]},
     "direct": {"model": None, "train": _OPT + ["lr", "direct_steps"]},
     "continuation": {"model": None, "train": _OPT + ["lr", "continuation_steps"]},
+    "matched": {"model": None, "train": _OPT + ["lr", "direct_steps", "continuation_steps"]},
     "eval": {"sim": None, "camera": None, "model": None,
              # eval_group enters as the group's members (Runner.key), as train.group does
              "rollout": [f.name for f in dataclasses.fields(config_mod.RolloutConfig)
@@ -200,7 +238,7 @@ class Runner:
             return art.artifact_key(cfg, SPECS[step], up)
         if step in ARRANGEMENTS:
             seed, interface = extra["seed"], extra["interface"]
-            if step == "continuation":
+            if ARRANGEMENT_SPECS[step].init == "direct_original":
                 up["source"] = art.hash_key(self.key("direct", seed=seed, interface="original"))
             more = {}
             members = self.train_group(step, seed, interface)
@@ -232,6 +270,8 @@ class Runner:
         if step == "progress":
             return art.step_dir(self.out, "progress", "ckpt")
         if step in ARRANGEMENTS:
+            if part == "eval" and self.cfg.rollout.pointer != "learned":
+                part = f"eval-{self.cfg.rollout.pointer}"  # beside the learned pointer's
             return art.step_dir(self.out, step, seed, interface, part)
         raise ValueError(step)
 
@@ -317,7 +357,7 @@ class Runner:
         if self.opts.only == "eval":
             if not art.check_complete(folder, key, force=False):
                 raise ConfigError(f"--only eval: checkpoint {folder} is missing or incomplete; "
-                                  f"run `{arrangement} --seeds {seed} --interfaces {interface} "
+                                  f"run `{arrangement} --seeds {seed}, --interfaces {interface} "
                                   "--only train` first")
             return folder, None
         if art.check_complete(folder, key, force=self.opts.force):
@@ -326,8 +366,7 @@ class Runner:
                 self.log(f"[{arrangement}/{seed}/{interface}/train] reusing {folder}")
             return folder, None
         demos_dir = self.demos()
-        steps = (self.cfg.train.direct_steps if arrangement == "direct"
-                 else self.cfg.train.continuation_steps)
+        steps = ARRANGEMENT_SPECS[arrangement].steps(self.cfg.train)
         members = self.train_group(arrangement, seed, interface)
         if len(members) > 1:  # the group's wall time is reported by the cell that started it
             return folder, self._finetune_group(arrangement, members, demos_dir, steps)
@@ -341,7 +380,7 @@ class Runner:
         return self._step(name, folder, key, build, snapshot=snap)
 
     def _init_ckpt(self, arrangement: str, seed: int) -> Path:
-        if arrangement == "direct":
+        if ARRANGEMENT_SPECS[arrangement].init == "source":
             return self.pretrain()
         return self.finetune("direct", seed, "original")[0]
 
@@ -351,22 +390,35 @@ class Runner:
         Fixed by the config and `--train-group` alone (never by which cells happen to be
         missing), so a resumed run retrains exactly the same program."""
         group = self.opts.train_group or self.cfg.train.group
-        return self._group_members(group, seed, interface, "train group")
+        return self._group_members(arrangement, group, seed, interface, "train group",
+                                   self.cfg.train.group_size)
 
     def eval_group(self, arrangement: str, seed: int, interface: str) -> list[tuple[int, str]]:
         """The cells evaluated together with (seed, interface) as one vmapped program
         (`rollout.eval_group`); like `train_group`, fixed by the config alone, so a resumed
         run re-evaluates exactly the same program."""
-        return self._group_members(self.cfg.rollout.eval_group, seed, interface, "eval group")
+        return self._group_members(arrangement, self.cfg.rollout.eval_group, seed, interface,
+                                   "eval group", self.cfg.train.eval_group_size)
 
-    def _group_members(self, group: str, seed: int, interface: str, what: str):
+    def _group_members(self, arrangement: str, group: str, seed: int, interface: str,
+                       what: str, cap: int):
+        """The members of (seed, interface)'s group: its cell, its seed's cells or all the
+        arrangement's cells, then, with a cap (`train.group_size` / `train.eval_group_size`,
+        0: none), the part of that list `split_group` puts (seed, interface) in."""
+        cells = self._cells(arrangement)
         if group == "cell":
-            return [(seed, interface)]
-        if group == "seed":
-            return [(seed, i) for i in INTERFACES if i in self.cfg.interfaces]
-        if group == "all":
-            return self._cells()
-        raise ConfigError(f"unknown {what} {group!r}; choose cell, seed or all")
+            members = [(seed, interface)]
+        elif group == "seed":
+            members = [(seed, i) for i in ARRANGEMENT_SPECS[arrangement].cell_interfaces(self.cfg)]
+        elif group == "all":
+            members = cells
+        else:
+            raise ConfigError(f"unknown {what} {group!r}; choose cell, seed or all")
+        if cap < 0:
+            raise ConfigError(f"{what} size {cap}: must be 0 (no cap) or a positive count")
+        if (seed, interface) not in members:  # a cell outside the selection (a continuation's
+            return members  # source when --interfaces leaves Original out): as before caps
+        return next(part for part in split_group(members, cap) if (seed, interface) in part)
 
     def _finetune_group(self, arrangement, members, demos_dir, steps) -> float:
         """Train `members` together (model.train.train_many), publish each missing checkpoint,
@@ -376,7 +428,7 @@ class Runner:
                 if not art.check_complete(self.folder(arrangement, *m, "ckpt"),
                                           self.key(arrangement, seed=m[0], interface=m[1]),
                                           force=self.opts.force)]
-        name = f"{arrangement}/" + "+".join(f"{s}:{i}" for s, i in members) + "/train"
+        name = _group_name(arrangement, members, "train")
         self.log(f"[{name}] training {len(members)} members as one program")
         keys = [self.key(arrangement, seed=s, interface=i) for s, i in members]
         group_key = {"members": keys}
@@ -440,7 +492,7 @@ class Runner:
         for m in todo:  # temp folders of killed runs, as _step does
             art.clean_stale_temps(self.folder(arrangement, *m, "eval").parent)
         ckpts = [self.finetune(arrangement, s, i)[0] for s, i in members]
-        name = f"{arrangement}/" + "+".join(f"{s}:{i}" for s, i in members) + "/eval"
+        name = _group_name(arrangement, members, "eval")
         self.log(f"[{name}] evaluating {len(members)} checkpoints as one program")
         with Timer() as t:
             records, eval_s = _eval_many(self, ckpts, progress_ckpt, members, arrangement)
@@ -469,11 +521,20 @@ class Runner:
 
     # ------------------------------------------------------------------ arrangements
 
-    def _cells(self):
-        return [(s, i) for s in self.cfg.train.seeds for i in INTERFACES if i in self.cfg.interfaces]
+    def _cells(self, arrangement: str) -> list[tuple[int, str]]:
+        """(seed, interface) of every cell of the arrangement: seeds in config order, each
+        with the arrangement's interfaces in the study's order."""
+        if arrangement not in ARRANGEMENT_SPECS:
+            raise ConfigError(f"unknown arrangement {arrangement!r}; choose from "
+                              f"{list(ARRANGEMENTS)}")
+        interfaces = ARRANGEMENT_SPECS[arrangement].cell_interfaces(self.cfg)
+        if not interfaces:
+            raise ConfigError(f"{arrangement} trains only {list(ARRANGEMENT_SPECS[arrangement].interfaces)}"
+                              f", which the selected interfaces {list(self.cfg.interfaces)} leave out")
+        return [(s, i) for s in self.cfg.train.seeds for i in interfaces]
 
     def run_arrangement(self, arrangement: str) -> Path:
-        cells = self._cells()
+        cells = self._cells(arrangement)
         per_cell = 1 if self.opts.only else 2
         prog = Progress(arrangement, total=len(cells) * per_cell, stream=self.stream)
         prog.line(f"{len(cells)} (seed, interface) cells, preset {self.cfg.name}, out {self.out}")
@@ -510,13 +571,27 @@ class Runner:
     def continuation(self) -> Path:
         return self.run_arrangement("continuation")
 
+    def matched(self) -> Path:
+        return self.run_arrangement("matched")
+
     def assemble(self, arrangement: str) -> Path:
         """OUT/<arrangement>/episodes.csv from the per-cell CSVs, in a fixed order; `run` is
         the seed's position (1-based) in the config's seed list."""
         header, rows = None, []
-        for seed, interface in self._cells():
-            path = self.folder(arrangement, seed, interface, "eval") / "episodes.csv"
-            key = self.key("eval", arrangement=arrangement, seed=seed, interface=interface)
+        # Cells of this run's pointer, then those of the other pointer source where they are
+        # complete for the same config otherwise: the report puts learned beside oracle.
+        others = [Runner(dataclasses.replace(self.cfg, rollout=dataclasses.replace(
+            self.cfg.rollout, pointer=p)), self.opts, self.stream)
+            for p in config_mod.POINTERS if p != self.cfg.rollout.pointer]
+        todo = [(self, s, i) for s, i in self._cells(arrangement)]
+        for other in others:
+            todo += [(other, s, i) for s, i in self._cells(arrangement)
+                     if art.check_complete(other.folder(arrangement, s, i, "eval"),
+                                           other.key("eval", arrangement=arrangement, seed=s,
+                                                     interface=i), force=False)]
+        for src, seed, interface in todo:
+            path = src.folder(arrangement, seed, interface, "eval") / "episodes.csv"
+            key = src.key("eval", arrangement=arrangement, seed=seed, interface=interface)
             if not art.check_complete(path.parent, key, force=False):
                 raise ConfigError(f"cannot assemble {arrangement}: {path.parent} is incomplete")
             with open(path, newline="") as f:
@@ -567,6 +642,33 @@ class Runner:
         k, n = _success_counts(folder / "episodes.csv")
         self.log(f"[eval] {interface}: {k}/{n} successes -> {folder / 'episodes.csv'}")
         return folder
+
+
+def _group_name(arrangement: str, members, what: str) -> str:
+    """A group's name in logs and timings.json: its members, or with many (30 seeds) its
+    first and last member and the count (the parts of a split are consecutive)."""
+    if len(members) <= 9:
+        return f"{arrangement}/" + "+".join(f"{s}:{i}" for s, i in members) + f"/{what}"
+    (s0, i0), (s1, i1) = members[0], members[-1]
+    return f"{arrangement}/{s0}:{i0}..{s1}:{i1}(x{len(members)})/{what}"
+
+
+def split_group(members: list, cap: int) -> list[list]:
+    """`members` cut into consecutive parts of at most `cap` (0: one part), as even as can be:
+    ceil(n / cap) parts, the first n mod parts one longer. Even parts mostly share one
+    compiled shape (90 members, cap 40: 30 + 30 + 30, one program compiled once, where
+    40 + 40 + 10 would compile two)."""
+    members = list(members)
+    if cap <= 0 or len(members) <= cap:
+        return [members]
+    parts = -(-len(members) // cap)
+    size, extra = divmod(len(members), parts)
+    out, start = [], 0
+    for j in range(parts):
+        end = start + size + (1 if j < extra else 0)
+        out.append(members[start:end])
+        start = end
+    return out
 
 
 def _success_counts(csv_path: Path) -> tuple[int, int]:

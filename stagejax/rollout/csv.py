@@ -11,6 +11,10 @@ order: `In(alphabet_soup_1,basket_1_contain_region)=1;In(tomato_sauce_1,basket_1
 so `failed_terms` can be grouped or filtered on directly. Both are empty when the records did
 not carry goal terms. CSVs written before these two columns existed still read (the two
 fields come back as None).
+
+`pointer` is the stage pointer that conditioned the interfaces: `learned` (the progress
+model, the study's) or `oracle` (the simulator's stage predicates, `rollout.oracle`). CSVs
+written before the column existed read as `learned` (the only pointer there was).
 """
 
 from __future__ import annotations
@@ -28,9 +32,11 @@ from stagejax.errors import InputError
 LEGACY_COLUMNS = ("arrangement", "interface", "run", "train_seed", "task_id", "task", "episode",
                   "init_state", "success", "steps", "final_stage", "K", "advance_steps",
                   "rollout_seed")
-COLUMNS = LEGACY_COLUMNS + ("goal_terms", "failed_terms")
+GOAL_COLUMNS = LEGACY_COLUMNS + ("goal_terms", "failed_terms")  # format /2
+COLUMNS = GOAL_COLUMNS + ("pointer",)
+POINTERS = ("learned", "oracle")
 # The eval folders' cache key carries this, so cells written with the old columns are redone
-FORMAT = "stagejax-episodes/2"  # /2: goal_terms and failed_terms
+FORMAT = "stagejax-episodes/3"  # /2: goal_terms and failed_terms; /3: pointer
 _INT_COLUMNS = ("run", "train_seed", "task_id", "episode", "init_state", "success", "steps",
                 "final_stage", "K", "rollout_seed")
 
@@ -91,16 +97,20 @@ def records_to_rows(records, *, arrangement: str, run: int, train_seed: int,
             "advance_steps": ";".join(str(s) for s in records.advances(i)),
             "rollout_seed": int(records.rollout_seed),
             "goal_terms": goal, "failed_terms": failed,
+            "pointer": str(getattr(records, "pointer", "learned")),
         })
     return rows
 
 
 def format_rows(rows: Iterable[Mapping]) -> str:
-    """CSV text with exactly COLUMNS (a row missing a column or with an extra one is an error)."""
+    """CSV text with exactly COLUMNS (a row missing a column or with an extra one is an error;
+    a row without `pointer`, as rows were built before that column, is the learned pointer's)."""
     buf = io.StringIO()
     writer = _csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")
     writer.writeheader()
     for n, row in enumerate(rows):
+        if "pointer" not in row:
+            row = {**row, "pointer": "learned"}
         missing = [c for c in COLUMNS if c not in row]
         extra = [c for c in row if c not in COLUMNS]
         if missing or extra:
@@ -119,7 +129,8 @@ def write_rows(path, rows: Iterable[Mapping]) -> Path:
 def read_rows(path) -> list[dict]:
     """Rows of an evaluation CSV with ints parsed, `advance_steps` as a list of ints,
     `goal_terms` as {name: 0/1} and `failed_terms` as a list of names ({} and [] when the
-    episode carries no terms; both None for a CSV written before those columns existed).
+    episode carries no terms; both None for a CSV written before those columns existed);
+    `pointer` as written ("learned" for a CSV written before that column existed).
 
     Raises InputError naming the file, line and column on a malformed file."""
     path = Path(path)
@@ -129,8 +140,9 @@ def read_rows(path) -> list[dict]:
         raise InputError(f"{path}: cannot read evaluation CSV ({e})") from None
     with f:
         reader = _csv.DictReader(f)
-        legacy = tuple(reader.fieldnames or ()) == LEGACY_COLUMNS
-        if tuple(reader.fieldnames or ()) != COLUMNS and not legacy:
+        header = tuple(reader.fieldnames or ())
+        legacy = header == LEGACY_COLUMNS
+        if header not in (COLUMNS, GOAL_COLUMNS) and not legacy:
             raise InputError(f"{path}: columns {reader.fieldnames} differ from the evaluation "
                              f"CSV's {list(COLUMNS)}")
         rows = []
@@ -154,6 +166,10 @@ def read_rows(path) -> list[dict]:
                 row["goal_terms"] = row["failed_terms"] = None
             else:
                 _parse_terms(row, f"{path}:{line}")
+            row.setdefault("pointer", "learned")
+            if row["pointer"] not in POINTERS:
+                raise InputError(f"{path}:{line}: pointer must be one of {list(POINTERS)}, "
+                                 f"got {row['pointer']!r}")
             rows.append(row)
     return rows
 

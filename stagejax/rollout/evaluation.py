@@ -63,10 +63,22 @@ class EpisodeRecords:
     # `sim.tasks.libero_goal_names(task)` order, padded with True to G = sim.MAX_TERMS;
     # None (records made without them) becomes bool[N, 0]: not recorded.
     goal_terms: np.ndarray | None = None
+    # i32[N, R] the oracle's stage at each request (rollout/oracle.py; 0: ended; -1: not
+    # recorded, e.g. an annotation without stage predicates or records made before it).
+    # With pointer "oracle" it equals `stage`. Never an input of the policy.
+    true_stage: np.ndarray | None = None
+    true_advance_steps: np.ndarray | None = None  # i32[N, K_MAX - 1] the oracle's, -1 padded
+    pointer: str = "learned"  # the pointer that conditioned the interfaces: learned | oracle
 
     def __post_init__(self):
         if self.goal_terms is None:
             object.__setattr__(self, "goal_terms", np.ones((len(self), 0), bool))
+        if self.true_stage is None:
+            object.__setattr__(self, "true_stage", np.full(np.shape(self.stage), -1, np.int32))
+        if self.true_advance_steps is None:
+            object.__setattr__(self, "true_advance_steps",
+                               np.full(np.shape(self.advance_steps), -1, np.int32))
+        object.__setattr__(self, "pointer", str(self.pointer))  # records.npz: a 0-d array
 
     def __len__(self) -> int:
         return int(self.task_id.shape[0])
@@ -166,8 +178,19 @@ def make_agent(cfg, policy_params, progress_params, interface, prompts, norm_sta
     return loop.AgentFns(act, progress_fn)
 
 
-def make_env(scene, cfg) -> loop.EnvFns:
+def make_env(scene, cfg, oracle_set: str | None = None) -> loop.EnvFns:
+    """The MJX env's loop functions; with `oracle_set` (an annotation set with stage
+    predicates, `rollout.oracle.STAGE_CONDITIONS`) also the oracle's `stage_holds`."""
     from stagejax import sim
+    from stagejax.rollout import oracle
+
+    stage_holds = None
+    if oracle_set is not None:
+        kind, arg = oracle.condition_table(oracle_set)
+
+        def stage_holds(state, task_id, k, goal_terms):
+            return oracle.stage_holds(kind, arg, task_id, k, goal_terms,
+                                      sim.privileged(scene, state))
 
     return loop.EnvFns(
         reset=lambda task_id, init: sim.reset(scene, task_id, init),
@@ -175,7 +198,35 @@ def make_env(scene, cfg) -> loop.EnvFns:
         observe=lambda state: sim.observe(scene, state, cfg.camera),
         success=lambda state: sim.success(scene, state)["success"],
         goal_terms=lambda state: _goal_vector(sim.success(scene, state)),
+        stage_holds=stage_holds,
     )
+
+
+def oracle_set_for(cfg, prompts, task_ids) -> str | None:
+    """Host: the annotation set whose stage predicates give the true stage, or None.
+
+    The set is `data.annotations`; its stage counts must match the prompt table's for the
+    evaluated tasks (a user's annotation file may split tasks differently: then there is no
+    oracle). `rollout.pointer = "oracle"` without one is a ConfigError."""
+    from stagejax.data.stages import ANNOTATION_SETS
+    from stagejax.rollout import oracle
+
+    name = getattr(cfg.data, "annotations", None)
+    why = None
+    if name not in oracle.STAGE_CONDITIONS:
+        why = f"annotation set {name!r} has no stage predicates ({', '.join(oracle.STAGE_CONDITIONS)} do)"
+    else:
+        want = ANNOTATION_SETS[name].stages_per_task
+        num = np.asarray(prompts.num_stages)
+        bad = [int(t) for t in np.unique(task_ids) if int(num[t]) != want[int(t)]]
+        if bad:
+            why = (f"the prompt table's stage counts differ from annotation set {name!r}'s for "
+                   f"tasks {bad} (a user's annotation file?)")
+    if why is None:
+        return name
+    if cfg.rollout.pointer == "oracle":
+        raise ConfigError(f"rollout.pointer='oracle': {why}")
+    return None
 
 
 def _goal_vector(terms: dict):
@@ -194,20 +245,22 @@ def _goal_vector(terms: dict):
 _JIT_CACHE: dict = {}
 
 
-def _batch_fn(scene, cfg, spec: loop.LoopSpec, mesh, members: bool = False):
+def _batch_fn(scene, cfg, spec: loop.LoopSpec, mesh, members: bool = False,
+              oracle_set: str | None = None):
     """The one jit'd entry point, cached per (scene, sim/camera/model config, spec, mesh,
     members). With `members` the policy params and interface code carry a leading member axis
     (everything else shared) and the results come back env-major, [B, M, ...], so that the
     env axis stays the sharded one and the host driver cuts batches along it as before."""
     key = (id(scene), cfg.sim, cfg.camera, cfg.model, cfg.data.k_max, cfg.rollout.action_stride,
-           spec, None if mesh is None else tuple(d.id for d in mesh.devices.flat), members)
+           spec, None if mesh is None else tuple(d.id for d in mesh.devices.flat), members,
+           oracle_set)
     hit = _JIT_CACHE.get(key)
     if hit is not None and hit[0] is scene:
         return hit[1]
 
     def run(policy_params, progress_params, interface, prompts, norm_stats, task_ids, inits, keys):
         agent = make_agent(cfg, policy_params, progress_params, interface, prompts, norm_stats)
-        return loop.run_batch(make_env(scene, cfg), agent, spec, prompts.num_stages,
+        return loop.run_batch(make_env(scene, cfg, oracle_set), agent, spec, prompts.num_stages,
                               task_ids, inits, keys)
 
     if members:
@@ -286,7 +339,7 @@ def run_episodes(scene, policy_params, progress_params, interface, prompts, norm
     episodes = np.asarray(episodes, np.int32)
     mesh = _mesh(devices)
     spec = loop.LoopSpec.from_config(cfg, record_frames=record_frames)
-    fn = _batch_fn(scene, cfg, spec, mesh)
+    fn = _batch_fn(scene, cfg, spec, mesh, oracle_set=oracle_set_for(cfg, prompts, task_ids))
     if inits is None:
         inits = _init_rows(scene, task_ids, episodes % NUM_INIT_STATES)
     else:
@@ -318,7 +371,8 @@ def run_episodes_many(scene, policy_params, progress_params, interfaces, prompts
     episodes = np.asarray(episodes, np.int32)
     mesh = _mesh(devices)
     spec = loop.LoopSpec.from_config(cfg)
-    fn = _batch_fn(scene, cfg, spec, mesh, members=True)
+    fn = _batch_fn(scene, cfg, spec, mesh, members=True,
+                   oracle_set=oracle_set_for(cfg, prompts, task_ids))
     inits = _init_rows(scene, task_ids, episodes % NUM_INIT_STATES)
     keys = episode_keys(cfg.rollout.rollout_seed, task_ids, episodes)  # the same for every member
     consts = (policy_params, progress_params, jnp.asarray(codes), prompts, norm_stats)
@@ -433,7 +487,10 @@ def _records(task_ids, eps, res, code: int, cfg) -> EpisodeRecords:
         final_stage=res.final_stage.astype(np.int32), num_stages=res.num_stages.astype(np.int32),
         advance_steps=res.advance_steps.astype(np.int32), progress=res.progress,
         stage=res.stage.astype(np.int32), interface=code,
-        rollout_seed=int(cfg.rollout.rollout_seed), goal_terms=res.goal_terms.astype(bool))
+        rollout_seed=int(cfg.rollout.rollout_seed), goal_terms=res.goal_terms.astype(bool),
+        true_stage=res.true_stage.astype(np.int32),
+        true_advance_steps=res.true_advance_steps.astype(np.int32),
+        pointer=cfg.rollout.pointer)
 
 
 def _check_prompts(prompts, task_ids):

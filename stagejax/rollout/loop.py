@@ -13,6 +13,12 @@ hold the arm still with the gripper open and do not count toward `max_steps`):
         the first step where it holds, or after max_steps; later steps are masked
         frames += control steps executed
 
+A second pointer, the oracle's, runs beside it on every request: it advances by the same rule
+when the simulator's stage predicate (`EnvFns.stage_holds`, `rollout.oracle`) holds instead of
+when p_hat > threshold. With `LoopSpec.pointer = "learned"` it is only recorded (`true_stage`,
+the pointer diagnostics) and never reaches the policy; with "oracle" it *is* the pointer the
+interfaces see, and the progress model is not run.
+
 The goal's terms (LIBERO's `In(...)`, `On(...)`, ...) are carried too: at the end of an
 episode they are those of its success step, or of its last step for a failure.
 
@@ -48,6 +54,9 @@ class EnvFns(NamedTuple):
     # it instead of `success` (one goal evaluation per step) and records the terms; without
     # it the one "term" recorded is success itself.
     goal_terms: Callable | None = None
+    # (state, task_id, k, goal_terms bool[G]) -> bool[]: stage k's subgoal holds (privileged).
+    # Drives the oracle pointer; without it no true stage is recorded (-1) and "oracle" fails.
+    stage_holds: Callable | None = None
 
 
 class AgentFns(NamedTuple):
@@ -70,8 +79,11 @@ class LoopSpec:
     k_max: int = 6
     lanes: int = 0  # envs computed side by side; 0: the whole batch (see run_batch)
     record_frames: bool = False  # also return every control step's observation (videos)
+    pointer: str = "learned"  # learned | oracle: which pointer conditions the interfaces
 
     def __post_init__(self):
+        if self.pointer not in ("learned", "oracle"):
+            raise ConfigError(f"rollout.pointer {self.pointer!r}: choose learned or oracle")
         if self.action_stride < 1 or self.max_steps < 1 or self.wait_steps < 0:
             raise ConfigError(
                 f"rollout needs action_stride >= 1, max_steps >= 1, wait_steps >= 0; got "
@@ -93,7 +105,7 @@ class LoopSpec:
         kw = dict(action_stride=r.action_stride, progress_stride=r.progress_stride,
                   max_steps=r.max_steps, wait_steps=cfg.sim.wait_steps,
                   threshold=r.progress_threshold, min_frames=r.min_stage_frames,
-                  k_max=cfg.data.k_max, lanes=r.lanes)
+                  k_max=cfg.data.k_max, lanes=r.lanes, pointer=r.pointer)
         kw.update(overrides)
         return cls(**kw)
 
@@ -113,6 +125,10 @@ class EpisodeCarry:
     goal_terms: jax.Array  # bool[G] goal terms after the last executed step
     advance_steps: jax.Array  # i32[k_max - 1] t of each pointer advance, -1 padded
     num_advances: jax.Array  # i32[]
+    true_k: jax.Array  # i32[] the oracle's pointer (equals k when it is the pointer)
+    true_frames: jax.Array  # i32[] control steps since the oracle's pointer last changed
+    true_advance_steps: jax.Array  # i32[k_max - 1] t of each oracle advance, -1 padded
+    true_num_advances: jax.Array  # i32[]
     key: jax.Array  # this episode's key; request j uses fold_in(key, j)
 
 
@@ -129,6 +145,9 @@ class EpisodeResult:
     advance_steps: jax.Array  # i32[k_max - 1]
     progress: jax.Array  # f32[num_requests] p_hat per request (nan where not queried/done)
     stage: jax.Array  # i32[num_requests] pointer that conditioned each request
+    # i32[num_requests] the oracle's pointer at each request (0 ended; -1 no stage predicate)
+    true_stage: jax.Array
+    true_advance_steps: jax.Array  # i32[k_max - 1] the oracle's advances, -1 padded
     frames: Any  # per-control-step observations [num_requests, stride, ...] or None
 
 
@@ -147,6 +166,9 @@ def _goal(env: EnvFns, state):
 
 def run_episode(env: EnvFns, agent: AgentFns, spec: LoopSpec, num_stages, task_id, init, key):
     """One closed-loop episode (pure; vmap it over envs). `num_stages` is i32[T] of K_tau."""
+    oracle = spec.pointer == "oracle"
+    if oracle and env.stage_holds is None:
+        raise ConfigError("rollout.pointer='oracle' needs EnvFns.stage_holds (stage predicates)")
     k_tau = jnp.asarray(num_stages, jnp.int32)[task_id]
     state = env.reset(task_id, init)
     # LIBERO's wait steps: zero motion, gripper open (-1); the goal is not checked.
@@ -159,7 +181,9 @@ def run_episode(env: EnvFns, agent: AgentFns, spec: LoopSpec, num_stages, task_i
         done=jnp.bool_(False), success=jnp.bool_(False), steps=jnp.int32(0),
         goal_terms=_goal(env, state)[1],  # replaced at the first step (max_steps >= 1)
         advance_steps=jnp.full((spec.k_max - 1,), -1, jnp.int32), num_advances=jnp.int32(0),
-        key=key)
+        true_k=jnp.int32(1), true_frames=jnp.int32(0),
+        true_advance_steps=jnp.full((spec.k_max - 1,), -1, jnp.int32),
+        true_num_advances=jnp.int32(0), key=key)
 
     def control_step(c: EpisodeCarry, action):
         active = ~c.done & (c.t < spec.max_steps)
@@ -175,7 +199,10 @@ def run_episode(env: EnvFns, agent: AgentFns, spec: LoopSpec, num_stages, task_i
             success=c.success | reached,
             steps=jnp.where(active, c.t + 1, c.steps),
             goal_terms=jnp.where(active, terms, c.goal_terms),
-            advance_steps=c.advance_steps, num_advances=c.num_advances, key=c.key)
+            advance_steps=c.advance_steps, num_advances=c.num_advances,
+            true_k=c.true_k, true_frames=c.true_frames + active.astype(jnp.int32),
+            true_advance_steps=c.true_advance_steps, true_num_advances=c.true_num_advances,
+            key=c.key)
         frame = env.observe(new.env) if spec.record_frames else None
         return new, frame
 
@@ -186,10 +213,25 @@ def run_episode(env: EnvFns, agent: AgentFns, spec: LoopSpec, num_stages, task_i
         live = ~c.done & (c.t < spec.max_steps)
         actions = agent.act(obs, task_id, c.k, jax.random.fold_in(c.key, j))
         query = (j * spec.action_stride) % spec.progress_stride == 0
-        p_hat = jax.lax.cond(query, lambda: agent.progress(obs, task_id, c.k).astype(jnp.float32),
-                             lambda: jnp.float32(jnp.nan))
-        new_k, new_frames = pointer.update(c.k, c.frames_in_stage, p_hat, k_tau,
-                                           spec.threshold, spec.min_frames)
+        # The oracle reads the state of o_t (its goal terms are those of the last step).
+        if env.stage_holds is None:
+            holds = jnp.bool_(False)
+        else:
+            holds = jax.lax.cond(
+                query, lambda: jnp.asarray(env.stage_holds(c.env, task_id, c.true_k, c.goal_terms),
+                                           jnp.bool_),
+                lambda: jnp.bool_(False))
+        new_tk, new_tf = pointer.update_when(c.true_k, c.true_frames, holds, k_tau, spec.min_frames)
+        true_advanced = live & query & (new_tk > c.true_k)
+        if oracle:  # the oracle is the pointer: no progress model
+            p_hat = jnp.float32(jnp.nan)
+            new_k, new_frames = new_tk, new_tf
+        else:
+            p_hat = jax.lax.cond(query,
+                                 lambda: agent.progress(obs, task_id, c.k).astype(jnp.float32),
+                                 lambda: jnp.float32(jnp.nan))
+            new_k, new_frames = pointer.update(c.k, c.frames_in_stage, p_hat, k_tau,
+                                               spec.threshold, spec.min_frames)
         advanced = live & query & (new_k > c.k)
         c2 = EpisodeCarry(
             env=c.env,
@@ -200,19 +242,29 @@ def run_episode(env: EnvFns, agent: AgentFns, spec: LoopSpec, num_stages, task_i
                 advanced, c.advance_steps.at[c.num_advances].set(c.t, mode="drop"),
                 c.advance_steps),
             num_advances=c.num_advances + advanced.astype(jnp.int32),
+            true_k=jnp.where(true_advanced, new_tk, c.true_k),
+            true_frames=jnp.where(true_advanced, new_tf, c.true_frames),
+            true_advance_steps=jnp.where(
+                true_advanced,
+                c.true_advance_steps.at[c.true_num_advances].set(c.t, mode="drop"),
+                c.true_advance_steps),
+            true_num_advances=c.true_num_advances + true_advanced.astype(jnp.int32),
             key=c.key)
         c3, frames = jax.lax.scan(control_step, c2, actions[: spec.action_stride])
         done = c3.done | (c3.t >= spec.max_steps)
         c3 = dataclasses.replace(c3, done=done)
         p_out = jnp.where(live & query, p_hat, jnp.nan)
-        return c3, (p_out, jnp.where(live, c.k, 0), frames)
+        true_out = (jnp.int32(-1) if env.stage_holds is None
+                    else jnp.where(live, c.true_k, 0).astype(jnp.int32))
+        return c3, (p_out, jnp.where(live, c.k, 0), true_out, frames)
 
-    final, (p_trace, k_trace, frames) = jax.lax.scan(
+    final, (p_trace, k_trace, true_trace, frames) = jax.lax.scan(
         request, carry, jnp.arange(spec.num_requests, dtype=jnp.int32))
     return EpisodeResult(
         success=final.success, steps=final.steps, final_stage=final.k, num_stages=k_tau,
         goal_terms=final.goal_terms, advance_steps=final.advance_steps, progress=p_trace,
-        stage=k_trace, frames=frames)
+        stage=k_trace, true_stage=true_trace, true_advance_steps=final.true_advance_steps,
+        frames=frames)
 
 
 def run_batch(env: EnvFns, agent: AgentFns, spec: LoopSpec, num_stages, task_ids, inits, keys):

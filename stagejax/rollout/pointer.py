@@ -26,10 +26,16 @@ def update(k, frames_in_stage, p_hat, k_tau, threshold=0.8, min_frames=15):
     and `k < k_tau`; the frame counter restarts at 0 on advance. Never decreases and never
     exceeds `k_tau`. Returns `(k', frames')` as int32 arrays.
     """
+    return update_when(k, frames_in_stage, jnp.asarray(p_hat) > threshold, k_tau, min_frames)
+
+
+def update_when(k, frames_in_stage, ready, k_tau, min_frames=15):
+    """`update` with the stage's completion given as a boolean: the oracle pointer's rule
+    (`ready` = the simulator's stage predicate holds), the same minimum and bounds."""
     k = jnp.asarray(k, jnp.int32)
     frames_in_stage = jnp.asarray(frames_in_stage, jnp.int32)
     k_tau = jnp.asarray(k_tau, jnp.int32)
-    advance = (jnp.asarray(p_hat) > threshold) & (frames_in_stage >= min_frames) & (k < k_tau)
+    advance = jnp.asarray(ready, jnp.bool_) & (frames_in_stage >= min_frames) & (k < k_tau)
     new_k = jnp.where(advance, k + 1, k)
     new_frames = jnp.where(advance, jnp.zeros_like(frames_in_stage), frames_in_stage)
     return new_k.astype(jnp.int32), new_frames.astype(jnp.int32)
