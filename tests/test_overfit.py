@@ -9,24 +9,13 @@ demos, 3,000 steps and one rollout per state. Measured: 1,771 s wall (16 min CPU
 shared 2-core CPU at load average 4-8; on an idle one about half that.
 """
 
-import importlib.util
-from pathlib import Path
-
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _load_probe():
-    spec = importlib.util.spec_from_file_location("overfit_bench", ROOT / "benchmarks" / "overfit.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from bench_loader import load_benchmark
 
 
 @pytest.mark.slow
 def test_policy_clones_its_demos_from_their_own_init_states():
-    probe = _load_probe()
+    probe = load_benchmark("overfit")
     res = probe.run_probe(task=5, demos=10, steps=3000, batch=32, lr=3e-4, dit_layers=4,
                           width=64, resolution=32, evals=("train",), train_rollouts=1,
                           lanes=10, log=lambda *_: None)

@@ -1,7 +1,6 @@
 """benchmarks/protocol.py in pieces: a call stopped by SIGTERM keeps its wall in the ledger,
 and the call that finishes sums every call (the runner is faked: this tests the ledger)."""
 
-import importlib.util
 import json
 import os
 import signal
@@ -11,14 +10,7 @@ from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _load():
-    spec = importlib.util.spec_from_file_location("protocol_bench", ROOT / "benchmarks" / "protocol.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from bench_loader import load_benchmark
 
 
 def test_protocol_in_pieces_sums_every_call(tmp_path, monkeypatch):
@@ -41,7 +33,7 @@ def test_protocol_in_pieces_sums_every_call(tmp_path, monkeypatch):
 
     monkeypatch.setattr(run, "main", fake_main)
     monkeypatch.setenv("STAGEJAX_JAX_CACHE", "off")
-    bench = _load()
+    bench = load_benchmark("protocol")
     args = ["--preset", "smoke", "--out", str(out), "--results", str(results),
             "--set", "train.direct_steps=3"]
     with pytest.raises(SystemExit) as stop:

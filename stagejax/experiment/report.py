@@ -745,16 +745,23 @@ def _write(path: Path, text: str | bytes) -> Path:
 ANNOTATION_INFO = "annotation_set.json"  # the runner writes it beside episodes.csv
 
 
+def _optional_json(path: Path):
+    """The JSON in `path`, None if there is no such file; bad JSON names the file."""
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise InputError(f"{path}: not valid JSON ({e})") from None
+
+
 def annotation_note(arrangement_dir) -> str:
     """One sentence naming the stage annotation the run used, from
     `<dir>/annotation_set.json` ('' when the folder does not record it)."""
     path = Path(arrangement_dir) / ANNOTATION_INFO
-    if not path.is_file():
+    info = _optional_json(path)
+    if info is None:
         return ""
-    try:
-        info = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise InputError(f"{path}: not valid JSON ({e})") from None
     if not isinstance(info, dict) or not (info.get("set") or info.get("file")):
         raise InputError(f"{path}: field 'set' or 'file' must name the annotation used")
     per_task = info.get("stages_per_task") or {}
@@ -931,12 +938,9 @@ def _minutes(seconds: float) -> str:
 def run_header(out_dir) -> str:
     """When, where and how fast the CSVs were made, from `out_dir/run.json` ('' if absent)."""
     path = Path(out_dir) / RUN_INFO
-    if not path.is_file():
+    info = _optional_json(path)
+    if info is None:
         return ""
-    try:
-        info = json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise InputError(f"{path}: not valid JSON ({e})") from None
     missing = [k for k in _RUN_FIELDS if k not in info] if isinstance(info, dict) else ["(object)"]
     if missing:
         raise InputError(f"{path}: missing field(s) {', '.join(missing)}")
