@@ -321,3 +321,36 @@ def test_real_env_learned_records_the_true_stage_and_oracle_drives_the_pointer()
         evaluation.evaluate(scene, pols[0], prog, "stage_state", prompts, ns,
                             C.override(cfg, ["data.annotations=study", "rollout.pointer=oracle"]),
                             tasks=(0,), episodes=1, n_envs=1)
+
+
+@pytest.mark.slow
+def test_oracle_pointer_through_the_smoke_protocol(tmp_path):
+    """`direct --pointer oracle` then the learned default on the same folder: the checkpoints
+    are shared, both pointers' cells land in one episodes.csv, and the report shows both."""
+    import csv
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    env = {**os.environ, "JAX_PLATFORMS": "cpu", "STAGEJAX_JAX_CACHE": str(tmp_path / "jax"),
+           "PYTHONPATH": os.pathsep.join([str(root), os.environ.get("PYTHONPATH", "")])}
+    out = tmp_path / "out"
+    for extra in (["--pointer", "oracle"], []):
+        proc = subprocess.run([sys.executable, "-m", "stagejax.run", "direct", "--preset",
+                               "smoke", "--out", str(out), *extra], env=env,
+                              capture_output=True, text=True, timeout=2400)
+        assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    smoke = C.get_preset("smoke")
+    with open(out / "direct" / "episodes.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    per_pointer = (len(smoke.train.seeds) * len(smoke.interfaces) * len(smoke.rollout.tasks)
+                   * smoke.rollout.episodes_per_task)
+    assert sorted({r["pointer"] for r in rows}) == ["learned", "oracle"]
+    assert sum(r["pointer"] == "oracle" for r in rows) == per_pointer
+    assert sum(r["pointer"] == "learned" for r in rows) == per_pointer
+    seed = smoke.train.seeds[0]
+    assert (out / "direct" / str(seed) / "original" / "eval-oracle" / "episodes.csv").is_file()
+    text = (out / "direct" / "report.md").read_text()
+    assert "Pointer source" in text and "Pointer diagnostics" in text

@@ -9,9 +9,25 @@ ten MJCF variants with MuJoCo and stacking every `mjx.Model` leaf that differs:
 `scene.task_params` (leading axis 10) is swapped in with `model_for_task` inside traced
 code, so one compiled step serves all tasks and a batch may mix tasks.
 
-Geometry choices: each free object is ONE box, the axis-aligned bounding box (in the body
-frame) of LIBERO's collision boxes, so footprint and height match LIBERO exactly and an
-object costs one geom. Containers keep LIBERO's own boxes: the basket (5), the caddy (17),
+Geometry choices: each free object is ONE box (every task shares one structure, so a slot
+has one geom whatever object it holds), fitted in the body frame to LIBERO's collision boxes:
+- by default their axis-aligned bounding box, so footprint and height match LIBERO's;
+- mugs drop their handle boxes (`MUG_HANDLE_BOXES`) first: a handle-inclusive box runs about 3 cm
+  past the cup on the handle side, and LIBERO's rows set mugs that close to the neighbouring
+  mug or plate (their own boxes clear by mm), so reset shoved the mug 11-26 mm (tasks 4, 6);
+- objects LIBERO models as a solid of revolution, a ring of boxes round the body axis that
+  stands vertical (`ROUND_OBJECTS`: cans, the wine bottle, the mugs' cups, plates), get a
+  square cross-section of half-width `ROUND_FIT` = pi/4 times the ring's radius (the AABB
+  half). That square has the circle's perimeter, hence by Cauchy's formula its mean width
+  over all yaws: on average it reaches as far as the round object, where the circumscribed
+  square reaches 27% further. Its corners still reach 11% past the circle, its sides fall
+  21% short of it (equal area, 0.886, left 1.5-12 mm overlaps at LIBERO's rows; the
+  inscribed square, 0.707, loses a third of the footprint). Height is LIBERO's. Measured on
+  LIBERO's 50 init rows of every task (benchmarks/settle.py, tests/test_settle_fit.py), no two
+  replica bodies then interpenetrate by more than 1 mm where LIBERO's own boxes do not (nor by
+  over 1 mm more than LIBERO's where they do: tasks 0 and 3, LIBERO's data). The bowl, moka pots,
+  frypan and ketchup keep the AABB: no LIBERO row sets a neighbour into their corners.
+Containers keep LIBERO's own boxes: the basket (5), the caddy (17),
 the cabinet (9 shell + 9 per drawer) and the microwave shell (6); the microwave door is one
 box on a hinge (handles dropped), the stove is its burner box plus a 2-box knob on a hinge,
 the wine rack (an obstacle, never a goal) is its AABB. Unused object slots are pinned far
@@ -95,14 +111,43 @@ def boxes_aabb(geoms):
     return (lo + hi) / 2, (hi - lo) / 2
 
 
+# LIBERO's handle boxes of each mug model (indices into its body's collision_geoms): the
+# three thin boxes on the mug's symmetry plane outside the cup wall (tests/test_settle_fit.py
+# checks they are the boxes farthest from the cup's axis).
+MUG_HANDLE_BOXES = {"porcelain_mug": (0, 1, 2), "red_coffee_mug": (8, 9, 10), "white_yellow_mug": (0, 1, 2)}
+# Objects whose LIBERO collision model is a ring of boxes round a vertical axis (see the module
+# docstring); ROUND_FIT is the square's half-width over the ring's radius (equal perimeter).
+ROUND_OBJECTS = ("alphabet_soup", "tomato_sauce", "wine_bottle", "porcelain_mug", "red_coffee_mug",
+                 "white_yellow_mug", "plate")
+ROUND_FIT = float(np.pi / 4)
+
+
+def _kind(obj):
+    """LIBERO object instance name -> model name ("plate_2" -> "plate")."""
+    return obj.rsplit("_", 1)[0]
+
+
 def _collision_boxes(obj, body):
     """The LIBERO collision boxes a slot's single box is fitted to. The frypan drops its long
     handle (boxes beyond local x 0.105): the pan+handle AABB fills the empty corner beside the
-    handle, where task 2 places the moka pot (40 mm overlap at init -> the pot is shoved)."""
+    handle, where task 2 places the moka pot (40 mm overlap at init -> the pot is shoved).
+    Mugs drop their handle (MUG_HANDLE_BOXES), for the same reason (tasks 4, 6)."""
     gs = body["collision_geoms"]
     if obj.startswith("chefmate_8_frypan"):
         gs = [g for g in gs if g["local_pos"][0] < 0.105]
-    return gs
+    handle = MUG_HANDLE_BOXES.get(_kind(obj), ())
+    return [g for k, g in enumerate(gs) if k not in handle]
+
+
+def object_box(obj, body):
+    """(centre, half) in the body frame of the one box a free object's slot gets: the AABB of
+    its collision boxes, with a round object's two horizontal half-extents (the axes off the
+    one that stands vertical in LIBERO's init pose) scaled by ROUND_FIT."""
+    c, h = boxes_aabb(_collision_boxes(obj, body))
+    if _kind(obj) in ROUND_OBJECTS:
+        up = int(np.argmax(np.abs(quat_to_mat_np(body["quat"])[2])))  # body axis along world z
+        h = np.where(np.arange(3) == up, h, ROUND_FIT * h)
+    return c, h
 
 
 def _body(task_json, name):
@@ -207,9 +252,8 @@ def task_layout(data, ti) -> TaskLayout:
     for s in range(N_OBJECT_SLOTS):
         if s in objs:
             b = _body(t, objs[s] + "_main")
-            cc, hh = boxes_aabb(_collision_boxes(objs[s], b))
-            kind = objs[s].rsplit("_", 1)[0]
-            slot_geom.append((cc, hh, PALETTE[kind], max(b["subtree_mass"], 0.02)))
+            cc, hh = object_box(objs[s], b)
+            slot_geom.append((cc, hh, PALETTE[_kind(objs[s])], max(b["subtree_mass"], 0.02)))
             in_use[s] = True
         else:
             slot_geom.append((np.zeros(3), np.full(3, 0.02), (0.5, 0.5, 0.5), 0.05))
