@@ -13,9 +13,10 @@ from stagejax.data import annotations as A
 from stagejax.data import stages as S
 from stagejax.errors import AnnotationError, ConfigError
 
+from kit import kit_file
 from test_annotations import LIBERO10
 
-PAPER = Path("/work/shared/paper/stage-interfaces.tex")
+PAPER = kit_file("paper", "stage-interfaces.tex")
 # The study's Table 1 (task 2), verbatim, spelling included.
 TABLE1_PHRASES = ("PressButton the stove", "Place the moka pot on the stove", "Retract arms")
 TABLE1_FRAMES = ((0, 105), (105, 250), (250, 272))
@@ -30,7 +31,7 @@ def _table1_from_paper():
 
 def test_task2_study_phrases_are_the_papers_table1():
     assert S.STUDY.phrases[2] == TABLE1_PHRASES
-    if PAPER.is_file():  # the paper's own text, where the shared folder has it
+    if PAPER is not None:  # the paper's own text, where the shared folder has it
         rows = _table1_from_paper()
         assert [r[0] for r in rows] == list(S.STUDY.phrases[2])
         assert [r[1] for r in rows] == [1, 2, 3]

@@ -57,8 +57,10 @@ def test_goal_term_names_are_libero_bddl_goals():
     import re
     from pathlib import Path
 
-    ref = Path("/work/shared/libero10/reference.json")
-    if not ref.is_file():
+    from kit import kit_file
+
+    ref = kit_file("libero10", "reference.json")
+    if ref is None:
         pytest.skip("no LIBERO reference kit")
     from stagejax.sim.tasks import libero_goal_names
 

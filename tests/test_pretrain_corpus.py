@@ -9,22 +9,22 @@ on recorded demos is `tests/test_demos.py::test_pretrain_corpus_is_single_stage_
 """
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
 
+from kit import kit_file
 from stagejax.config import ModelConfig
 from stagejax.data import pretrain_corpus as P
 from stagejax.data import stages
 from stagejax.model.interfaces import stage_prompt
 from stagejax.model.tokenizer import UNK_ID, Tokenizer, split_words
 
-REFERENCE = Path("/work/shared/libero10/reference.json")
+REFERENCE = kit_file("libero10", "reference.json")
 
 
 def _libero_instructions() -> tuple[str, ...]:
-    if REFERENCE.is_file():  # the independent source: LIBERO's own strings
+    if REFERENCE is not None:  # the independent source: LIBERO's own strings
         tasks = json.loads(REFERENCE.read_text())["tasks"]
         return tuple(t["language"] for t in sorted(tasks, key=lambda t: t["index"]))
     from stagejax.sim.tasks import TASKS
