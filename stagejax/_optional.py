@@ -7,6 +7,7 @@ import importlib.util
 import sys
 
 _warned: set[str] = set()
+_EXTRA = {"cv2": "video", "av": "video", "matplotlib": "plots", "tensorboardX": "tensorboard"}
 
 
 def available(module: str, purpose: str) -> bool:
@@ -15,6 +16,7 @@ def available(module: str, purpose: str) -> bool:
         return True
     if module not in _warned:
         _warned.add(module)
+        extra = _EXTRA.get(module, "all")
         print(f"warning: {module} is not installed; skipping {purpose} "
-              f"(rebuild them later with `python -m stagejax.run report`)", file=sys.stderr)
+              f"(pip install 'stagejax[{extra}]')", file=sys.stderr)
     return False
