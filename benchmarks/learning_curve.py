@@ -61,6 +61,9 @@ def main(argv=None) -> int:
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="SECTION.FIELD=VALUE", help="override for every recipe")
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--eval-batch", type=int, default=0,
+                   help="checkpoints evaluated together in one vmapped batch (0: all of a "
+                        "recipe); results are saved after each batch")
     args = p.parse_args(argv)
 
     from stagejax import config as C
@@ -138,21 +141,26 @@ def main(argv=None) -> int:
                        final_loss=float(res.log["loss"][-1]),
                        resumed_at_step=res.log["resumed_at_step"])
             save()
-        if "success" in rec and sorted(int(s) for s in rec["success"]) == points:
-            continue
-        t2 = time.perf_counter()
-        members = [(SEED, "original")] * len(points)
-        records, eval_s = R._eval_many(r, [ckpts[s] for s in points], source, members,
-                                       f"curve-{name}")
-        rec["eval_wall_s"] = round(time.perf_counter() - t2, 1)
-        rec["success"], rec["per_task"] = {}, {}
-        for s, rec_s in zip(points, records):
-            ok = np.asarray(rec_s.success, bool)
-            tid = np.asarray(rec_s.task_id)
-            rec["success"][str(s)] = round(float(ok.mean()), 4)
-            rec["per_task"][str(s)] = {str(t): round(float(ok[tid == t].mean()), 4)
-                                       for t in sorted(set(tid.tolist()))}
-        save()
+        rec.setdefault("success", {})
+        rec.setdefault("per_task", {})
+        rec.setdefault("eval_wall_s", {})
+        todo = [s for s in points if str(s) not in rec["success"]]
+        size = args.eval_batch or len(todo) or 1
+        for i in range(0, len(todo), size):  # saved after each batch: a cut call loses one
+            part = todo[i:i + size]
+            t2 = time.perf_counter()
+            members = [(SEED, "original")] * len(part)
+            records, _ = R._eval_many(r, [ckpts[s] for s in part], source, members,
+                                      f"curve-{name}")
+            wall = round(time.perf_counter() - t2, 1)
+            for s, rec_s in zip(part, records):
+                ok = np.asarray(rec_s.success, bool)
+                tid = np.asarray(rec_s.task_id)
+                rec["success"][str(s)] = round(float(ok.mean()), 4)
+                rec["per_task"][str(s)] = {str(t): round(float(ok[tid == t].mean()), 4)
+                                           for t in sorted(set(tid.tolist()))}
+                rec["eval_wall_s"][str(s)] = wall  # of the batch it was in
+            save()
 
     # table
     print(f"\nOriginal direct, seed {SEED}, {len(base.rollout.tasks)} tasks x "

@@ -213,9 +213,13 @@ def _paper() -> StudyConfig:
     # (9 x 500 envs; the GPU is latency-bound at these widths).
     # lr 3e-4 (GR00T's 1e-4 is for a 3B model): this small network fine-tunes on 10 tasks in
     # 5k steps of 64 examples, a few passes over the 300 demonstrations.
+    # The source checkpoint stands for GR00T's pretraining, outside the study's budget, so it
+    # gets a larger sub-task corpus (24 expert demos a task, split into their stages) and
+    # longer pretraining than the fine-tunes (issue 15: make the source as strong as we can).
     return StudyConfig(name="paper",
+                       data=DataConfig(pretrain_demos_per_stage=24),
                        model=ModelConfig(compute_dtype="bfloat16"),
-                       train=TrainConfig(group="all", lr=3e-4),
+                       train=TrainConfig(group="all", lr=3e-4, pretrain_steps=8000),
                        rollout=RolloutConfig(n_envs=500, lanes=500, eval_group="all"))
 
 
