@@ -56,11 +56,14 @@ def main(argv=None) -> int:
     p.add_argument("--preset", default="auto")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--recipe", action="append", required=True,
-                   help="NAME:section.field=value,... (repeatable)")
+                   help="NAME:section.field=value,... (repeatable); at=N/M sets this "
+                        "recipe's own evaluation steps")
     p.add_argument("--at", default="1000,2500,5000", help="steps at which to evaluate")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="SECTION.FIELD=VALUE", help="override for every recipe")
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--no-source-check", action="store_true",
+                   help="skip the source checkpoint's own sub-task check")
     p.add_argument("--eval-batch", type=int, default=0,
                    help="checkpoints evaluated together in one vmapped batch (0: all of a "
                         "recipe); results are saved after each batch")
@@ -100,11 +103,27 @@ def main(argv=None) -> int:
     source = shared.pretrain()
     result["shared_wall_s"] = round(time.perf_counter() - t0, 1)
     save()
+    if not args.no_source_check:  # the source's own sub-task success (issue 15, item 2)
+        from stagejax.experiment import source_quality
+
+        t0 = time.perf_counter()
+        quality = source_quality.load(shared.source_quality() / source_quality.FILE)
+        result["source_quality"] = {"mean_success": quality["mean_success"],
+                                    "per_task": {t: v["success_rate"]
+                                                 for t, v in quality["per_task"].items()},
+                                    "episodes_per_task": quality["episodes_per_task"],
+                                    "max_steps": quality["max_steps"],
+                                    "wall_s": round(time.perf_counter() - t0, 1)}
+        save()
 
     for name, assigns in recipes:
+        own_at = [a for a in assigns if a.startswith("at=")]  # NAME:...,at=2500 (one point)
+        assigns = [a for a in assigns if not a.startswith("at=")]
         cfg = C.override(base, assigns)
         steps = cfg.train.direct_steps
         points = [s for s in at if s <= steps] or [steps]
+        if own_at:
+            points = sorted({int(x) for x in own_at[-1][3:].split("/") if x.strip()})
         rec = result["recipes"].setdefault(name, {})
         rec.update(assignments=assigns, batch_size=cfg.train.batch_size, lr=cfg.train.lr,
                    steps=steps, warmup_ratio=cfg.train.warmup_ratio)
@@ -115,20 +134,21 @@ def main(argv=None) -> int:
         r._cache = shared._cache  # same demos and scene in memory
         if missing:
             tok = R._load_tokenizer(source)
-            dataset, _ = R._finetune_data(r, demos_dir)
+            dataset, norm = R._finetune_data(r, demos_dir)
+            iface = R._interface_spec(r, "original", demos_dir)
             prompts = R._task_prompts(r, tok, demos_dir)
             params = R._load_params(source, cfg)
             mask = policy.trainable_mask(params, "finetune")
             snap = train.Snapshot(str(folder / ".snapshot"), art.hash_key(
                 {"recipe": name, "cfg": C.config_hash(cfg), "source": str(source)}))
 
-            def keep(done, state, cfg=cfg, tok=tok, points=points):
+            def keep(done, state, cfg=cfg, tok=tok, points=points, norm=norm, iface=iface):
                 if done in points and not (ckpts[done] / art.DONE).is_file():
-                    with art.building(ckpts[done]) as tmp:
+                    with art.building(ckpts[done]) as tmp:  # standalone: eval --ckpt reads it
                         checkpoint.save(tmp, state.params, None, done, cfg,
                                         {"phase": "finetune", "interface": "original",
-                                         "seed": SEED, "init": str(source), "recipe": name})
-                        R._save_tokenizer(tmp, tok)
+                                         "seed": SEED, "init": str(source), "recipe": name},
+                                        tokenizer=tok, norm_stats=norm, interface=iface)
                         art.mark_done(tmp, {"recipe": name, "step": done}, step=f"curve {name}")
 
             t1 = time.perf_counter()
@@ -144,7 +164,8 @@ def main(argv=None) -> int:
         rec.setdefault("success", {})
         rec.setdefault("per_task", {})
         rec.setdefault("eval_wall_s", {})
-        todo = [s for s in points if str(s) not in rec["success"]]
+        # the last point first: a call cut short still has the recipe's end point
+        todo = sorted((s for s in points if str(s) not in rec["success"]), reverse=True)
         size = args.eval_batch or len(todo) or 1
         for i in range(0, len(todo), size):  # saved after each batch: a cut call loses one
             part = todo[i:i + size]

@@ -3,6 +3,11 @@ steps/s at the preset batch (64 for `paper`), param counts, compile times; also 
 program training 3 members (`train.train_many`'s step) against 3 separate runs.
 
     python benchmarks/model.py [--presets paper,cpu] [--train-steps 50]
+                               [--batch-sizes 64 640] [--train-only]
+
+`--batch-sizes` overrides train.batch_size (one result per preset and batch, keyed
+`<preset>_b<batch>`); `--train-only` times only the training chunk (no request latency, no
+3-member program).
 
 Prints a table and writes benchmarks/results/model_<platform>.json.
 """
@@ -54,12 +59,15 @@ def _timed(fn, *args, reps=20):
     return float(np.median(ts))
 
 
-def bench(preset: str, train_steps: int, reps: int, width: int | None = None) -> dict:
+def bench(preset: str, train_steps: int, reps: int, width: int | None = None,
+          batch: int | None = None, train_only: bool = False) -> dict:
     import dataclasses  # noqa: PLC0415
 
     cfg = config.get_preset(preset)
     if width:
         cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, width=width))
+    if batch:
+        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, batch_size=batch))
     m = cfg.model
     tok = tokenizer.Tokenizer.build()
     prompts = interfaces.PromptTable.build(tok, m, tokenizer.task_languages(), STAGE_PHRASES)
@@ -78,7 +86,7 @@ def bench(preset: str, train_steps: int, reps: int, width: int | None = None) ->
         tokens, s64 = interfaces.policy_inputs(2, prompts, task, k, state8, K_MAX, m.max_state_dim)
         return policy.sample_actions(params, m, images, tokens, s64, key)
 
-    for b in (1, 50):
+    for b in (() if train_only else (1, 50)):
         idx = jnp.arange(b)
         args = (params, data.images[idx], data.state[idx], data.task_id[idx], data.stage[idx],
                 jax.random.split(jax.random.PRNGKey(1), b))
@@ -111,6 +119,9 @@ def bench(preset: str, train_steps: int, reps: int, width: int | None = None) ->
     res["train_steps_per_s"] = n_chunks * chunk / dt
     res["finetune_5k_estimate_s"] = 5000 / res["train_steps_per_s"] + res["train_compile_s"]
     res["loss_finite"] = bool(np.all(np.isfinite(np.asarray(met["loss"]))))
+    res["train_examples_per_s"] = res["train_steps_per_s"] * cfg.train.batch_size
+    if train_only:
+        return res
 
     # ---- 3 members in one vmapped program
     fn3 = train._chunk_fn(step, chunk, many=True)
@@ -139,15 +150,24 @@ def main(argv=None):
     ap.add_argument("--reps", type=int, default=20)
     ap.add_argument("--out", default=None)
     ap.add_argument("--width", type=int, default=None, help="override model.width (exploration)")
+    ap.add_argument("--batch-sizes", type=int, nargs="+", default=None,
+                    help="override train.batch_size; one result per size (key <preset>_b<size>)")
+    ap.add_argument("--train-only", action="store_true",
+                    help="time only the training chunk (no request latency, no 3-member program)")
     a = ap.parse_args(argv)
     platform = jax.default_backend()
     device = str(jax.devices()[0].device_kind)
     results = {"platform": platform, "device": device, "jax": jax.__version__, "presets": {}}
+    out = a.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
+                                f"model_{platform}.json")
     for p in a.presets.split(","):
-        print(f"benchmarking preset {p} on {device} ...", flush=True)
-        r = bench(p, a.train_steps, a.reps, a.width)
-        results["presets"][p if not a.width else f"{p}_w{a.width}"] = r
-        print(json.dumps(r | {"model": None}), flush=True)
+        for b in a.batch_sizes or [None]:
+            print(f"benchmarking preset {p} batch {b or 'preset'} on {device} ...", flush=True)
+            r = bench(p, a.train_steps, a.reps, a.width, b, a.train_only)
+            key = p + (f"_w{a.width}" if a.width else "") + (f"_b{b}" if b else "")
+            results["presets"][key] = r
+            print(json.dumps(r | {"model": None}), flush=True)
+            _write(out, results)  # a run cut short keeps the finished presets
     cols = [("params_trainable", "{:,}"), ("params_frozen", "{:,}"),
             ("request_latency_ms_b1", "{:.2f}"), ("request_latency_ms_b50", "{:.2f}"),
             ("request_compile_s_b1", "{:.1f}"), ("train_compile_s", "{:.1f}"),
@@ -156,16 +176,20 @@ def main(argv=None):
     print(f"\nmodel benchmark on {device} ({platform}), jax {jax.__version__}")
     print("| metric | " + " | ".join(results["presets"]) + " |")
     print("|---|" + "---|" * len(results["presets"]))
+    cols = [("batch_size", "{}")] + cols + [("train_examples_per_s", "{:,.0f}")]
     for c, f in cols:
-        print(f"| {c} | " + " | ".join(f.format(r[c]) for r in results["presets"].values()) + " |")
-    out = a.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
-                                f"model_{platform}.json")
+        print(f"| {c} | " + " | ".join(f.format(r[c]) if c in r else "" for r in results["presets"].values())
+              + " |")
+    _write(out, results)
+    print(f"wrote {out}")
+
+
+def _write(out, results):
     os.makedirs(os.path.dirname(out), exist_ok=True)
     tmp = out + ".tmp"
     with open(tmp, "w") as f:
         json.dump(results, f, indent=1)
     os.replace(tmp, out)
-    print(f"wrote {out}")
 
 
 if __name__ == "__main__":

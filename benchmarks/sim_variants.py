@@ -2,10 +2,11 @@
 
     python benchmarks/sim_variants.py [--variants base dt10 it15 ...] [--rows 5] [--hold 100]
                                       [--rounds 3] [--steps 20] [--preset cpu]
+                                      [--speed-envs 10] [--fidelity-batch]
 
 Each variant is the preset's SimConfig with a few fields replaced (`VARIANTS`). Per variant:
-one scene, one jit'd vmapped reset and step at n_envs 10 (one env per task), compile times
-of both. Fidelity: LIBERO's fixed evaluation rows 0..rows-1 of every task are reset (mapped,
+one scene, one jit'd vmapped reset and step at n_envs 10 (one env per task; with
+`--fidelity-batch` all rows at once, rows x 10 envs), compile times of both. Fidelity: LIBERO's fixed evaluation rows 0..rows-1 of every task are reset (mapped,
 then cfg.settle_steps zero-action steps) and held for `hold` zero-action control steps
 (action all zeros, as tests/test_sim_env.py does); reported per task, max over rows and
 in-use object slots:
@@ -76,6 +77,11 @@ VARIANTS = {
     # pathological under vmap, so only a GPU run can judge these)
     "newton": {"solver": "Newton"},
     "newton_it5": {"solver": "Newton", "iterations": 5},
+    # fewer box-box pairs after the broad phase (issue 18: pair caps); the contacts column
+    # and vs_base show whether a cap drops a contact that matters
+    "mgp24": {"max_geom_pairs": 24},
+    "mgp16": {"max_geom_pairs": 16},
+    "newton_it5_mgp24": {"solver": "Newton", "iterations": 5, "max_geom_pairs": 24},
 }
 
 
@@ -83,8 +89,9 @@ def _load():
     return os.getloadavg()
 
 
-def _stack_rows(scene, r):
-    inits = [jax.tree_util.tree_map(lambda x: x[r], sim.libero_init_states(scene, t)) for t in range(10)]
+def _stack_rows(scene, r, cache=None):
+    per_task = cache if cache is not None else [sim.libero_init_states(scene, t) for t in range(10)]
+    inits = [jax.tree_util.tree_map(lambda x: x[r], per_task[t]) for t in range(10)]
     return jax.tree_util.tree_map(lambda *x: jnp.stack(x), *inits)
 
 
@@ -98,15 +105,18 @@ def main(argv=None):
     ap.add_argument("--steps", type=int, default=20, help="timed control steps per round")
     ap.add_argument("--speed-envs", type=int, default=10,
                     help="envs in the timed batch (the ten tasks repeated); e.g. 500 on a GPU")
+    ap.add_argument("--fidelity-batch", action="store_true",
+                    help="reset and hold all --rows rows as one batch of rows x 10 envs (one "
+                         "compile; with --speed-envs equal to it, the timed step reuses it)")
     ap.add_argument("--out", default=None)
     args = ap.parse_args(argv)
     if args.variants[0] != "base":
         args.variants = ["base"] + [v for v in args.variants if v != "base"]
     base_sim = get_preset(args.preset).sim
     n = 10
-    tid = jnp.arange(n)
+    groups = [list(range(args.rows))] if args.fidelity_batch else [[r] for r in range(args.rows)]
     out = {"platform": jax.default_backend(), "device": str(jax.devices()[0]), "cpu_count": os.cpu_count(),
-           "preset": args.preset, "n_envs": n, "rows": args.rows, "hold": args.hold,
+           "preset": args.preset, "n_envs": n * len(groups[0]), "rows": args.rows, "hold": args.hold,
            "base_sim": dataclasses.asdict(base_sim), "started": time.strftime("%Y-%m-%d %H:%M:%S"),
            "variants": {}}
     path = args.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
@@ -134,14 +144,17 @@ def main(argv=None):
             c = _contacts(st.data)
             return np.asarray(jnp.sum(c.dist < 0.002, axis=-1))
 
-        zero = jnp.zeros((n, 7))
         rec = {"override": ov, "substeps": cfg.substeps, "scene_build_s": build_s, "load_at_start": _load()}
         per_task = {t: {"settle_xy_mm": 0.0, "final_xy_mm": 0.0, "drift_xy_mm": 0.0, "drift_z_mm": 0.0,
                         "eef_drift_mm": 0.0, "fixture_drift": 0.0, "vs_base_mm": 0.0, "contacts": 0,
                         "nan": False} for t in range(10)}
         fid_t = 0.0
-        for r in range(args.rows):
-            init = _stack_rows(scene, r)
+        for r, rows_g in enumerate(groups):
+            lib_all = [sim.libero_init_states(scene, t) for t in range(n)]
+            init = jax.tree_util.tree_map(lambda *x: jnp.concatenate(x),
+                                          *[_stack_rows(scene, q, lib_all) for q in rows_g])
+            tid = jnp.arange(n * len(rows_g)) % n
+            zero = jnp.zeros((n * len(rows_g), 7))
             t0 = time.time()
             st = jax.block_until_ready(reset(tid, init))
             if r == 0:
@@ -173,21 +186,22 @@ def main(argv=None):
             vb = np.where(use, np.linalg.norm(sp1 - base_final[r], axis=-1), 0) if r in base_final else np.zeros_like(dz)
             nan = ~(np.isfinite(np.asarray(s.data.qpos)).all(-1) & np.isfinite(np.asarray(s.data.qvel)).all(-1))
             nc = ncontacts(s)
-            for t in range(10):
-                d = per_task[t]
-                d["settle_xy_mm"] = max(d["settle_xy_mm"], 1000 * float(settle[t].max()))
-                d["final_xy_mm"] = max(d["final_xy_mm"], 1000 * float(final[t].max()))
-                d["drift_xy_mm"] = max(d["drift_xy_mm"], 1000 * float(dxy[t].max()))
-                d["drift_z_mm"] = max(d["drift_z_mm"], 1000 * float(dz[t].max()))
-                d["eef_drift_mm"] = max(d["eef_drift_mm"], 1000 * float(eef[t]))
-                d["fixture_drift"] = max(d["fixture_drift"], float(fx[t]))
-                d["vs_base_mm"] = max(d["vs_base_mm"], 1000 * float(vb[t].max()))
-                d["contacts"] = max(d["contacts"], int(nc[t]))
-                d["nan"] = d["nan"] or bool(nan[t])
+            for e in range(len(tid)):  # env e runs task e % 10
+                d = per_task[e % n]
+                d["settle_xy_mm"] = max(d["settle_xy_mm"], 1000 * float(settle[e].max()))
+                d["final_xy_mm"] = max(d["final_xy_mm"], 1000 * float(final[e].max()))
+                d["drift_xy_mm"] = max(d["drift_xy_mm"], 1000 * float(dxy[e].max()))
+                d["drift_z_mm"] = max(d["drift_z_mm"], 1000 * float(dz[e].max()))
+                d["eef_drift_mm"] = max(d["eef_drift_mm"], 1000 * float(eef[e]))
+                d["fixture_drift"] = max(d["fixture_drift"], float(fx[e]))
+                d["vs_base_mm"] = max(d["vs_base_mm"], 1000 * float(vb[e].max()))
+                d["contacts"] = max(d["contacts"], int(nc[e]))
+                d["nan"] = d["nan"] or bool(nan[e])
         rec["fidelity_s"] = fid_t
         ns = args.speed_envs
-        if ns != n:  # the timed batch: the ten tasks' envs repeated (one more compile)
-            s1 = jax.tree_util.tree_map(lambda x: x[np.arange(ns) % n], s1)
+        n1 = int(s1.task_id.shape[0])
+        if ns != n1:  # the timed batch: the ten tasks' envs repeated (one more compile)
+            s1 = jax.tree_util.tree_map(lambda x: x[np.arange(ns) % n1], s1)
             t0 = time.time()
             jax.block_until_ready(step(s1, jnp.zeros((ns, 7))))
             rec["step_compile_s_speed_envs"] = time.time() - t0

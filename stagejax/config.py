@@ -14,16 +14,16 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 
+from stagejax import interface_registry
 from stagejax.errors import ConfigError
 
-INTERFACES = ("original", "taskctx", "stage_state")
+# From the interface registry (one record per interface): INTERFACES is the order when this
+# module is imported (a plain tuple, as a dataclass default it is hashed); code that must see
+# interfaces registered later calls interface_registry.names(). The labels are a live view.
+INTERFACES = interface_registry.names()
 EVAL_GROUPS = ("cell", "seed", "all")
 POINTERS = ("learned", "oracle")  # rollout.pointer: the stage pointer's source
-INTERFACE_LABELS = {
-    "original": "Original",
-    "taskctx": "TaskCtx",
-    "stage_state": "Ordinal Stage-State",
-}
+INTERFACE_LABELS = interface_registry.LABELS
 
 
 @dataclass(frozen=True)
@@ -174,6 +174,11 @@ class RolloutConfig:
     # "oracle" (the simulator's stage predicates, rollout/oracle.py: same min_stage_frames and
     # progress_stride). Learned runs also record the oracle's stage beside each request.
     pointer: str = "learned"
+    # The source checkpoint's own check (experiment/source_quality.py): the first sub-task of
+    # each task from LIBERO's first states, prompted in the corpus's words, this many
+    # episodes a task and control steps an episode (the experts' first sub-task takes < 120).
+    source_check_episodes: int = 10
+    source_check_steps: int = 160
 
     def __post_init__(self):
         if self.eval_group not in EVAL_GROUPS:
@@ -224,21 +229,28 @@ def _paper() -> StudyConfig:
 
 
 def _cpu() -> StudyConfig:
-    """Whole protocol shape (10 tasks, 3 seeds, 3 interfaces) at a 2-core-CPU budget."""
+    """The protocol's shape (3 seeds x 3 interfaces, both arrangements) on 2 tasks, sized so
+    that a 2-core CPU runs `direct` in about 45 minutes and Original learns something.
+
+    Not the study's scale (see PRESET_ABOUT): tasks 2 and 5 only, 32x32 cameras, width 64, a
+    4-block DiT (the `paper` preset keeps the design's 32), 5 episodes per task and cell.
+    Fewer tasks with more steps each: 10 demos a task, a 2,000-step source checkpoint and 700
+    fine-tune steps at lr 3e-4 (150 steps over ten tasks learned nothing: every cell 0/10).
+    """
     return StudyConfig(
         name="cpu",
         camera=CameraConfig(resolution=32),
-        data=DataConfig(demos_generated=12, demos_per_task=10, pretrain_demos_per_stage=2,
-                        tasks_per_batch=1,
-                        expert_eval_episodes=12),
-        model=ModelConfig(width=64, heads=4, encoder_layers=1, patch=8),
+        data=DataConfig(demos_generated=12, demos_per_task=10, pretrain_demos_per_stage=4,
+                        tasks=(2, 5), tasks_per_batch=1, expert_eval_episodes=12),
+        model=ModelConfig(width=64, heads=4, encoder_layers=1, dit_layers=4, patch=8),
         train=TrainConfig(
-            batch_size=32, pretrain_steps=300, progress_steps=200, direct_steps=150,
-            continuation_steps=30, log_every=10,
+            batch_size=32, lr=3e-4, pretrain_steps=2000, progress_steps=200, direct_steps=700,
+            continuation_steps=140, log_every=50,
         ),
-        # One episode per task, all ten tasks side by side in one vmapped lane group: the
-        # 2-core budget goes to the 18 evaluations' 520 control steps, not to more episodes.
-        rollout=RolloutConfig(episodes_per_task=1, n_envs=10, lanes=10),
+        # Both tasks' episodes side by side in one vmapped lane group of 10. The source
+        # check is skipped (0 episodes): its own compile would cost minutes of the budget.
+        rollout=RolloutConfig(episodes_per_task=5, n_envs=10, lanes=10, tasks=(2, 5),
+                              source_check_episodes=0),
     )
 
 
@@ -255,11 +267,21 @@ def _smoke() -> StudyConfig:
                           patch=8, max_prompt_len=32),
         train=TrainConfig(batch_size=8, pretrain_steps=6, progress_steps=4, direct_steps=4,
                           continuation_steps=2, seeds=(101, 202), log_every=2),
-        rollout=RolloutConfig(episodes_per_task=2, n_envs=4, max_steps=48, tasks=(0, 2), lanes=1),
+        rollout=RolloutConfig(episodes_per_task=2, n_envs=4, max_steps=48, tasks=(0, 2), lanes=1,
+                              source_check_episodes=1, source_check_steps=48),
     )
 
 
 PRESETS = {"smoke": _smoke, "cpu": _cpu, "paper": _paper}
+# What each preset is, for the tables' headers: only `paper` is the study's protocol.
+PRESET_ABOUT = {
+    "smoke": "a CI-sized pass through every step (2 tasks, tiny model, a few training steps); "
+             "its numbers mean nothing",
+    "cpu": "a 2-core-CPU check of the whole protocol on tasks 2 and 5 only, with 32x32 "
+           "cameras, width 64 and a 4-block DiT; not the study's scale (the `paper` preset "
+           "is: 10 tasks, 64x64, the 32-block DiT, 500 episodes per cell)",
+    "paper": "the study's protocol: 10 tasks, 50 episodes per task, 3 seeds",
+}
 
 
 def has_gpu() -> bool:

@@ -21,10 +21,11 @@ import traceback
 from pathlib import Path
 
 from stagejax import config as config_mod
+from stagejax import interface_registry
 from stagejax.errors import ConfigError, StagejaxError, UnknownTaskError
 
 COMMANDS = ("scenes", "demos", "pretrain", "progress", "direct", "continuation", "matched", "eval",
-            "report")
+            "report", "export")
 NUM_TASKS = 10
 EXIT_USER_ERROR = 2
 ANNOTATIONS_HELP = ("stage annotations: a set name, study (default: one stage per subgoal + "
@@ -76,21 +77,19 @@ def parse_interfaces(text: str) -> tuple[str, ...]:
     names = _split(text)
     if not names:
         raise ConfigError("--interfaces is empty")
-    aliases = {"stage-state": "stage_state", "stagestate": "stage_state", "ordinal": "stage_state",
-               "task_ctx": "taskctx", "task-ctx": "taskctx"}
+    known = interface_registry.names()  # names and aliases come from the registry's records
     out = []
     for name in names:
-        n = aliases.get(name.lower(), name.lower())
-        if n not in config_mod.INTERFACES:
-            close = difflib.get_close_matches(n, config_mod.INTERFACES, n=1)
+        n = interface_registry.canonical(name)
+        if n is None:
+            close = difflib.get_close_matches(name.lower(), known, n=1)
             hint = f" Did you mean {close[0]!r}?" if close else ""
-            raise ConfigError(f"unknown interface {name!r}; choose from "
-                              f"{list(config_mod.INTERFACES)}.{hint}")
+            raise ConfigError(f"unknown interface {name!r}; choose from {list(known)}.{hint}")
         out.append(n)
     if len(set(out)) != len(out):
         raise ConfigError(f"--interfaces {text!r} repeats an interface")
     # The study's order, whatever order the user typed: tables and CSVs stay comparable.
-    return tuple(i for i in config_mod.INTERFACES if i in out)
+    return tuple(i for i in known if i in out)
 
 
 def parse_tasks(text: str) -> tuple[int, ...]:
@@ -272,6 +271,11 @@ def build_parser() -> argparse.ArgumentParser:
                                  "apart from its place)")
             sp.add_argument("--tasks", dest="demo_tasks", default=None,
                             help="generate only these tasks now (a resumable piece)")
+            sp.add_argument("--from-lerobot", type=Path, default=None, metavar="DIR",
+                            help="import the demos from a LeRobot dataset (v2.1 or v3) instead "
+                                 "of generating them: stages from its per-frame subtask / stage "
+                                 "annotation, LIBERO-10 tasks matched by instruction "
+                                 "(data/lerobot.py; needs the lerobot extra)")
 
     for name, text in (
         ("direct", "Direct arrangement: fine-tune every (seed, interface) from the source "
@@ -281,7 +285,14 @@ def build_parser() -> argparse.ArgumentParser:
         ("matched", "Matched-budget arrangement: fine-tune Original alone from the source "
                     "checkpoint for direct + continuation steps (the continuation cells' "
                     "budget; same seeds and data stream as direct), then evaluate."),
-        ("eval", "Evaluate one checkpoint with one interface."),
+        ("eval", "Evaluate one checkpoint folder on its own: its weights, config, interface, "
+                 "tokenizer and normalisation stats come from --ckpt alone (no run folder "
+                 "needed); the preset gives the sim and rollout settings (tasks, episodes, "
+                 "seeds). Stage pointer: the learned one with --progress-ckpt, or with "
+                 "OUT/progress/ckpt when --out holds a finished progress model that fits; "
+                 "otherwise the oracle's (the simulator's stage predicates), as the log, "
+                 "provenance.json and the CSV's pointer column say. Results: "
+                 "OUT/eval/<interface> (OUT/eval-oracle/<interface> for the oracle pointer)."),
     ):
         sp = add(name, text)
         sp.add_argument("--tasks", default=None, help="comma-separated task ids (0..9)")
@@ -298,9 +309,17 @@ def build_parser() -> argparse.ArgumentParser:
                              "rollout/oracle.py); rollout.pointer. Oracle cells go to "
                              "eval-oracle/ beside eval/, and the report shows both")
         if name == "eval":
-            sp.add_argument("--ckpt", type=Path, required=True, help="checkpoint folder")
-            sp.add_argument("--interface", required=True,
-                            help="original | taskctx | stage_state")
+            sp.add_argument("--ckpt", type=Path, required=True,
+                            help="checkpoint folder (model.safetensors, config.json, "
+                                 "tokenizer.json, norm_stats.json)")
+            sp.add_argument("--interface", default=None,
+                            help=f"{' | '.join(interface_registry.names())} (default: the "
+                                 "checkpoint's own, from its config.json)")
+            sp.add_argument("--progress-ckpt", type=Path, default=None, metavar="DIR",
+                            help="progress model for the learned stage pointer (e.g. "
+                                 "OUT/progress/ckpt of the run that made --ckpt); without it "
+                                 "OUT/progress/ckpt is used when it fits, else the oracle "
+                                 "pointer. Original ignores the pointer")
             sp.add_argument("--dest", type=Path, default=None,
                             help="result folder (default OUT/eval/<interface>)")
             sp.add_argument("--arrangement", default="eval",
@@ -308,7 +327,8 @@ def build_parser() -> argparse.ArgumentParser:
         else:
             sp.add_argument("--seeds", default=None, help=SEEDS_HELP)
             sp.add_argument("--interfaces", default=None,
-                            help="comma-separated interfaces (original,taskctx,stage_state)")
+                            help="comma-separated interfaces "
+                                 f"({','.join(interface_registry.names())})")
             sp.add_argument("--only", choices=("train", "eval"), default=None,
                             help="run only the fine-tunes, or only the evaluations of "
                                  "existing checkpoints (to split a run into short pieces)")
@@ -330,6 +350,17 @@ def build_parser() -> argparse.ArgumentParser:
             sp.add_argument("--no-report", action="store_true",
                             help="skip assembling episodes.csv and table.md")
             add_tensorboard(sp)
+
+    sp = add("export", "Write the run's demos (OUT/demos) as a LeRobot dataset.")
+    sp.add_argument("--format", required=True, choices=("lerobot-v2.1", "lerobot-v3"),
+                    help="lerobot-v2.1: the layout GR00T's loader reads (with meta/modality.json); "
+                         "lerobot-v3: the layout current LeRobot reads and writes")
+    sp.add_argument("--dest", type=Path, default=None,
+                    help="dataset folder (default OUT/export/<format>); an earlier export "
+                         "there is replaced")
+    sp.add_argument("--pix-fmt", choices=("yuv444p", "yuv420p"), default="yuv444p",
+                    help="video pixel format: yuv444p (default; lossless H.264 up to RGB/YUV "
+                         "rounding) or yuv420p (what browsers play; blurs colour at 16-64 px)")
 
     sp = sub.add_parser("report", help="Rebuild tables and plots from the CSVs under --out.")
     sp.add_argument("--preset", default="auto", help="only used for the default --out")
@@ -462,6 +493,10 @@ def _dispatch(args, start_log=lambda out: None) -> int:
     r = runner.Runner(cfg, opts)
     if args.command == "scenes":
         r.scenes()
+    elif args.command == "export":
+        _export(r, args)
+    elif args.command == "demos" and args.from_lerobot is not None:
+        _import_lerobot(r, args)
     elif args.command == "demos":
         r.demos(parse_tasks(args.demo_tasks) if args.demo_tasks else None)
     elif args.command == "pretrain":
@@ -476,8 +511,55 @@ def _dispatch(args, start_log=lambda out: None) -> int:
         r.matched()
     elif args.command == "eval":
         r.eval_checkpoint(args.ckpt, args.interface, dest=args.dest,
-                          arrangement=args.arrangement)
+                          arrangement=args.arrangement, progress_ckpt=args.progress_ckpt,
+                          pointer=args.pointer)
     return 0
+
+
+def _export(r, args) -> None:
+    """`export`: OUT/demos (complete) -> a LeRobot dataset."""
+    from stagejax.data import lerobot
+    from stagejax.experiment import artifacts as art
+
+    demos_dir = r.folder("demos")
+    if art.read_marker(demos_dir) is None:
+        raise ConfigError(f"export: {demos_dir} holds no complete demos; make them first with "
+                          f"`python -m stagejax.run demos --out {r.out}`")
+    dest = args.dest or Path(r.out) / "export" / args.format
+    lerobot.export(demos_dir, dest, args.format, k_max=r.cfg.data.k_max, pix_fmt=args.pix_fmt,
+                   log=r.log)
+
+
+# Step folders made from the demos: an import into an OUT holding any of them would leave
+# checkpoints and evaluations of other demos under the same cache keys.
+_DOWNSTREAM = ("pretrain", "progress", "direct", "continuation", "matched", "eval")
+
+
+def _import_lerobot(r, args) -> None:
+    """`demos --from-lerobot DIR`: OUT/demos from a LeRobot dataset, marked complete for this
+    config so that the later steps train on it."""
+    from stagejax.data import lerobot
+    from stagejax.experiment import artifacts as art
+
+    if args.annotations is not None or args.demo_tasks is not None:
+        raise ConfigError("demos --from-lerobot takes the stages and tasks from the dataset; "
+                          "leave out --annotations and --tasks (use --set data.tasks=... to "
+                          "choose tasks)")
+    out = Path(r.out)
+    stale = [d for d in _DOWNSTREAM if (out / d).exists()]
+    if stale:
+        raise ConfigError(f"demos --from-lerobot: {out} already holds {', '.join(stale)}/, made "
+                          "from other demos; import into a fresh --out")
+    folder = r.folder("demos")
+    if art.read_marker(folder) is not None and not args.force:
+        raise ConfigError(f"demos --from-lerobot: {folder} already holds complete demos; add "
+                          "--force to replace them, or use another --out")
+    with art.building(folder) as tmp:
+        manifest = lerobot.import_lerobot(args.from_lerobot, tmp, r.cfg, log=r.log)
+        art.write_config(tmp, r.cfg)
+        art.mark_done(tmp, r.key("demos"), step="demos",
+                      hash_of_config=config_mod.config_hash(r.cfg), source=manifest["source"])
+    r.log(f"[demos] {folder} ready")
 
 
 def _check_devices(n: int) -> None:

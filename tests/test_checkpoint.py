@@ -49,7 +49,7 @@ def test_round_trip_is_exact(tmp_path):
     assert float(ck.params["state_encoder"]["l1"]["w"][8, 0]) == np.float32(0.123)
     # safetensors keys are the flattened param paths
     from safetensors.numpy import load_file
-    keys = load_file(str(tmp_path / "ck" / "params.safetensors")).keys()
+    keys = load_file(str(tmp_path / "ck" / "model.safetensors")).keys()
     assert "dit/blocks/cross_text/attn/q/w" in keys and "state_encoder/l1/w" in keys
 
 
@@ -71,19 +71,19 @@ def test_incompatible_config_names_file_and_fields(tmp_path):
     with pytest.raises(CheckpointError) as e:
         checkpoint.load(tmp_path / "ck", other)
     msg = str(e.value)
-    assert "meta.json" in msg and "model.width" in msg and "model.dit_layers" in msg
+    assert "config.json" in msg and "model.width" in msg and "model.dit_layers" in msg
     # compute dtype does not change the parameter tree: loading across it is fine
     bf16 = dataclasses.replace(CFG, model=dataclasses.replace(CFG.model, compute_dtype="bfloat16"))
     assert checkpoint.load(tmp_path / "ck", bf16).step == 5
 
 
 def test_missing_or_corrupt_checkpoint(tmp_path):
-    with pytest.raises(CheckpointError, match="meta.json"):
+    with pytest.raises(CheckpointError, match="config.json"):
         checkpoint.load(tmp_path / "nothing", CFG)
     params, _, _ = _state()
     checkpoint.save(tmp_path / "ck", params, None, 1, CFG)
-    (tmp_path / "ck" / "params.safetensors").write_bytes(b"garbage")
-    with pytest.raises(CheckpointError, match="params.safetensors"):
+    (tmp_path / "ck" / "model.safetensors").write_bytes(b"garbage")
+    with pytest.raises(CheckpointError, match="model.safetensors"):
         checkpoint.load(tmp_path / "ck", CFG)
-    meta = json.loads((tmp_path / "ck" / "meta.json").read_text())
+    meta = json.loads((tmp_path / "ck" / "config.json").read_text())["checkpoint"]
     assert meta["model_hash"] and meta["config_hash"]

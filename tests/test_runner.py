@@ -135,7 +135,7 @@ def test_grouped_finetune_returns_the_asked_cells_checkpoint(tmp_path, monkeypat
                         lambda r_, d, inits, members, steps, snapshot=None: ([None] * len(members), None))
     saved = []
     monkeypatch.setattr(runner_mod, "_save_checkpoint",
-                        lambda tmp, res, cfg_, tok, extra: saved.append(extra["interface"]))
+                        lambda tmp, res, cfg_, tok, extra, **kw: saved.append(extra["interface"]))
     folder, sec = r.finetune("direct", 101, "taskctx")
     assert folder == r.folder("direct", 101, "taskctx", "ckpt") and sec is not None
     assert saved == [i for i in C.INTERFACES if i != "original"]  # the complete one is kept

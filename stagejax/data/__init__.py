@@ -3,5 +3,6 @@
 Public API: `annotations` (build/save/load -> Annotations, progress_targets, frame_stages),
 `dataset` (z_value, NormStats, Dataset, Batch, sample_batch, load_dataset),
 `demos.generate_demos(cfg, demos_dir)`, `pretrain_corpus` (build_corpus(cfg, dir),
-load_corpus(dir) -> Corpus); stage phrases in `stages`, the scripted experts in `experts`.
+load_corpus(dir) -> Corpus), `lerobot` (export(run, dest, fmt) to LeRobot v2.1 / v3,
+import_lerobot(dir, demos_dir, cfg)); stage phrases in `stages`, the scripted experts in `experts`.
 """

@@ -11,9 +11,13 @@ from pathlib import Path
 
 import numpy as np
 
-from stagejax.config import INTERFACE_LABELS
+from stagejax import interface_registry as registry
+from stagejax.config import INTERFACE_LABELS  # live view of the registry's labels
 
-COLORS = {"original": "#4c72b0", "taskctx": "#dd8452", "stage_state": "#55a868"}
+
+def _color(interface: str) -> str:
+    """The registry's colour of an interface (black for a name it does not know)."""
+    return registry.colors().get(interface, "k")
 
 
 def _pyplot():
@@ -58,7 +62,7 @@ def per_task_plot(res, path) -> Path:
         rate = 100 * ks / np.maximum(ns, 1)
         ci = np.array([wilson_interval(int(k), int(n)) for k, n in zip(ks, ns)]) * 100
         x = np.arange(len(tasks)) + (j - (len(res.interfaces) - 1) / 2) * width
-        ax.bar(x, rate, width, label=INTERFACE_LABELS[i], color=COLORS[i])
+        ax.bar(x, rate, width, label=INTERFACE_LABELS[i], color=_color(i))
         ax.errorbar(x, rate, yerr=[rate - ci[:, 0], ci[:, 1] - rate], fmt="none", ecolor="k",
                     elinewidth=0.8, capsize=2)
     ax.set_xticks(np.arange(len(tasks)), [str(t) for t in tasks])
@@ -83,13 +87,14 @@ def pointer_trace(advance_steps, steps, k0: int = 1):
 
 def _pick_episodes(rows, max_episodes):
     """A few episodes of the task with most stages: round-robin over the interfaces
-    (Stage-State first), each time the episode whose pointer advanced most; deterministic."""
+    (last-registered first: Stage-State for the study's), each time the episode whose pointer
+    advanced most; deterministic."""
     if not rows:
         return None, []
     task = max(sorted({r["task_id"] for r in rows}),
                key=lambda t: max(r["K"] for r in rows if r["task_id"] == t))
     queues = []
-    for iface in ("stage_state", "taskctx", "original"):
+    for iface in reversed(registry.names()):
         cand = [r for r in rows if r["task_id"] == task and r["interface"] == iface]
         cand.sort(key=lambda r: (-len(r["advance_steps"]), r["train_seed"], r["episode"]))
         queues.append(cand)
@@ -127,7 +132,7 @@ def pointer_plot(rows, path, annotations_path=None, max_episodes: int = 4) -> Pa
         t, k = pointer_trace(r["advance_steps"], r["steps"])
         off = (n - (len(chosen) - 1) / 2) * 0.06  # keep overlapping traces visible
         outcome = "success" if r["success"] else "failure"
-        ax.plot(t, k + off, lw=1.4, color=COLORS.get(r["interface"]),
+        ax.plot(t, k + off, lw=1.4, color=_color(r["interface"]),
                 ls=["-", "--", "-.", ":"][n % 4],
                 label=f"{INTERFACE_LABELS.get(r['interface'], r['interface'])} seed "
                       f"{r['train_seed']} ep {r['episode']} ({outcome})")
@@ -156,7 +161,7 @@ def headline_plot(results: dict, path) -> Path:
             rates = np.array(res.run_rates(i), np.float64)
             x = g + (j - (len(interfaces) - 1) / 2) * width
             std = float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0
-            ax.bar(x, rates.mean(), width, color=COLORS.get(i), alpha=0.85,
+            ax.bar(x, rates.mean(), width, color=_color(i), alpha=0.85,
                    label=INTERFACE_LABELS[i] if g == 0 else None)
             ax.errorbar(x, rates.mean(), yerr=std, fmt="none", ecolor="k", elinewidth=0.9,
                         capsize=3)
@@ -182,7 +187,7 @@ def forest_plot(diffs_by_arrangement: dict, published: dict, path) -> Path:
     for y, (arr, d) in enumerate(reversed(rows)):
         lo, hi = d["boot_low"], d["boot_high"]
         ax.plot([lo, hi], [y, y], color="k", lw=1.2)
-        ax.plot(d["mean"], y, "o", color=COLORS.get(d["a"], "k"),
+        ax.plot(d["mean"], y, "o", color=_color(d["a"]),
                 label="ours (paired bootstrap 95% CI)" if y == 0 else None)
         pub = published.get(arr, {})
         if d["a"] in pub and d["b"] in pub:
@@ -218,7 +223,7 @@ def funnel_plot(rows, path, title: str = "") -> Path:
     fr = funnel_fractions(rows)
     fig, ax = plt.subplots(figsize=(5.6, 3.4))
     for i, f in fr.items():
-        ax.plot(range(1, len(f) + 1), 100 * np.asarray(f), "o-", color=COLORS.get(i),
+        ax.plot(range(1, len(f) + 1), 100 * np.asarray(f), "o-", color=_color(i),
                 label=INTERFACE_LABELS[i])
     ax.set_xlabel("stage k")
     ax.set_ylabel("episodes whose pointer reached k (%)")

@@ -1,7 +1,8 @@
 """Tables of the study from the evaluation CSVs alone (no checkpoints, no JAX).
 
 `build(arrangement_dir)` reads `<dir>/episodes.csv` and writes, beside it:
-  table.md / table.csv   the study's table: rows Original, TaskCtx, Ordinal Stage-State;
+  table.md / table.csv   the study's table: one row per interface (Original, TaskCtx, Ordinal
+                         Stage-State: `interface_registry` order);
                          columns Run 1..R (runs ordered by train seed), Mean ± std (sample
                          std, ddof 1) of the success rate in percent, 2 decimals. The episode
                          count of each cell is the number of CSV rows, as in the study.
@@ -60,18 +61,20 @@ from pathlib import Path
 
 import numpy as np
 
-from stagejax.config import INTERFACE_LABELS, INTERFACES
+from stagejax import interface_registry as registry
+from stagejax.config import INTERFACE_LABELS  # live view of the registry's labels
 from stagejax.errors import InputError
 
 ARRANGEMENTS = ("direct", "continuation")
 Z95 = 1.959963984540054  # standard normal 97.5% quantile
 BOOTSTRAP_RESAMPLES = 10_000
 BOOTSTRAP_SEED = 0
-# (A, B): the difference A - B is reported, in the study's discussion order.
-PAIRS = (("taskctx", "original"), ("stage_state", "original"), ("stage_state", "taskctx"))
+# The pairs (A, B) whose difference A - B is reported are `interface_registry.pairs()`: each
+# interface against every earlier one, for the study's three its discussion order.
 
 # The study's published tables (paper, Tables 2 and 3), verbatim. The published std of
 # direct TaskCtx (6.32) comes from unrounded per-run rates; from the rounded ones it is 6.33.
+# Only the study's three interfaces are in it: any other is left out of the comparisons with it.
 PUBLISHED = {
     "direct": {
         "original": ((64.80, 58.96, 48.60), "57.45", "8.20"),
@@ -138,9 +141,10 @@ def load_rows(csv_path, *, all_pointers: bool = False) -> list[dict]:
     rows = read_rows(csv_path)
     if not rows:
         raise InputError(f"{csv_path}: no episode rows")
-    bad = sorted({r["interface"] for r in rows} - set(INTERFACES))
+    known = registry.names()
+    bad = sorted({r["interface"] for r in rows} - set(known))
     if bad:
-        raise InputError(f"{csv_path}: unknown interface(s) {bad}; expected {list(INTERFACES)}")
+        raise InputError(f"{csv_path}: unknown interface(s) {bad}; expected {list(known)}")
     if not all_pointers:
         present = [p for p in POINTER_SOURCES if any((r.get("pointer") or "learned") == p
                                                      for r in rows)]
@@ -151,12 +155,13 @@ def load_rows(csv_path, *, all_pointers: bool = False) -> list[dict]:
 class Results:
     """Success indicators of one arrangement, indexed by (interface, train_seed, task, episode)."""
 
-    def __init__(self, rows: list[dict], source: str = "<rows>", order=INTERFACES):
+    def __init__(self, rows: list[dict], source: str = "<rows>", order=None):
         self.source = source
         arr = sorted({r["arrangement"] for r in rows})
         self.arrangement = arr[0] if len(arr) == 1 else "+".join(arr)
         # `order`: the interfaces kept, in table order (a comparison across arrangements
-        # names its own, e.g. MATCHED_ORIGINAL)
+        # names its own, e.g. MATCHED_ORIGINAL); default: the registry's
+        order = registry.names() if order is None else order
         self.interfaces = [i for i in order if any(r["interface"] == i for r in rows)]
         self.seeds = sorted({r["train_seed"] for r in rows})
         self.tasks = sorted({r["task_id"] for r in rows})
@@ -275,11 +280,48 @@ def episodes_note(res: Results) -> str:
             f"(CSV rows); runs = train seeds {seeds}; mean ± sample std (ddof 1) over runs.")
 
 
+# Issue 15's range for Original's direct mean: high enough that interfaces can differ (the
+# study's is 57.45%), low enough that they are not all at the ceiling; and no task at 0%.
+TARGET_ORIGINAL_DIRECT = (40.0, 90.0)
+
+
+def learning_target_note(res: Results) -> str:
+    """One line: is Original's direct mean in the range where interfaces can be compared?"""
+    if "original" not in res.interfaces or not res.seeds:
+        return ""
+    lo, hi = TARGET_ORIGINAL_DIRECT
+    means = []
+    for s in res.seeds:
+        k, n = res.counts("original", s)
+        means.append(100 * k / n if n else math.nan)
+    mean = float(np.mean(means))
+    zero = [t for t in res.tasks
+            if sum(res.counts("original", s, t)[0] for s in res.seeds) == 0]
+    ok = lo <= mean <= hi and not zero
+    why = []
+    if not lo <= mean <= hi:
+        why.append(f"the mean is {'below' if mean < lo else 'above'} that range")
+    if zero:
+        why.append(f"task id(s) {', '.join(str(t) for t in zero)} never succeed")
+    return (f"**Learning target {'met' if ok else 'not met'}:** Original's direct mean is "
+            f"{mean:.1f}% (target {lo:.0f}-{hi:.0f}% with no task at 0%; the study: 57.45%)"
+            + ("." if ok else f": {'; '.join(why)}. Differences between interfaces at this "
+               "level say little."))
+
+
+def source_quality_md(run_dir) -> str:
+    """The source checkpoint's own check (OUT/pretrain/quality), '' when absent."""
+    from stagejax.experiment import source_quality
+
+    result = source_quality.load(Path(run_dir) / "pretrain" / "quality" / source_quality.FILE)
+    return source_quality.markdown(result) if result else ""
+
+
 def published_table(arrangement: str) -> str:
     pub = PUBLISHED[arrangement]
     best = max(float(v[1]) for v in pub.values())
     rows = []
-    for i in INTERFACES:
+    for i in [i for i in registry.names() if i in pub]:
         runs, m, s = pub[i]
         cell = f"{m} ± {s}"
         rows.append([INTERFACE_LABELS[i], *[f"{r:.2f}" for r in runs],
@@ -288,9 +330,11 @@ def published_table(arrangement: str) -> str:
 
 
 def difference_rows(res: Results, *, resamples=BOOTSTRAP_RESAMPLES, seed=BOOTSTRAP_SEED,
-                    pairs=PAIRS):
+                    pairs=None):
+    """Paired differences A - B for `pairs` (default: `interface_registry.pairs()`) whose
+    interfaces both have rows."""
     out = []
-    for a, b in pairs:
+    for a, b in registry.pairs() if pairs is None else pairs:
         if a not in res.interfaces or b not in res.interfaces:
             continue
         per_run = [res.rate(a, s) - res.rate(b, s) for s in res.seeds]
@@ -318,7 +362,8 @@ def published_means(arrangement: str) -> dict:
 
 def _ranking(means: dict) -> str:
     """'A > B > C' by mean, '=' where the two-decimal values tie (the tables' precision)."""
-    order = sorted(means, key=lambda i: (-means[i], INTERFACES.index(i)))
+    known = registry.names()
+    order = sorted(means, key=lambda i: (-means[i], known.index(i)))
     text = INTERFACE_LABELS[order[0]]
     for prev, cur in zip(order, order[1:]):
         text += (" = " if fmt(means[prev]) == fmt(means[cur]) else " > ") + INTERFACE_LABELS[cur]
@@ -328,10 +373,13 @@ def _ranking(means: dict) -> str:
 def agreement_rows(arrangement: str, diffs) -> list[dict]:
     """Per interface pair: the study's difference of means against ours, whether the signs
     agree, and whether our paired bootstrap interval excludes zero (the ordering is then
-    resolved by our data, not only by its point estimate)."""
+    resolved by our data, not only by its point estimate). Pairs with an interface the study
+    did not have are left out."""
     pub = published_means(arrangement)
     out = []
     for d in diffs:
+        if d["a"] not in pub or d["b"] not in pub:
+            continue
         study = pub[d["a"]] - pub[d["b"]]
         ours = d["mean"]
         if not math.isfinite(ours):
@@ -419,7 +467,7 @@ def failing_terms_rows(rows: list[dict]) -> list[list] | None:
         combo = tuple(r["failed_terms"] or ()) or (NOT_RECORDED,)
         count[(t, combo, i)] = count.get((t, combo, i), 0) + 1
     names = {r["task_id"]: r["task"] for r in rows}
-    interfaces = [i for i in INTERFACES if any(r["interface"] == i for r in rows)]
+    interfaces = [i for i in registry.names() if any(r["interface"] == i for r in rows)]
 
     def rank(t, combo):
         pos = [order[t].index(n) if n in order[t] else len(order[t]) for n in combo]
@@ -443,7 +491,7 @@ def failing_terms_md(rows: list[dict]) -> str:
                 "the evaluation to fill it).\n")
     if not table:
         return "No failed episodes.\n"
-    interfaces = [i for i in INTERFACES if any(r[3] == i for r in table)]
+    interfaces = [i for i in registry.names() if any(r[3] == i for r in table)]
     cells: dict = {}
     for t, name, combo, i, k, n in table:
         cells.setdefault((t, name, combo), {})[i] = f"{k}/{n}"
@@ -517,12 +565,18 @@ def precision_md(rows, labels=INTERFACE_LABELS) -> str:
 
 MATCHED = "matched"
 MATCHED_ORIGINAL = "matched_original"  # the matched arrangement's Original, beside continuation
-MATCHED_LABELS = {**{i: f"{INTERFACE_LABELS[i]} (continuation)" for i in INTERFACES},
-                  MATCHED_ORIGINAL: "Original (matched budget)"}
-# Each continuation interface against Original trained directly for the same steps: with the
-# same interface the difference is the restart (5k + 1k vs 6k at one schedule); with a stage
-# interface it is stage information at a matched budget.
-MATCHED_PAIRS = tuple((i, MATCHED_ORIGINAL) for i in INTERFACES)
+
+
+def matched_labels() -> dict:
+    return {**{i: f"{INTERFACE_LABELS[i]} (continuation)" for i in registry.names()},
+            MATCHED_ORIGINAL: "Original (matched budget)"}
+
+
+def matched_pairs() -> tuple:
+    """Each continuation interface against Original trained directly for the same steps: with
+    the same interface the difference is the restart (5k + 1k vs 6k at one schedule); with a
+    stage interface it is stage information at a matched budget."""
+    return tuple((i, MATCHED_ORIGINAL) for i in registry.names())
 
 
 def matched_results(out_dir) -> Results | None:
@@ -543,7 +597,7 @@ def matched_results(out_dir) -> Results | None:
                          "pairs runs by seed")
     rows = [r for r in c_rows if r["train_seed"] in common]
     rows += [{**r, "interface": MATCHED_ORIGINAL} for r in m_rows if r["train_seed"] in common]
-    return Results(rows, f"{cont} + {matched}", order=(*INTERFACES, MATCHED_ORIGINAL))
+    return Results(rows, f"{cont} + {matched}", order=(*registry.names(), MATCHED_ORIGINAL))
 
 
 def _budget_note(out: Path) -> str:
@@ -563,9 +617,9 @@ def matched_rows(res: Results, *, resamples=BOOTSTRAP_RESAMPLES, seed=BOOTSTRAP_
     table = []
     for i in res.interfaces:
         m, sd = mean_std(res.run_rates(i))
-        table.append([MATCHED_LABELS[i], *[fmt(x) for x in res.run_rates(i)],
+        table.append([matched_labels()[i], *[fmt(x) for x in res.run_rates(i)],
                       f"{fmt(m)} ± {fmt(sd)}"])
-    diffs = difference_rows(res, resamples=resamples, seed=seed, pairs=MATCHED_PAIRS)
+    diffs = difference_rows(res, resamples=resamples, seed=seed, pairs=matched_pairs())
     return table, diffs, precision_rows(diffs)
 
 
@@ -586,12 +640,12 @@ def matched_md(out_dir, *, resamples=BOOTSTRAP_RESAMPLES, seed=BOOTSTRAP_SEED) -
             f"{_budget_note(out)}\n\n"
             + _md_table(["Method", *runs, "Mean ± std"], table)
             + "\nPaired differences against the matched Original (points):\n\n"
-            + differences_md(diffs, len(res.seeds), labels=MATCHED_LABELS)
-            + "\n" + precision_md(prec, labels=MATCHED_LABELS))
+            + differences_md(diffs, len(res.seeds), labels=matched_labels())
+            + "\n" + precision_md(prec, labels=matched_labels()))
 
 
 def write_matched(out_dir, dest_dir, **kw) -> dict:
-    """`dest_dir/matched_vs_continuation.csv` (the precision rows of MATCHED_PAIRS, with the
+    """`dest_dir/matched_vs_continuation.csv` (the precision rows of matched_pairs(), with the
     per-run differences) when both CSVs exist. Returns {name: path}."""
     res = matched_results(out_dir)
     if res is None:
@@ -616,7 +670,7 @@ def pointer_source_rows(rows: list[dict]) -> list[list] | None:
     if pointers != set(POINTER_SOURCES):
         return None
     out = []
-    for i in INTERFACES:
+    for i in registry.names():
         counts = {}
         for p in POINTER_SOURCES:
             vals = [r["success"] for r in rows
@@ -652,7 +706,7 @@ def load_pointer_records(arrangement_dir) -> list[tuple[str, dict]]:
     out = []
     for path in sorted(Path(arrangement_dir).glob(f"*/*/eval/{POINTER_RECORDS}")):
         interface = path.parent.parent.name
-        if interface not in INTERFACES:
+        if interface not in registry.names():
             continue
         try:
             with np.load(path) as z:
@@ -704,7 +758,7 @@ def pointer_diagnostics_rows(records) -> list[list]:
                         a["premature"] += 1
                 elif o >= 0:
                     a["missed"] += 1
-    order = {i: n for n, i in enumerate(INTERFACES)}
+    order = {i: n for n, i in enumerate(registry.names())}
     out = []
     for (t, i), a in sorted(acc.items(), key=lambda kv: (kv[0][0], order[kv[0][1]])):
         frac = a["match"] / a["requests"] if a["requests"] else math.nan
@@ -775,6 +829,19 @@ def annotation_note(arrangement_dir) -> str:
     return f"Stage annotations: set `{info['set']}`" + (f" ({detail})." if detail else ".")
 
 
+def preset_note(arrangement_dir) -> str:
+    """One sentence on what the run's preset is (from `<dir>/config.json`, the resolved config
+    the runner writes beside episodes.csv); '' for `paper` or when not recorded."""
+    from stagejax.config import PRESET_ABOUT
+
+    info = _optional_json(Path(arrangement_dir) / "config.json")
+    name = info.get("name") if isinstance(info, dict) else None
+    if not name or name == "paper":
+        return ""
+    about = PRESET_ABOUT.get(name, "a preset of its own, not the study's protocol")
+    return f"Preset `{name}`: {about}."
+
+
 def table_markdown(res: Results, annotations: str = "") -> str:
     """The study's table after its note; `annotations` (`annotation_note`) names the stages."""
     header, md, _ = main_table(res)
@@ -794,7 +861,8 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
     written = {}
     header, md, csv_rows = main_table(res)
     ann_note = annotation_note(d)
-    written["table.md"] = _write(d / "table.md", table_markdown(res, ann_note))
+    table_note = " ".join(x for x in (preset_note(d), ann_note) if x)
+    written["table.md"] = _write(d / "table.md", table_markdown(res, table_note))
     written["table.csv"] = _write(d / "table.csv", _csv_text(csv_rows[0], csv_rows[1:]))
     diffs = difference_rows(res, resamples=resamples, seed=seed)
     diff_header = ["a", "b", *[f"run_{j + 1}" for j in range(len(res.seeds))], "mean",
@@ -813,8 +881,15 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
         pt_header += [f"{i}_successes", f"{i}_episodes", f"{i}_rate"]
     written["per_task.csv"] = _write(d / "per_task.csv", _csv_text(pt_header, per_task))
 
+    target = learning_target_note(res) if arrangement == "direct" else ""
+    preset = preset_note(d)
     parts = [f"# {arrangement}: success rates from `{csv_path.name}`\n\n",
+             *([f"{preset}\n\n"] if preset else []),
+             *([f"{target}\n\n"] if target else []),
              *([f"{ann_note}\n\n"] if ann_note else []), table_markdown(res)]
+    quality = source_quality_md(d.parent)
+    if quality:
+        parts += ["\n## Source checkpoint\n\n", quality]
     if arrangement in PUBLISHED:
         parts += ["\n## The study's published table\n\n", published_table(arrangement)]
     if diffs:  # (none with one interface, e.g. the matched arrangement's Original)
@@ -982,7 +1057,9 @@ def readme_block(out_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = B
         diffs = difference_rows(res, resamples=resamples, seed=seed)
         title = {"direct": "Direct fine-tuning", "continuation": "Baseline-first continuation"}
         parts += [f"### {title[arrangement]} ({arrangement})\n\n", "Ours. ",
-                  table_markdown(res, annotation_note(out / arrangement)),
+                  table_markdown(res, " ".join(x for x in (preset_note(out / arrangement),
+                                                           annotation_note(out / arrangement))
+                                               if x)),
                   "\nThe study's published table:\n\n", published_table(arrangement),
                   "\nPaired differences (points) with paired bootstrap 95% intervals:\n\n",
                   differences_md(diffs, len(res.seeds)), "\n",

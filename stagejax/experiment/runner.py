@@ -26,6 +26,7 @@ import json
 import shutil
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any, NamedTuple
 
 from stagejax import config as config_mod
 from stagejax.config import INTERFACES, StudyConfig
@@ -85,7 +86,13 @@ SPECS = {
     "eval": {"sim": None, "camera": None, "model": None,
              # eval_group enters as the group's members (Runner.key), as train.group does
              "rollout": [f.name for f in dataclasses.fields(config_mod.RolloutConfig)
-                         if f.name not in ("n_envs", "eval_group")]},
+                         if f.name not in ("n_envs", "eval_group", "source_check_episodes",
+                                           "source_check_steps")]},
+    "source_quality": {"sim": None, "camera": None, "model": None,
+                       "data": ["tasks", "horizon"],
+                       "rollout": ["action_stride", "progress_stride", "min_stage_frames",
+                                   "rollout_seed", "lanes", "source_check_episodes",
+                                   "source_check_steps"]},
 }
 
 
@@ -203,7 +210,7 @@ class Runner:
             else:
                 with art.building(folder) as tmp:
                     info = build(tmp)
-                    art.write_config(tmp, self.cfg)
+                    _write_step_config(tmp, self.cfg)
                     art.mark_done(tmp, key, step=name,
                                   hash_of_config=config_mod.config_hash(self.cfg))
         info = info if isinstance(info, dict) else {}
@@ -226,16 +233,24 @@ class Runner:
             # The format names the code's version of the artifact, so a folder made by older
             # code (another keep rule, other prompts) is rebuilt, not silently reused.
             return art.artifact_key(cfg, SPECS[step], format=_formats()[step])
+        if step == "source_quality":
+            from stagejax.experiment import source_quality
+
+            return art.artifact_key(cfg, SPECS[step], {"pretrain": art.hash_key(
+                self.key("pretrain"))}, format=source_quality.FORMAT)
         up = {"demos": art.hash_key(self.key("demos"))}
+        imported = (art.read_marker(self.folder("demos")) or {}).get("source")
+        if imported:  # demos imported from a dataset (demos --from-lerobot), not generated
+            up["demos_source"] = art.hash_key({"source": imported})
         ann = self._annotation_hash()
         if ann:
             up["annotations"] = ann
         if step == "pretrain":
             up = {"corpus": art.hash_key(self.key("corpus"))}
-            return art.artifact_key(cfg, SPECS[step], up)
+            return art.artifact_key(cfg, SPECS[step], up, format=_formats()["checkpoint"])
         up["pretrain"] = art.hash_key(self.key("pretrain"))
         if step == "progress":
-            return art.artifact_key(cfg, SPECS[step], up)
+            return art.artifact_key(cfg, SPECS[step], up, format=_formats()["checkpoint"])
         if step in ARRANGEMENTS:
             seed, interface = extra["seed"], extra["interface"]
             if ARRANGEMENT_SPECS[step].init == "direct_original":
@@ -244,7 +259,9 @@ class Runner:
             members = self.train_group(step, seed, interface)
             if len(members) > 1:  # a vmapped program: its members are part of what made it
                 more["group"] = [list(m) for m in members]
-            return art.artifact_key(cfg, SPECS[step], up, seed=seed, interface=interface, **more)
+            # the checkpoint format: folders written by older code are rebuilt, not reused
+            return art.artifact_key(cfg, SPECS[step], up, seed=seed, interface=interface,
+                                    format=_formats()["checkpoint"], **more)
         if step == "eval":
             arrangement = extra["arrangement"]
             ck = self.key(arrangement, seed=extra["seed"], interface=extra["interface"])
@@ -267,6 +284,8 @@ class Runner:
             return art.step_dir(self.out, "pretrain", "corpus")
         if step == "pretrain":
             return art.step_dir(self.out, "pretrain", "ckpt")
+        if step == "source_quality":
+            return art.step_dir(self.out, "pretrain", "quality")
         if step == "progress":
             return art.step_dir(self.out, "progress", "ckpt")
         if step in ARRANGEMENTS:
@@ -336,6 +355,17 @@ class Runner:
 
         folder, _ = self._step("pretrain", self.folder("pretrain"), self.key("pretrain"), build,
                                snapshot=snap)
+        return folder
+
+    def source_quality(self) -> Path:
+        """OUT/pretrain/quality: the source checkpoint on its own first sub-tasks."""
+        corpus_dir, source = self.corpus(), self.pretrain()
+
+        def build(tmp):
+            return _check_source(self, source, corpus_dir, tmp)
+
+        folder, _ = self._step("source check", self.folder("source_quality"),
+                               self.key("source_quality"), build)
         return folder
 
     def progress_model(self) -> Path:
@@ -442,8 +472,9 @@ class Runner:
                 with art.building(self.folder(arrangement, s, i, "ckpt")) as tmp:
                     _save_checkpoint(tmp, results[j], self.cfg, tok,
                                      {"phase": "finetune", "interface": i, "seed": s,
-                                      "init": str(inits[j]), "group": [list(m) for m in members]})
-                    art.write_config(tmp, self.cfg)
+                                      "init": str(inits[j]), "group": [list(m) for m in members]},
+                                     run=self, demos_dir=demos_dir)
+                    _write_step_config(tmp, self.cfg)
                     art.mark_done(tmp, self.key(arrangement, seed=s, interface=i), step=name,
                                   hash_of_config=config_mod.config_hash(self.cfg))
         _drop(snap)
@@ -542,6 +573,8 @@ class Runner:
         if self.opts.only != "eval":
             self.demos()
             self.pretrain()
+            if self.cfg.rollout.source_check_episodes > 0:
+                self.source_quality()
         if self.opts.only != "train":
             self.progress_model()
         for seed, interface in cells:
@@ -617,31 +650,162 @@ class Runner:
 
     # ------------------------------------------------------------------ one checkpoint
 
-    def eval_checkpoint(self, ckpt: Path, interface: str, dest: Path | None = None,
-                        arrangement: str = "eval") -> Path:
+    def eval_checkpoint(self, ckpt: Path, interface: str | None = None, dest: Path | None = None,
+                        arrangement: str = "eval", progress_ckpt: Path | None = None,
+                        pointer: str | None = None) -> Path:
+        """Evaluate one checkpoint folder from its files alone (`checkpoint.load_pretrained`):
+        its weights, model, camera and data settings, prompts, tokenizer and norm stats, with
+        this config's sim and rollout settings (tasks, episodes, seeds, lanes).
+
+        interface: default the checkpoint's own. The stage pointer: the learned one with
+        `progress_ckpt`, or else with OUT/progress/ckpt when --out holds a finished progress
+        model that fits the checkpoint; otherwise the oracle's (the simulator's stage
+        predicates; said in the log, provenance.json and the CSV's pointer column).
+        pointer: "learned" (then a progress model must be found) or "oracle" forces one.
+        Results go to `dest` (default OUT/eval/<interface>, OUT/eval-oracle/<interface>)."""
+        from stagejax.model import checkpoint
+
         ckpt = Path(ckpt)
-        marker = art.read_marker(ckpt)
-        if marker is None:
-            raise ConfigError(f"--ckpt {ckpt}: no complete checkpoint there (no {art.DONE})")
-        progress_ckpt = self.progress_model() if self.opts.only != "train" else None
-        dest = Path(dest) if dest else art.step_dir(self.out, "eval", interface)
-        key = art.artifact_key(self.cfg, SPECS["eval"],
-                               {"ckpt": marker["hash"],
-                                "progress": art.hash_key(self.key("progress"))},
-                               arrangement=arrangement, interface=interface,
-                               ckpt=str(ckpt.resolve()))
+        bundle = checkpoint.load_pretrained(ckpt)
+        interface = interface or bundle.interface.name
+        if interface is None:
+            raise ConfigError(f"--ckpt {ckpt} is a {bundle.phase or 'progress'} model without a "
+                              "policy interface; name one with --interface")
+        cfg = _eval_config(self, bundle)
+        progress, pointer = self._eval_progress(bundle, progress_ckpt, pointer)
+        cfg = dataclasses.replace(cfg, rollout=dataclasses.replace(cfg.rollout, pointer=pointer))
+        er = Runner(cfg, self.opts, self.stream)  # the evaluation's own config
+        er._cache, er._reported = self._cache, self._reported
+        if dest is None:
+            dest = art.step_dir(self.out, "eval" if pointer == "learned" else "eval-oracle",
+                                interface)
+        dest = Path(dest)
+        up = {"ckpt": checkpoint.content_hash(ckpt),
+              "progress": checkpoint.content_hash(progress.path) if progress else "oracle"}
+        if self.opts.annotations:
+            up["annotations"] = self._annotation_hash()
+        key = art.artifact_key(cfg, SPECS["eval"], up, arrangement=arrangement,
+                               interface=interface, format=_formats()["eval"])
+        seed = int((bundle.meta.get("extra") or {}).get("seed", -1))
+        inputs = _standalone_inputs(er, bundle, progress)
 
         def build(tmp):
-            return _run_eval(self, ckpt, progress_ckpt, tmp, interface=interface,
-                                     arrangement=arrangement, seed=marker.get("key", {})
-                                     .get("extra", {}).get("seed", -1))
+            return _run_eval(er, ckpt, progress.path if progress else None, tmp,
+                             interface=interface, arrangement=arrangement, seed=seed,
+                             inputs=inputs)
 
-        folder, sec = self._step(f"eval/{interface}", dest, key, build)
+        folder, sec = er._step(f"eval/{interface}", dest, key, build)
         if sec is None and self.opts.video != "none":
-            _write_videos(self, ckpt, progress_ckpt, folder, interface)
+            _write_videos(er, ckpt, progress.path if progress else None, folder, interface,
+                          inputs=inputs)
         k, n = _success_counts(folder / "episodes.csv")
-        self.log(f"[eval] {interface}: {k}/{n} successes -> {folder / 'episodes.csv'}")
+        self.log(f"[eval] {interface} ({pointer} pointer): {k}/{n} successes -> "
+                 f"{folder / 'episodes.csv'}")
         return folder
+
+    def _eval_progress(self, bundle, progress_ckpt, pointer):
+        """(progress model bundle or None, pointer) of a standalone evaluation."""
+        from stagejax.model import checkpoint
+
+        if pointer is None and self.cfg.rollout.pointer != "learned":
+            pointer = self.cfg.rollout.pointer  # --set rollout.pointer=oracle
+        if progress_ckpt is not None:
+            if pointer == "oracle":
+                raise ConfigError("--pointer oracle does not use a progress model; leave out "
+                                  "--progress-ckpt or --pointer oracle")
+            progress = checkpoint.load_pretrained(progress_ckpt)
+            problem = _progress_mismatch(bundle, progress)
+            if problem:
+                raise ConfigError(f"--progress-ckpt {progress_ckpt} does not fit --ckpt "
+                                  f"{bundle.path}: {problem}")
+            return progress, "learned"
+        if pointer == "oracle":
+            return None, "oracle"
+        own = self.folder("progress")
+        marker = art.read_marker(own)
+        if marker is not None and marker.get("hash") == art.hash_key(self.key("progress")):
+            progress = checkpoint.load_pretrained(own)
+            problem = _progress_mismatch(bundle, progress)
+            if not problem:
+                self.log(f"[eval] progress model: {own}")
+                return progress, "learned"
+            self.log(f"[eval] not using {own}: {problem}")
+        if pointer == "learned":
+            raise ConfigError(f"--pointer learned needs a progress model: pass --progress-ckpt "
+                              f"DIR (the progress/ckpt folder of the run that made --ckpt); "
+                              f"{own} has none that fits")
+        return None, self._oracle_fallback(bundle, own)
+
+    def _oracle_fallback(self, bundle, own: Path) -> str:
+        from stagejax.data.stages import ANNOTATION_SETS
+
+        if bundle.interface.annotations not in ANNOTATION_SETS:  # a user's file: no predicates
+            raise ConfigError(f"--ckpt {bundle.path} was trained on the annotation file "
+                              f"{bundle.interface.annotations!r}, which has no oracle stage "
+                              "predicates: pass --progress-ckpt DIR for the learned pointer")
+        self.log("[eval] no progress model (no --progress-ckpt, none that fits in "
+                 f"{own}): the stage pointer is the oracle's (the simulator's stage "
+                 "predicates); pass --progress-ckpt DIR for the learned pointer")
+        return "oracle"
+
+
+def _eval_config(r: Runner, bundle) -> StudyConfig:
+    """The config a standalone checkpoint is evaluated under: the checkpoint's model (but the
+    evaluator's numerics: compute dtype, sampler steps), camera and data settings (what its
+    inputs were trained on), with this run's sim and rollout settings."""
+    from stagejax.model import checkpoint
+
+    cfg = r.cfg
+    model = dataclasses.replace(bundle.model, **{
+        f: getattr(cfg.model, f) for f in checkpoint._COMPATIBLE_MODEL_FIELDS})
+    kw = {"model": model}
+    if bundle.config is not None:
+        kw["camera"], kw["data"] = bundle.config.camera, bundle.config.data
+    data = kw.get("data", cfg.data)
+    kw["data"] = dataclasses.replace(data, k_max=bundle.interface.k_max, horizon=model.horizon)
+    new = dataclasses.replace(cfg, **kw)
+    before, after = config_mod.to_dict(cfg), config_mod.to_dict(new)
+    diffs = [f"{sec}.{k}" for sec in ("model", "camera", "data")
+             for k in after[sec] if before[sec].get(k) != after[sec][k]]
+    if diffs:
+        r.log(f"[eval] from the checkpoint, not the preset: {', '.join(diffs)}")
+    return new
+
+
+def _progress_mismatch(bundle, progress) -> str | None:
+    """Why a progress model cannot run beside a policy (one prompt table, one set of norm
+    stats and one model config are shared by the rollout), or None."""
+    import numpy as np
+
+    from stagejax.model import checkpoint
+
+    skip = checkpoint._COMPATIBLE_MODEL_FIELDS
+    a, b = config_mod.to_dict(bundle.model), config_mod.to_dict(progress.model)
+    bad = [f"model.{k} {b[k]!r} vs {a[k]!r}" for k in a if k not in skip and a[k] != b[k]]
+    if bad:
+        return "another model config (" + "; ".join(bad) + ")"
+    if progress.tokenizer.fingerprint != bundle.tokenizer.fingerprint:
+        return (f"another tokenizer ({progress.tokenizer.fingerprint} vs "
+                f"{bundle.tokenizer.fingerprint})")
+    for f in dataclasses.fields(bundle.norm_stats):
+        if not np.array_equal(np.asarray(getattr(bundle.norm_stats, f.name)),
+                              np.asarray(getattr(progress.norm_stats, f.name))):
+            return f"other normalisation stats ({f.name} differs)"
+    return None
+
+
+def _standalone_inputs(r: Runner, bundle, progress):
+    """EvalInputs of a standalone checkpoint: everything from its own folder (the prompts'
+    stage phrases from --annotations FILE when one is given)."""
+    from stagejax.model.interfaces import PromptTable
+
+    phrases = [list(p) for p in bundle.interface.stage_phrases]
+    if r.opts.annotations:
+        phrases = _stage_phrases(r, r.folder("demos"))
+    prompts = PromptTable.build(bundle.tokenizer, r.cfg.model,
+                                list(bundle.interface.instructions), phrases)
+    return EvalInputs(prompts, bundle.norm_stats, bundle.params,
+                      bundle.params if progress is None else progress.params, phrases)
 
 
 def _group_name(arrangement: str, members, what: str) -> str:
@@ -703,10 +867,11 @@ TRAIN_LOG = "train_log.json"
 def _formats() -> dict:
     """Format versions of the artifacts whose content changes with the code, not the config."""
     from stagejax.data import demos, pretrain_corpus
+    from stagejax.model import checkpoint
     from stagejax.rollout import csv as rollout_csv
 
     return {"demos": demos.FORMAT, "corpus": pretrain_corpus.FORMAT,
-            "eval": rollout_csv.FORMAT}
+            "eval": rollout_csv.FORMAT, "checkpoint": checkpoint.FORMAT}
 
 
 def _cached(r: Runner, name, make):
@@ -722,20 +887,46 @@ def _scene(r: Runner):
 
 
 def _save_tokenizer(folder: Path, tok) -> None:
-    art.atomic_write_json(Path(folder) / TOKENIZER_FILE,
-                          {"words": list(tok.words), "fingerprint": tok.fingerprint})
+    from stagejax.model import checkpoint
+
+    checkpoint.save_tokenizer(folder, tok)
 
 
 def _load_tokenizer(folder: Path):
-    from stagejax.model.tokenizer import Tokenizer
+    from stagejax.model import checkpoint
 
-    path = Path(folder) / TOKENIZER_FILE
+    return checkpoint.load_tokenizer(folder)
+
+
+def _write_step_config(folder: Path, cfg: StudyConfig) -> None:
+    """A step folder's config.json; a checkpoint's own config.json (the same resolved config
+    plus its `interface` and `checkpoint` sections) is kept."""
+    from stagejax.model import checkpoint
+
+    path = Path(folder) / checkpoint.CONFIG_FILE
     try:
-        words = json.loads(path.read_text())["words"]
-    except (FileNotFoundError, json.JSONDecodeError, KeyError) as e:
-        raise ConfigError(f"{path}: missing or unreadable tokenizer ({e}); rebuild the "
-                          "checkpoint (delete its folder)") from None
-    return Tokenizer(words=tuple(words))
+        if "checkpoint" in json.loads(path.read_text()):
+            return
+    except (FileNotFoundError, json.JSONDecodeError, TypeError):
+        pass
+    art.write_config(folder, cfg)
+
+
+def _interface_spec(r: Runner, interface: str | None, demos_dir: Path | None):
+    """The interface a checkpoint records: its name and the LIBERO-10 prompts it runs with
+    (the annotation in use when there are demos, else the selected set's phrases)."""
+    from stagejax.data.stages import annotation_set
+    from stagejax.model.checkpoint import InterfaceSpec
+    from stagejax.model.tokenizer import task_languages
+
+    if demos_dir is None:
+        phrases, source = annotation_set(r.cfg.data.annotations).phrases, r.cfg.data.annotations
+    else:
+        phrases = _stage_phrases(r, demos_dir)
+        source = (Path(r.opts.annotations).name if r.opts.annotations
+                  else r.cfg.data.annotations)
+    return InterfaceSpec(interface, r.cfg.data.k_max, tuple(task_languages()),
+                         tuple(tuple(p) for p in phrases), source)
 
 
 def _annotations_path(r: Runner, demos_dir: Path) -> Path:
@@ -810,13 +1001,23 @@ def _load_params(ckpt: Path, cfg: StudyConfig):
     return checkpoint.load(ckpt, cfg).params
 
 
-def _save_checkpoint(folder: Path, result, cfg: StudyConfig, tok, extra: dict) -> dict:
+def _save_checkpoint(folder: Path, result, cfg: StudyConfig, tok, extra: dict, *,
+                     run: Runner, demos_dir: Path | None, norm_stats=None) -> dict:
+    """A standalone checkpoint (weights, config + interface, tokenizer, norm stats; the
+    optimizer state under training_state/) and its training log. norm_stats: default the
+    fine-tuning demos' (those of `demos_dir`); the interface: `extra`'s phase and interface,
+    with the prompts of `_interface_spec`."""
     from stagejax.model import checkpoint, train
 
-    # checkpoint.save publishes the folder as a whole (replacing it), so the log and the
-    # tokenizer go in afterwards.
-    checkpoint.save(folder, result.params, result.opt_state, int(result.step), cfg, extra)
-    _save_tokenizer(folder, tok)
+    if norm_stats is None:
+        norm_stats = _finetune_data(run, demos_dir)[1]
+    name = {"pretrain": "original", "progress": None}.get(extra.get("phase"),
+                                                          extra.get("interface"))
+    interface = _interface_spec(run, name, demos_dir)
+    # checkpoint.save publishes the folder as a whole (replacing it), so the log goes in
+    # afterwards.
+    checkpoint.save(folder, result.params, result.opt_state, int(result.step), cfg, extra,
+                    tokenizer=tok, norm_stats=norm_stats, interface=interface)
     log = result.log
     train.write_log(Path(folder) / TRAIN_LOG, log)
     return {"train_steps": int(result.step),
@@ -866,7 +1067,22 @@ def _train_pretrain(r: Runner, corpus_dir: Path, tmp: Path, snapshot=None) -> di
                          cfg.train.pretrain_steps, cfg.train.pretrain_seed, None,
                          lr=cfg.train.pretrain_lr, name="pretrain", snapshot=snapshot,
                          **_watch(r, snapshot, tmp))
-    return _save_checkpoint(tmp, result, cfg, tok, {"phase": "pretrain"})
+    # Its interface: the LIBERO-10 prompts it is evaluated with (the selected set's phrases;
+    # the pretraining corpus prompts are never LIBERO's).
+    return _save_checkpoint(tmp, result, cfg, tok, {"phase": "pretrain"}, run=r,
+                            demos_dir=None, norm_stats=corpus.norm_stats)
+
+
+def _check_source(r: Runner, source: Path, corpus_dir: Path, tmp: Path) -> dict:
+    from stagejax.experiment import source_quality as sq
+
+    res = sq.measure(_scene(r), _load_params(source, r.cfg), _load_tokenizer(source),
+                     corpus_dir, r.cfg, log=r.log)
+    art.atomic_write_json(Path(tmp) / sq.FILE, res)
+    art.atomic_write_text(Path(tmp) / "source_quality.md", sq.markdown(res))
+    r.log(f"[source check] first sub-task done in {res['mean_success']:.0%} of "
+          f"{sum(v['episodes'] for v in res['per_task'].values())} episodes")
+    return {"mean_success": res["mean_success"]}
 
 
 def _train_progress(r: Runner, demos_dir: Path, source: Path, tmp: Path, snapshot=None) -> dict:
@@ -881,7 +1097,8 @@ def _train_progress(r: Runner, demos_dir: Path, source: Path, tmp: Path, snapsho
     result = train.train(params, mask, "progress", dataset, prompts, "original", cfg,
                          cfg.train.progress_steps, cfg.train.progress_seed, None,
                          name="progress", snapshot=snapshot, **_watch(r, snapshot, tmp))
-    return _save_checkpoint(tmp, result, cfg, tok, {"phase": "progress"})
+    return _save_checkpoint(tmp, result, cfg, tok, {"phase": "progress"}, run=r,
+                            demos_dir=demos_dir)
 
 
 def _train_finetune(r: Runner, demos_dir: Path, init_ckpt: Path, tmp: Path, interface: str,
@@ -899,7 +1116,7 @@ def _train_finetune(r: Runner, demos_dir: Path, init_ckpt: Path, tmp: Path, inte
                          **_watch(r, snapshot, tmp))
     return _save_checkpoint(tmp, result, cfg, tok,
                             {"phase": "finetune", "interface": interface, "seed": seed,
-                             "init": str(init_ckpt)})
+                             "init": str(init_ckpt)}, run=r, demos_dir=demos_dir)
 
 
 def _train_group(r: Runner, demos_dir: Path, inits: list[Path], members, steps: int,
@@ -945,15 +1162,31 @@ def _eval_inputs(r: Runner, ckpt: Path):
     return _scene(r), prompts, NormStats.load(demos_dir / "norm_stats.json")
 
 
-def _run_eval(r: Runner, ckpt: Path, progress_ckpt: Path, tmp: Path, *, interface: str,
-              arrangement: str, seed: int) -> dict:
+class EvalInputs(NamedTuple):
+    """What an evaluation of one checkpoint runs with, when it does not come from the run
+    folder (a standalone checkpoint; progress_params are the policy's for the oracle
+    pointer, which never runs them)."""
+
+    prompts: Any
+    norm_stats: Any
+    params: dict
+    progress_params: dict
+    phrases: list
+
+
+def _run_eval(r: Runner, ckpt: Path, progress_ckpt: Path | None, tmp: Path, *, interface: str,
+              arrangement: str, seed: int, inputs: EvalInputs | None = None) -> dict:
     import time as _time
 
     from stagejax import rollout
 
     cfg = r.cfg
-    scene, prompts, norm = _eval_inputs(r, ckpt)
-    params, progress_params = _load_params(ckpt, cfg), _load_params(progress_ckpt, cfg)
+    if inputs is None:
+        scene, prompts, norm = _eval_inputs(r, ckpt)
+        params, progress_params = _load_params(ckpt, cfg), _load_params(progress_ckpt, cfg)
+    else:
+        scene, prompts, norm = _scene(r), inputs.prompts, inputs.norm_stats
+        params, progress_params = inputs.params, inputs.progress_params
     kwargs = r._with_devices(rollout.evaluate, {"n_envs": cfg.rollout.n_envs, "log": r.log,
                                                 "label": f"{arrangement} {seed} {interface}"})
     t0 = _time.perf_counter()
@@ -963,7 +1196,7 @@ def _run_eval(r: Runner, ckpt: Path, progress_ckpt: Path, tmp: Path, *, interfac
     summary = _write_eval(r, records, ckpt, progress_ckpt, tmp, interface=interface,
                           arrangement=arrangement, seed=seed, eval_s=eval_s)
     if r.opts.video != "none":
-        _write_videos(r, ckpt, progress_ckpt, tmp, interface)
+        _write_videos(r, ckpt, progress_ckpt, tmp, interface, inputs=inputs)
     return summary
 
 
@@ -1026,7 +1259,8 @@ def _write_eval(r: Runner, records, ckpt: Path, progress_ckpt: Path, tmp: Path, 
                                        interface=interface))
         if arrangement in ARRANGEMENTS else None,
         study_config_hash=config_mod.config_hash(cfg), checkpoint=str(ckpt),
-        progress_checkpoint=str(progress_ckpt), interface=interface, arrangement=arrangement,
+        progress_checkpoint=None if progress_ckpt is None else str(progress_ckpt),
+        pointer=cfg.rollout.pointer, interface=interface, arrangement=arrangement,
         train_seed=seed, **extra))
     summary = _eval_summary(cfg, [records], eval_s)
     if group is not None:  # the seconds were spent on every member: rates of the program
@@ -1062,7 +1296,8 @@ def _load_records(path: Path):
     return EpisodeRecords(**fields)
 
 
-def _write_videos(r: Runner, ckpt: Path, progress_ckpt: Path, eval_dir: Path, interface: str):
+def _write_videos(r: Runner, ckpt: Path, progress_ckpt: Path | None, eval_dir: Path,
+                  interface: str, inputs: EvalInputs | None = None):
     """Videos of the chosen episodes (`--video failures|all`) into eval_dir/videos; a marker
     per mode lets a later run with videos fill in a reused evaluation."""
     from stagejax.data.dataset import NormStats
@@ -1073,12 +1308,17 @@ def _write_videos(r: Runner, ckpt: Path, progress_ckpt: Path, eval_dir: Path, in
                            and (eval_dir / "videos" / ".all.done").exists()):
         return
     cfg, demos_dir = r.cfg, r.folder("demos")
-    tok = _load_tokenizer(ckpt)
+    if inputs is None:
+        tok = _load_tokenizer(ckpt)
+        inputs = EvalInputs(_task_prompts(r, tok, demos_dir),
+                            NormStats.load(demos_dir / "norm_stats.json"),
+                            _load_params(ckpt, cfg), _load_params(progress_ckpt, cfg),
+                            _stage_phrases(r, demos_dir))
     kwargs = r._with_devices(video.save_videos, {"n_envs": cfg.rollout.n_envs, "log": r.log,
-                                                 "phrases": _stage_phrases(r, demos_dir)})
+                                                 "phrases": inputs.phrases})
     paths = video.save_videos(
-        _scene(r), _load_params(ckpt, cfg), _load_params(progress_ckpt, cfg), interface,
-        _task_prompts(r, tok, demos_dir), NormStats.load(demos_dir / "norm_stats.json"), cfg,
-        _load_records(eval_dir / RECORDS_FILE), eval_dir / "videos", r.opts.video, **kwargs)
+        _scene(r), inputs.params, inputs.progress_params, interface, inputs.prompts,
+        inputs.norm_stats, cfg, _load_records(eval_dir / RECORDS_FILE), eval_dir / "videos",
+        r.opts.video, **kwargs)
     art.atomic_write_json(marker, {"videos": [p.name for p in paths]})
     r.log(f"[video] {len(paths)} video(s) in {eval_dir / 'videos'}")

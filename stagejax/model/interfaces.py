@@ -1,12 +1,13 @@
 """The one place that maps (interface, task text, stage phrase, pointer k, K_max, state) to
 model inputs. Nothing else in the project branches on the interface.
 
-Interface codes (order of `config.INTERFACES`), a traced int so all three can be vmapped:
-  0 original     task tokens;               state64 = [s_1..s_8, 0, 0, ...]
-  1 taskctx      task + active phrase;      state64 = [s_1..s_8, 0, 0, ...]
-  2 stage_state  task tokens;               state64 = [s_1..s_8, z, 0, ...]
-with z = clip(2 (k - 1) / (K_max - 1) - 1, -1, 1) for the one-based pointer k. z is never
-normalised by the task's own K_tau (paper, Ordinal Stage-State interface).
+Each interface is a record in `stagejax.interface_registry`; its code (registration order,
+a traced int so all of them can be vmapped) selects what its record's `prompt` and `state` say:
+  prompt "task"         task tokens            state "none"   state64 = [s_1..s_8, 0, 0, ...]
+  prompt "task+phrase"  task + active phrase   state "z"      state64 = [s_1..s_8, z, 0, ...]
+The study's three: 0 original (task, none), 1 taskctx (task+phrase, none), 2 stage_state
+(task, z), with z = clip(2 (k - 1) / (K_max - 1) - 1, -1, 1) for the one-based pointer k.
+z is never normalised by the task's own K_tau (paper, Ordinal Stage-State interface).
 The progress model always reads task + active phrase and the eight state values.
 """
 
@@ -18,24 +19,34 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from stagejax.config import INTERFACES
+from stagejax import interface_registry as registry
 from stagejax.data import dataset
 from stagejax.data.stages import K_MAX
 from stagejax.errors import InputError
 
-ORIGINAL, TASKCTX, STAGE_STATE = 0, 1, 2
-assert INTERFACES == ("original", "taskctx", "stage_state")
+# The kinds of prompt and state this module builds; a record with another kind needs a branch
+# in `policy_inputs` first.
+_HANDLED = (("task", "task+phrase"), ("none", "z"))
+if _HANDLED != (registry.PROMPTS, registry.STATES):
+    raise ImportError(f"model.interfaces builds prompts {_HANDLED[0]} and states {_HANDLED[1]}, "
+                      f"the registry has {registry.PROMPTS} and {registry.STATES}")
 
 
 def interface_code(name_or_code) -> int:
+    names = registry.names()
     if isinstance(name_or_code, str):
-        if name_or_code not in INTERFACES:
-            raise InputError(f"unknown interface {name_or_code!r}; choose from {list(INTERFACES)}")
-        return INTERFACES.index(name_or_code)
+        if name_or_code not in names:
+            raise InputError(f"unknown interface {name_or_code!r}; choose from {list(names)}")
+        return names.index(name_or_code)
     code = int(name_or_code)
-    if not 0 <= code < len(INTERFACES):
-        raise InputError(f"interface code {code} out of range 0..{len(INTERFACES) - 1}")
+    if not 0 <= code < len(names):
+        raise InputError(f"interface code {code} out of range 0..{len(names) - 1}")
     return code
+
+
+def _by_code(field: str, value: str):
+    """bool (num_interfaces,): which codes' records have `field == value` (read when traced)."""
+    return jnp.asarray([getattr(r, field) == value for r in registry.records()])
 
 
 def z_value(k, k_max: int = K_MAX):
@@ -107,9 +118,10 @@ def policy_inputs(interface, prompts: PromptTable, prompt_id, k, state8, k_max: 
     interface = jnp.asarray(interface, jnp.int32)
     task_tok = prompts.task_tokens[prompt_id]
     stage_tok = _stage_row(prompts, prompt_id, k if phrase_k is None else phrase_k)
-    use_phrase = jnp.broadcast_to(interface == TASKCTX, (task_tok.shape[0],))
+    use_phrase = jnp.broadcast_to(_by_code("prompt", "task+phrase")[interface],
+                                  (task_tok.shape[0],))
     tokens = jnp.where(use_phrase[:, None], stage_tok, task_tok)
-    use_z = jnp.broadcast_to(interface == STAGE_STATE, (task_tok.shape[0],))
+    use_z = jnp.broadcast_to(_by_code("state", "z")[interface], (task_tok.shape[0],))
     slot9 = jnp.where(use_z, z_value(k, k_max), 0.0)
     return tokens, pad_state(state8, slot9, max_state_dim)
 

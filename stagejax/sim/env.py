@@ -186,19 +186,35 @@ def reset(scene: Scene, task_id, init: InitState) -> EnvState:
                     state.attached, state.attach_pos, state.attach_mat)
 
 
-def step(scene: Scene, state: EnvState, action) -> EnvState:
+# Parts of `step` that benchmarks/sim_profile.py can switch off to time them (never used by
+# the study: with the default `off=()` the step is the env as documented).
+STEP_PARTS = ("controller", "interpolation", "grasp")
+
+
+def step(scene: Scene, state: EnvState, action, off: tuple = ()) -> EnvState:
+    """One control step. `off` (static, for profiling only) names STEP_PARTS to skip:
+    "controller" holds the arm (no IK), "interpolation" puts the hand at its end pose for every
+    substep, "grasp" drops the grasp assist (and the pinning of unused slots)."""
+    bad = [p for p in off if p not in STEP_PARTS]
+    if bad:
+        from stagejax.errors import ConfigError
+
+        raise ConfigError(f"env.step off={bad}: choose from {list(STEP_PARTS)}")
     cfg = scene.cfg
     m = model_for_task(scene, state.task_id)
     tp = task_params_for(scene, state.task_id)
     a = jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
     # --- controller: delta eef pose (OSC_POSE semantics) -> IK -> new joint angles
     lp0, lr0 = _hand_from_q(state.arm_q, tp.robot_base)
-    p_eef, r_eef = lp0[10], lr0[10]
-    p_goal = jnp.clip(p_eef + cfg.pos_scale * a[:3], tp.ws_lo, tp.ws_hi)
-    r_goal = robot.axis_angle_to_mat(cfg.rot_scale * a[3:6]) @ r_eef
-    moving = jnp.any(a[:6] != 0)
-    q_new = jnp.where(moving, robot.ik(state.arm_q, tp.robot_base, p_goal, r_goal), state.arm_q)
-    lp1, lr1 = _hand_from_q(q_new, tp.robot_base)
+    if "controller" in off:
+        q_new, lp1, lr1 = state.arm_q, lp0, lr0
+    else:
+        p_eef, r_eef = lp0[10], lr0[10]
+        p_goal = jnp.clip(p_eef + cfg.pos_scale * a[:3], tp.ws_lo, tp.ws_hi)
+        r_goal = robot.axis_angle_to_mat(cfg.rot_scale * a[3:6]) @ r_eef
+        moving = jnp.any(a[:6] != 0)
+        q_new = jnp.where(moving, robot.ik(state.arm_q, tp.robot_base, p_goal, r_goal), state.arm_q)
+        lp1, lr1 = _hand_from_q(q_new, tp.robot_base)
     h0p, h1p = lp0[9], lp1[9]
     h0q, h1q = robot.mat_to_quat(lr0[9]), robot.mat_to_quat(lr1[9])
     h1q = h1q * jnp.sign(jnp.dot(h0q, h1q) + 1e-12)
@@ -207,21 +223,39 @@ def step(scene: Scene, state: EnvState, action) -> EnvState:
     ctrl = jnp.array([FINGER_OPEN, -FINGER_OPEN]) * open_frac
     n = cfg.substeps
     attached = state.attached
+    grasp = "grasp" not in off
 
-    def sub(d, i):
-        alpha = (i + 1.0) / n
-        hp = h0p + alpha * (h1p - h0p)
-        hq = h0q + alpha * (h1q - h0q)
-        hq = hq / jnp.linalg.norm(hq)
-        lp = lp0 + alpha * (lp1 - lp0)
-        d = _set_mocap(scene, d, lp, lr1, hp, hq)  # link visuals: end orientation is fine
-        d = d.replace(ctrl=ctrl)
-        d = mjx.step(_hand_model(scene, m, hp, hq), d)
-        mask, pos, quat = _slot_targets(scene, attached, state.attach_pos, state.attach_mat, hp,
-                                        robot.quat_to_mat(hq), tp.slot_in_use)
-        return _override_slots(scene, d, mask, pos, quat), None
+    if "interpolation" in off:
+        d0 = _set_mocap(scene, state.data, lp1, lr1, h1p, h1q).replace(ctrl=ctrl)
+        m_end = _hand_model(scene, m, h1p, h1q)
+        targets = _slot_targets(scene, attached, state.attach_pos, state.attach_mat, h1p,
+                                robot.quat_to_mat(h1q), tp.slot_in_use)
 
-    d, _ = jax.lax.scan(sub, state.data, jnp.arange(n, dtype=jnp.float32))
+        def sub(d, i):
+            d = mjx.step(m_end, d)
+            return (_override_slots(scene, d, *targets) if grasp else d), None
+    else:
+        d0 = state.data
+
+        def sub(d, i):
+            alpha = (i + 1.0) / n
+            hp = h0p + alpha * (h1p - h0p)
+            hq = h0q + alpha * (h1q - h0q)
+            hq = hq / jnp.linalg.norm(hq)
+            lp = lp0 + alpha * (lp1 - lp0)
+            d = _set_mocap(scene, d, lp, lr1, hp, hq)  # link visuals: end orientation is fine
+            d = d.replace(ctrl=ctrl)
+            d = mjx.step(_hand_model(scene, m, hp, hq), d)
+            if not grasp:
+                return d, None
+            mask, pos, quat = _slot_targets(scene, attached, state.attach_pos, state.attach_mat, hp,
+                                            robot.quat_to_mat(hq), tp.slot_in_use)
+            return _override_slots(scene, d, mask, pos, quat), None
+
+    d, _ = jax.lax.scan(sub, d0, jnp.arange(n, dtype=jnp.float32))
+    if not grasp:
+        return EnvState(d, state.task_id, state.t + 1, q_new, g, jnp.int32(-1), state.attach_pos,
+                        state.attach_mat)
     # --- grasp assist: attach on close when both pads touch one object, release on open
     touch = pads_touch(scene, m, d) & tp.slot_in_use
     gap = d.qpos[scene.ids.finger_qadr[0]] - d.qpos[scene.ids.finger_qadr[1]]
