@@ -152,8 +152,8 @@ def main(argv=None) -> int:
                         art.mark_done(tmp, {"recipe": name, "step": done}, step=f"curve {name}")
 
             t1 = time.perf_counter()
-            res = train.train(params, mask, "flow", dataset, prompts, "original", cfg, steps,
-                              SEED, None, name=f"curve {name}", snapshot=snap, on_chunk=keep)
+            res = train.train(params, mask, loss_name="flow", dataset=dataset, prompts=prompts,
+                              interface="original", cfg=cfg, steps=steps, seed=SEED, name=f"curve {name}", snapshot=snap, on_chunk=keep)
             Path(snap.path).unlink(missing_ok=True)
             rec.update(train_wall_s=round(time.perf_counter() - t1, 1),
                        train_steps_per_s=round(float(res.log["steps_per_s"]), 2),

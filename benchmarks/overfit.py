@@ -179,8 +179,8 @@ def run_probe(*, task: int, demos: int = 8, steps: int = 4000, batch: int = 32, 
         t0 = time.perf_counter()
         params = policy.init(jax.random.PRNGKey(seed), cfg.model)
         mask = policy.trainable_mask(params, "pretrain")  # everything trainable: from scratch
-        result = train.train(params, mask, "flow", dataset, prompts, "original", cfg, steps, seed,
-                             None, lr=lr, batch_size=batch, name=f"overfit task {task}")
+        result = train.train(params, mask, loss_name="flow", dataset=dataset, prompts=prompts,
+                             interface="original", cfg=cfg, steps=steps, seed=seed, lr=lr, batch_size=batch, name=f"overfit task {task}")
         params = result.params
         timings["train_s"] = time.perf_counter() - t0
         timings["train_steps_per_s"] = result.log["steps_per_s"]

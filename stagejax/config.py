@@ -15,6 +15,7 @@ import json
 from dataclasses import dataclass, field
 
 from stagejax import interface_registry
+from stagejax._host import NUM_TASKS
 from stagejax.errors import ConfigError
 
 # From the interface registry (one record per interface): INTERFACES is the order when this
@@ -78,7 +79,7 @@ class DataConfig:
     max_attempts: int = 4  # regeneration rounds for failed demos before giving up
     expert_eval_episodes: int = 50  # init states per set (sampled, LIBERO's) for expert success
     corpus_seed: int = 1  # key for the pretraining corpus's sampled init states (not demo_seed)
-    tasks: tuple[int, ...] = tuple(range(10))  # tasks with demos (all ten but in tiny presets)
+    tasks: tuple[int, ...] = tuple(range(NUM_TASKS))  # tasks with demos (fewer in tiny presets)
     # Tasks whose experts step side by side in one batch (a killed run resumes per group). A
     # GPU is latency-bound, so ten tasks cost about one; a CPU is throughput-bound and a shared
     # batch runs until its longest task ends, so CPU presets take one task at a time.
@@ -160,7 +161,7 @@ class RolloutConfig:
     rollout_seed: int = 7001
     n_envs: int = 10  # envs stepped together; results do not depend on it
     episodes_per_task: int = 50
-    tasks: tuple[int, ...] = tuple(range(10))
+    tasks: tuple[int, ...] = tuple(range(NUM_TASKS))
     # Envs computed side by side in one compiled step (n_envs is rounded up to a multiple,
     # per device). XLA rounds a matmul row differently for different batch widths, so records
     # are bitwise independent of n_envs and device count only for a fixed `lanes`; 0 vmaps
@@ -234,8 +235,8 @@ def _cpu() -> StudyConfig:
 
     Not the study's scale (see PRESET_ABOUT): tasks 2 and 5 only, 32x32 cameras, width 64, a
     4-block DiT (the `paper` preset keeps the design's 32), 5 episodes per task and cell.
-    Fewer tasks with more steps each: 10 demos a task, a 2,000-step source checkpoint and 700
-    fine-tune steps at lr 3e-4 (150 steps over ten tasks learned nothing: every cell 0/10).
+    Fewer tasks with more steps each: 10 demos a task, a 3,000-step source checkpoint and
+    1,200 fine-tune steps at lr 3e-4 (150 steps over ten tasks learned nothing: every cell 0/10).
     """
     return StudyConfig(
         name="cpu",
@@ -244,8 +245,8 @@ def _cpu() -> StudyConfig:
                         tasks=(2, 5), tasks_per_batch=1, expert_eval_episodes=12),
         model=ModelConfig(width=64, heads=4, encoder_layers=1, dit_layers=4, patch=8),
         train=TrainConfig(
-            batch_size=32, lr=3e-4, pretrain_steps=2000, progress_steps=200, direct_steps=700,
-            continuation_steps=140, log_every=50,
+            batch_size=32, lr=3e-4, pretrain_steps=3000, progress_steps=200, direct_steps=1200,
+            continuation_steps=240, log_every=50,
         ),
         # Both tasks' episodes side by side in one vmapped lane group of 10. The source
         # check is skipped (0 episodes): its own compile would cost minutes of the budget.

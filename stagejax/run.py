@@ -22,11 +22,11 @@ from pathlib import Path
 
 from stagejax import config as config_mod
 from stagejax import interface_registry
+from stagejax._host import NUM_INIT_STATES, NUM_TASKS, select_devices
 from stagejax.errors import ConfigError, StagejaxError, UnknownTaskError
 
 COMMANDS = ("scenes", "demos", "pretrain", "progress", "direct", "continuation", "matched", "eval",
             "report", "export")
-NUM_TASKS = 10
 EXIT_USER_ERROR = 2
 ANNOTATIONS_HELP = ("stage annotations: a set name, study (default: one stage per subgoal + "
                     "Retract arms, as the study's Table 1) or fine (every pick apart from its "
@@ -101,7 +101,8 @@ def parse_tasks(text: str) -> tuple[int, ...]:
         try:
             t = int(item)
         except ValueError:
-            raise UnknownTaskError(f"unknown task {item!r}: LIBERO-10 task ids are integers 0..9")
+            raise UnknownTaskError(f"unknown task {item!r}: LIBERO-10 task ids are integers "
+                                   f"0..{NUM_TASKS - 1}")
         if not 0 <= t < NUM_TASKS:
             raise UnknownTaskError(f"unknown task {t}: LIBERO-10 has tasks 0..{NUM_TASKS - 1}")
         tasks.append(t)
@@ -169,9 +170,9 @@ def resolve_config(args) -> config_mod.StudyConfig:
     if getattr(args, "pointer", None):
         rollout["pointer"] = args.pointer
     if _positive("--episodes", getattr(args, "episodes", None)) is not None:
-        if args.episodes > 50:
-            raise ConfigError(f"--episodes {args.episodes}: LIBERO has 50 evaluation init states "
-                              "per task")
+        if args.episodes > NUM_INIT_STATES:
+            raise ConfigError(f"--episodes {args.episodes}: LIBERO has {NUM_INIT_STATES} "
+                              "evaluation init states per task")
         rollout["episodes_per_task"] = args.episodes
     if _positive("--n-envs", getattr(args, "n_envs", None)) is not None:
         rollout["n_envs"] = args.n_envs
@@ -295,8 +296,10 @@ def build_parser() -> argparse.ArgumentParser:
                  "OUT/eval/<interface> (OUT/eval-oracle/<interface> for the oracle pointer)."),
     ):
         sp = add(name, text)
-        sp.add_argument("--tasks", default=None, help="comma-separated task ids (0..9)")
-        sp.add_argument("--episodes", type=int, default=None, help="episodes per task (<= 50)")
+        sp.add_argument("--tasks", default=None,
+                        help=f"comma-separated task ids (0..{NUM_TASKS - 1})")
+        sp.add_argument("--episodes", type=int, default=None,
+                        help=f"episodes per task (<= {NUM_INIT_STATES})")
         sp.add_argument("--n-envs", type=int, default=None,
                         help="episodes stepped together (results do not depend on it)")
         sp.add_argument("--video", choices=("none", "failures", "all"), default="none",
@@ -479,7 +482,7 @@ def _dispatch(args, start_log=lambda out: None) -> int:
     out = args.out or default_out(cfg)
     enable_compilation_cache(out)
     if args.devices is not None:
-        _check_devices(args.devices)
+        select_devices(args.devices)
     start_log(out)  # after the checks above: a refused command leaves no folder behind
 
     from stagejax.experiment import runner
@@ -560,15 +563,6 @@ def _import_lerobot(r, args) -> None:
         art.mark_done(tmp, r.key("demos"), step="demos",
                       hash_of_config=config_mod.config_hash(r.cfg), source=manifest["source"])
     r.log(f"[demos] {folder} ready")
-
-
-def _check_devices(n: int) -> None:
-    import jax
-
-    devices = jax.devices()
-    if not 1 <= n <= len(devices):
-        raise ConfigError(f"--devices {n}: this machine has {len(devices)} visible "
-                          f"{devices[0].platform} device(s); choose 1..{len(devices)}")
 
 
 def _preset_name(name: str) -> str:

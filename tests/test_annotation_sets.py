@@ -257,7 +257,8 @@ def test_assembled_run_names_its_annotation_set_in_the_report(tmp_path):
     note = ("Stage annotations: set `fine` (K_tau per task 0:5 1:5 2:4 3:4 4:5 5:3 6:5 7:5 "
             "8:5 9:6; K_max 6).")
     assert note in (csv_path.parent / "table.md").read_text()
-    # the header's paragraphs: the preset's note, the learning target, then the annotations
-    head = (csv_path.parent / "report.md").read_text().split("\n\n")[1:4]
-    assert head[0].startswith("Preset `smoke`") and head[1].startswith("**Learning target")
-    assert head[2] == note
+    # the header's paragraphs: the preset's note (smoke has no learning target), then the
+    # annotations
+    head = (csv_path.parent / "report.md").read_text().split("\n\n")[1:3]
+    assert head[0].startswith("Preset `smoke`")
+    assert head[1] == note

@@ -274,7 +274,7 @@ def test_real_scene_agentview_task0():
     def look(i):
         s = env.reset(scene, 0, i)
         inp = env.render_inputs(scene, s)._replace(geom_type=gt)
-        obs = camera.observe(scene, s, dataclasses.replace(config.CameraConfig(), resolution=res))
+        obs = env.observe(scene, s, dataclasses.replace(config.CameraConfig(), resolution=res))
         return camera.render(inp, res), camera.raycast(inp, res), inp.cam_pos, inp.cam_xmat, obs
 
     img, (depth, gid, _), cam_pos, cam_xmat, obs = jax.device_get(look(init))

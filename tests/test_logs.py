@@ -51,7 +51,8 @@ def test_train_writes_jsonl_as_it_goes_and_resumes_consistently(tmp_path):
     seen = []  # lines in the file after each chunk: it is written while training runs
     snap = train.Snapshot(str(tmp_path / "s.snapshot"), "run-a", every_s=0.0)
     tb = tmp_path / "tb"
-    first = train.train(params, mask, "flow", DATA, PROMPTS, 2, CFG, 6, 101,
+    first = train.train(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS,
+                        interface=2, cfg=CFG, steps=6, seed=101,
                         sample_fn=sample_uniform, snapshot=snap, jsonl_path=jsonl,
                         tensorboard=tb, on_chunk=lambda done, s: seen.append(len(_lines(jsonl))))
     assert seen == [1, 2, 3]  # 6 steps, log_every 2: one line per chunk, appended each time
@@ -66,7 +67,8 @@ def test_train_writes_jsonl_as_it_goes_and_resumes_consistently(tmp_path):
     # 6. The stale file also carries a line past it, as a killed run's file would.
     with open(jsonl, "a") as f:
         f.write(json.dumps({"step": 8, "stale": True}) + "\n")
-    resumed = train.train(params, mask, "flow", DATA, PROMPTS, 2, CFG, 6, 101,
+    resumed = train.train(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS,
+                          interface=2, cfg=CFG, steps=6, seed=101,
                           sample_fn=sample_uniform, snapshot=snap, jsonl_path=jsonl,
                           tensorboard=tb)
     assert resumed.log["resumed_at_step"] == 4

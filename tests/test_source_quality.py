@@ -60,6 +60,13 @@ def test_learning_target_line(counts, met, words):
     assert words in line
 
 
+def test_learning_target_per_preset():
+    res = report.Results(_rows("direct", _original_rates((3, 4))))  # 35%
+    assert "Learning target not met" in report.learning_target_note(res, "paper")
+    assert "Learning target met" in report.learning_target_note(res, "cpu")  # >= 20%
+    assert report.learning_target_note(res, "smoke") == ""
+
+
 def test_report_shows_the_source_check_and_target(tmp_path):
     from stagejax.rollout.csv import write_rows
 

@@ -56,8 +56,9 @@ def _moved(a, b):
 def test_frozen_params_bit_identical_trainable_moved(phase, loss, tmp_path):
     params = policy.init(jax.random.PRNGKey(0), CFG.model)
     mask = policy.trainable_mask(params, phase)
-    res = train.train(params, mask, loss, DATA, PROMPTS, [0, 1, 2], CFG, 3, 101,
-                      tmp_path / "log.json", sample_fn=sample_uniform)
+    res = train.train(params, mask, loss_name=loss, dataset=DATA, prompts=PROMPTS,
+                      interface=[0, 1, 2], cfg=CFG, steps=3, seed=101,
+                      log_path=tmp_path / "log.json", sample_fn=sample_uniform)
     moved = _moved(params, res.params)
     flat_m = jax.tree_util.tree_leaves_with_path(mask)
     flat_moved = jax.tree_util.tree_leaves(moved)
@@ -100,9 +101,11 @@ def test_lr_schedule_warmup_then_cosine():
 def test_train_many_matches_separate_runs():
     params = policy.init(jax.random.PRNGKey(0), CFG.model)
     mask = policy.trainable_mask(params, "finetune")
-    many = train.train_many(params, mask, "flow", DATA, PROMPTS, [0, 2], CFG, 2, [101, 202],
+    many = train.train_many(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS,
+                            interfaces_=[0, 2], cfg=CFG, steps=2, seeds=[101, 202],
                             sample_fn=sample_uniform)
-    one = train.train(params, mask, "flow", DATA, PROMPTS, 2, CFG, 2, 202,
+    one = train.train(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS,
+                      interface=2, cfg=CFG, steps=2, seed=202,
                       sample_fn=sample_uniform)
     np.testing.assert_allclose(np.asarray(many.log["loss"])[:, 1], one.log["loss"], rtol=2e-4)
     a = train.member(many.params, 1)["dit"]["blocks"]["self_a"]["attn"]["q"]["w"]
@@ -127,8 +130,9 @@ data = synthetic_dataset(8, cfg.camera.resolution)
 params = policy.init(jax.random.PRNGKey(0), cfg.model)
 mask = policy.trainable_mask(params, "finetune")
 def run(devs):
-    return train.train_many(params, mask, "flow", data, prompts, [0, 1, 2], cfg, 3,
-                            [101, 202, 303], sample_fn=sample_uniform, devices=devs)
+    return train.train_many(params, mask, loss_name="flow", dataset=data, prompts=prompts,
+                            interfaces_=[0, 1, 2], cfg=cfg, steps=3,
+                            seeds=[101, 202, 303], sample_fn=sample_uniform, devices=devs)
 def worst(a, b):
     la, lb = jax.tree_util.tree_leaves(a.params), jax.tree_util.tree_leaves(b.params)
     assert all(x.shape == y.shape and x.shape[0] == 3 for x, y in zip(la, lb))
@@ -154,20 +158,24 @@ def test_killed_run_resumes_from_snapshot_and_matches_unbroken(tmp_path):
     cfg = dataclasses.replace(CFG, train=dataclasses.replace(CFG.train, log_every=2))
     params = policy.init(jax.random.PRNGKey(0), cfg.model)
     mask = policy.trainable_mask(params, "finetune")
-    unbroken = train.train(params, mask, "flow", DATA, PROMPTS, 2, cfg, 6, 101,
+    unbroken = train.train(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS,
+                           interface=2, cfg=cfg, steps=6, seed=101,
                            sample_fn=sample_uniform)
     snap = train.Snapshot(str(tmp_path / "s.snapshot"), "run-a", every_s=0.0)
     # every_s=0 saves after every chunk but the last: the file left holds step 4, as if the
     # process had been killed during the last chunk.
-    train.train(params, mask, "flow", DATA, PROMPTS, 2, cfg, 6, 101, sample_fn=sample_uniform,
+    train.train(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS, interface=2,
+                cfg=cfg, steps=6, seed=101, sample_fn=sample_uniform,
                 snapshot=snap)
-    resumed = train.train(params, mask, "flow", DATA, PROMPTS, 2, cfg, 6, 101,
+    resumed = train.train(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS,
+                          interface=2, cfg=cfg, steps=6, seed=101,
                           sample_fn=sample_uniform, snapshot=snap)
     assert resumed.log["resumed_at_step"] == 4
     assert resumed.log["step"] == list(range(1, 7))
     for a, b in zip(jax.tree_util.tree_leaves(unbroken.params),
                     jax.tree_util.tree_leaves(resumed.params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    other = train.train(params, mask, "flow", DATA, PROMPTS, 2, cfg, 6, 101,
+    other = train.train(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS,
+                        interface=2, cfg=cfg, steps=6, seed=101,
                         sample_fn=sample_uniform, snapshot=snap._replace(tag="run-b"))
     assert other.log["resumed_at_step"] == 0

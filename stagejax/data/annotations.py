@@ -25,17 +25,16 @@ from __future__ import annotations
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass
 from typing import Mapping, Sequence
 
 import numpy as np
 
+from stagejax._host import NUM_TASKS, atomic_write_text
 from stagejax.data.stages import K_MAX, AnnotationSet, annotation_set
 from stagejax.errors import AnnotationError
 
 FORMAT = "stagejax-annotations/1"
-NUM_TASKS = 10
 
 
 @dataclass(frozen=True)
@@ -205,18 +204,7 @@ def to_dict(ann: Annotations) -> dict:
 
 def save(path: str | os.PathLike, ann: Annotations) -> None:
     """Write atomically (temp file in the same folder, then os.replace)."""
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".annotations.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(to_dict(ann), f, indent=1)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    atomic_write_text(path, json.dumps(to_dict(ann), indent=1))
 
 
 # ----------------------------------------------------------------------------- load

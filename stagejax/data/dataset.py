@@ -15,7 +15,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import tempfile
 from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
@@ -23,6 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from stagejax._host import atomic_write_text
 from stagejax.data import annotations as ann_lib
 from stagejax.data.stages import K_MAX
 from stagejax.errors import AnnotationError, InputError
@@ -131,18 +131,9 @@ def _denorm(y, lo, hi):
 
 
 def atomic_write_json(path: str | os.PathLike, obj) -> None:
-    path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=1)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    """The data files' JSON layout (indent 1, keys in insertion order, no final newline: the
+    bytes these files have always had), written atomically by `stagejax._host`."""
+    atomic_write_text(path, json.dumps(obj, indent=1))
 
 
 # ----------------------------------------------------------------------------- dataset

@@ -27,9 +27,7 @@ import dataclasses
 import hashlib
 import json
 import os
-import platform
 import sys
-import tempfile
 import time
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -39,6 +37,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from stagejax import config as config_mod
+from stagejax._host import NUM_TASKS, atomic_writer, fmt_seconds, library_versions
 from stagejax.data import annotations as ann_lib
 from stagejax.data.dataset import NormStats, atomic_write_json
 from stagejax.data.stages import ANNOTATION_SETS, NUM_STAGES, STAGE_PHRASES, annotation_set
@@ -94,23 +93,8 @@ def demo_config_hash(cfg) -> str:
 
 
 def versions() -> dict:
-    import mujoco
-
-    out = {"python": platform.python_version(), "jax": jax.__version__, "numpy": np.__version__,
-           "mujoco": mujoco.__version__, "backend": jax.default_backend()}
-    try:
-        from mujoco import mjx  # noqa: F401
-        import importlib.metadata as md
-
-        out["mujoco_mjx"] = md.version("mujoco-mjx")
-    except Exception:  # pragma: no cover
-        pass
-    return out
-
-
-def fmt_s(s: float) -> str:
-    s = max(0.0, float(s))
-    return f"{s / 60:.1f} min" if s >= 90 else f"{s:.0f} s"
+    """The manifests' record: `stagejax._host.library_versions()` plus the JAX backend."""
+    return {**library_versions(), "backend": jax.default_backend()}
 
 
 # ----------------------------------------------------------------------------- the recorder
@@ -124,8 +108,11 @@ class Recorder:
             from stagejax import sim
         if experts is None:
             from stagejax.data import experts
+        # the experts' one control-step body, shared with `experts.rollout_fn` (heavy import)
+        from stagejax.data.experts.rollout import expert_start, expert_step
 
         self.cfg, self.sim, self.experts = cfg, sim, experts
+        self._expert_start, self._expert_step = expert_start, expert_step
         self.scene = scene if scene is not None else sim.build_scene(cfg.sim)
         self.plans = plans if plans is not None else experts.build_plans(self.scene)
         self.render = render
@@ -134,51 +121,43 @@ class Recorder:
 
     # per env ------------------------------------------------------------------------
     def _start_one(self, task_id, init, key):
-        sim, ex = self.sim, self.experts
-        env = sim.reset(self.scene, task_id, init)
-        priv = sim.privileged(self.scene, env)
-        st = ex.init(self.plans, task_id, key, priv, swap_prob=self.cfg.data.swap_prob)
-        return env, st
+        return self._expert_start(self.sim, self.scene, self.plans, task_id, init, key,
+                                  swap_prob=self.cfg.data.swap_prob, init_fn=self.experts.init)
 
-    def _step_one(self, task_id, env, st):
-        sim, ex = self.sim, self.experts
+    def _step_one(self, task_id, carry):
+        sim = self.sim
         if self.render:
-            obs = sim.observe(self.scene, env, self.cfg.camera)
+            obs = sim.observe(self.scene, carry.env, self.cfg.camera)
             images, state8 = obs["images"], obs["state"]
         else:
-            state8 = sim.robot_state(self.scene, env)
+            state8 = sim.robot_state(self.scene, carry.env)
             res = self.cfg.camera.resolution
             images = jnp.zeros((len(self.cfg.camera.cameras), res, res, 3), jnp.uint8)
-        priv = sim.privileged(self.scene, env)
-        action, st2, k, done = ex.act(self.plans, task_id, st, priv, state8)
-        env2 = sim.step(self.scene, env, action)
-        success = sim.success(self.scene, env2)["success"]
+        carry, step = self._expert_step(sim, self.scene, self.plans, task_id, carry, state8,
+                                        act_fn=self.experts.act)
         frame = Frame(images=images, state=jnp.asarray(state8, jnp.float32),
-                      action=jnp.asarray(action, jnp.float32), stage=jnp.asarray(k, jnp.int32),
-                      done=jnp.asarray(done, bool), success=jnp.asarray(success, bool))
-        return env2, st2, frame
+                      action=jnp.asarray(step.action, jnp.float32), stage=jnp.asarray(step.stage, jnp.int32),
+                      done=jnp.asarray(step.done, bool), success=jnp.asarray(step.success, bool))
+        return carry, frame
 
     # batched, jit'd ------------------------------------------------------------------
     def _start_impl(self, task_ids, inits, keys):
         return jax.vmap(self._start_one)(task_ids, inits, keys)
 
-    def _chunk_impl(self, task_ids, env, st):
-        def body(carry, _):
-            e, s = carry
-            e, s, f = jax.vmap(self._step_one)(task_ids, e, s)
-            return (e, s), f
+    def _chunk_impl(self, task_ids, carry):
+        def body(c, _):
+            return jax.vmap(self._step_one)(task_ids, c)
 
-        (env, st), frames = jax.lax.scan(body, (env, st), None, length=CHUNK)
-        return env, st, frames
+        return jax.lax.scan(body, carry, None, length=CHUNK)
 
     def run(self, task_ids: np.ndarray, inits, keys, max_steps: int, log=None) -> dict:
         """Run a batch until every expert is done or `max_steps`; host arrays (B, T, ...)."""
-        env, st = self._start(jnp.asarray(task_ids, jnp.int32), inits, keys)
+        carry = self._start(jnp.asarray(task_ids, jnp.int32), inits, keys)
         chunks, t0 = [], time.perf_counter()
         n_chunks = -(-max_steps // CHUNK)
         tid = jnp.asarray(task_ids, jnp.int32)
         for c in range(n_chunks):
-            env, st, frames = self._chunk(tid, env, st)
+            carry, frames = self._chunk(tid, carry)
             frames = jax.device_get(frames)  # (CHUNK, B, ...)
             chunks.append(frames)
             done = np.concatenate([f.done for f in chunks]).any(0)
@@ -376,18 +355,8 @@ def run_tasks(rec: Recorder, task_ids, n_keep: int, n_eval: int, base_key, *,
 
 
 def atomic_savez(path: str, compress: bool = True, **arrays) -> None:
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix="." + os.path.basename(path) + ".", suffix=".tmp")
-    os.close(fd)
-    try:
-        with open(tmp, "wb") as f:
-            (np.savez_compressed if compress else np.savez)(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
+    with atomic_writer(path, "wb") as f:
+        (np.savez_compressed if compress else np.savez)(f, **arrays)
 
 
 def task_arrays(run: TaskRun) -> dict[str, np.ndarray]:
@@ -448,7 +417,7 @@ def generate_demos(cfg, demos_dir, tasks=None, log=print, recorder: Recorder | N
     demos_dir = os.fspath(demos_dir)
     annotation_set(cfg.data.annotations)  # an unknown set fails before any demo is recorded
     os.makedirs(demos_dir, exist_ok=True)
-    tasks = list(range(10)) if tasks is None else [int(t) for t in tasks]
+    tasks = list(range(NUM_TASKS)) if tasks is None else [int(t) for t in tasks]
     if cfg.data.demos_per_task > cfg.data.demos_generated:
         raise ConfigError(f"data.demos_per_task={cfg.data.demos_per_task} exceeds "
                           f"data.demos_generated={cfg.data.demos_generated}")
@@ -493,8 +462,8 @@ def generate_demos(cfg, demos_dir, tasks=None, log=print, recorder: Recorder | N
                     f"{run.discarded} discarded, expert success {run.success_sampled:.2f} sampled / "
                     f"{run.success_libero:.2f} LIBERO")
             done, elapsed = g + len(group), time.perf_counter() - t_start
-            log(f"[demos] {done}/{len(todo)} tasks in {fmt_s(elapsed)}, "
-                f"ETA {fmt_s(elapsed / done * (len(todo) - done))}")
+            log(f"[demos] {done}/{len(todo)} tasks in {fmt_seconds(elapsed)}, "
+                f"ETA {fmt_seconds(elapsed / done * (len(todo) - done))}")
     return finalize(cfg, demos_dir, tasks, manifest, log=log, videos=videos, sim=sim_mod)
 
 

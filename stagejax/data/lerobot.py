@@ -39,8 +39,6 @@ from __future__ import annotations
 
 import json
 import os
-import shutil
-import tempfile
 from dataclasses import dataclass
 from fractions import Fraction
 from pathlib import Path
@@ -48,6 +46,7 @@ from typing import Sequence
 
 import numpy as np
 
+from stagejax._host import NUM_TASKS, building
 from stagejax.data import annotations as ann_lib
 from stagejax.data.dataset import (ACTION_DIM, STATE_DIM, NormStats, atomic_write_json,
                                    demo_path, read_task_file, z_value)
@@ -398,9 +397,7 @@ def export(run_or_demos_dir, out_dir, fmt: str, *, annotations_path=None, k_max:
     fps = int(fps)
     _, _, H, W, _ = episodes[0].images.shape
     out_dir = Path(out_dir)
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.building.", dir=out_dir.parent))
-    try:
+    with building(out_dir) as tmp:  # the dataset appears whole, or the old one stays
         info = (_export_v21 if fmt == "lerobot-v2.1" else _export_v3)(
             tmp, ann, episodes, fps, H, W, k_max, pix_fmt, log)
         _json(tmp / EXTRA_META, {
@@ -408,16 +405,6 @@ def export(run_or_demos_dir, out_dir, fmt: str, *, annotations_path=None, k_max:
             "annotation_set": ann.set_name, "cameras": list(CAMERAS),
             "tasks": [{"task_id": t.task_id, "task": t.task, "phrases": list(t.phrases)}
                       for t in ann.tasks]})
-        if out_dir.exists():
-            old = out_dir.parent / f".{out_dir.name}.old.{os.getpid()}"
-            os.replace(out_dir, old)
-            os.replace(tmp, out_dir)
-            shutil.rmtree(old, ignore_errors=True)
-        else:
-            os.replace(tmp, out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
     summary = {"format": fmt, "path": str(out_dir), "episodes": len(episodes),
                "frames": int(sum(e.length for e in episodes)), "tasks": len(ann.tasks),
                "fps": fps, "image_size": [H, W]}
@@ -787,7 +774,7 @@ def import_lerobot(src_dir, demos_dir, cfg, *, image_keys=None, log=print) -> di
     fps = int(round(float(fps)))
     keys = _video_keys(src.info, image_keys)
     libero = _libero_task_ids()
-    wanted = tuple(getattr(cfg.data, "tasks", None) or range(10))
+    wanted = tuple(getattr(cfg.data, "tasks", None) or range(NUM_TASKS))
     res = cfg.camera.resolution
     extra = {}
     if (src.root / EXTRA_META).is_file():

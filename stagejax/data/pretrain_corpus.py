@@ -31,6 +31,7 @@ from typing import NamedTuple
 import jax
 import numpy as np
 
+from stagejax._host import NUM_TASKS
 from stagejax.data import annotations as ann_lib
 from stagejax.data import demos as demos_lib
 from stagejax.data.dataset import Dataset, Episode, NormStats, atomic_write_json, from_episodes
@@ -85,7 +86,7 @@ def _pick_and_put(obj: str, kind: str, place: str) -> tuple[Subtask, Subtask]:
     return Subtask("grasp", obj), Subtask(kind, obj, place)
 
 
-# One Subtask per expert stage (experts.py's one-based stage_k, in canonical order).
+# One Subtask per expert stage (data.experts' one-based stage_k, in canonical order).
 SUBTASKS: tuple[tuple[Subtask, ...], ...] = (
     (*_pick_and_put("alphabet soup", "put_in", "basket"),
      *_pick_and_put("tomato sauce", "put_in", "basket"), Subtask("rest")),
@@ -166,7 +167,7 @@ def build_corpus(cfg, corpus_dir, tasks=None, log=print, recorder=None) -> dict:
     """Run the experts and write the corpus files into `corpus_dir`."""
     corpus_dir = os.fspath(corpus_dir)
     os.makedirs(corpus_dir, exist_ok=True)
-    tasks = list(range(10)) if tasks is None else [int(t) for t in tasks]
+    tasks = list(range(NUM_TASKS)) if tasks is None else [int(t) for t in tasks]
     per_stage = cfg.data.pretrain_demos_per_stage
     rec = recorder or demos_lib.Recorder(cfg)
     instructions: list[str] = []

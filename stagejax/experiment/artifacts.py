@@ -13,125 +13,23 @@ either the old folder or nothing — never half an artifact under the final name
 
 from __future__ import annotations
 
-import contextlib
 import hashlib
 import json
-import os
-import re
-import shutil
-import tempfile
 import time
 from pathlib import Path
-from typing import Iterator, Mapping, Sequence
+from typing import Mapping, Sequence
 
+# The atomic file / folder writers are defined once in stagejax._host (model and data use
+# them too); re-exported here, where the runner and the benchmarks look for them.
+from stagejax._host import (atomic_path, atomic_write_bytes, atomic_write_json,  # noqa: F401
+                            atomic_write_text, atomic_writer, building, clean_stale_temps,
+                            publish_dir)
 from stagejax.config import StudyConfig, to_dict
 from stagejax.errors import ConfigError
 
 DONE = "DONE.json"
 CONFIG = "config.json"
 MARKER_FORMAT = "stagejax-done/1"
-
-
-# ---------------------------------------------------------------------------------------
-# atomic files
-
-
-def atomic_write_bytes(path, data: bytes) -> Path:
-    """Write `data` to `path` via a temp file in the same folder and `os.replace`."""
-    with atomic_writer(path, "wb") as f:
-        f.write(data)
-    return Path(path)
-
-
-def atomic_write_text(path, text: str) -> Path:
-    return atomic_write_bytes(path, text.encode("utf-8"))
-
-
-def atomic_write_json(path, obj) -> Path:
-    return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
-
-
-@contextlib.contextmanager
-def atomic_writer(path, mode: str = "w") -> Iterator:
-    """`with atomic_writer(p) as f: ...` — `p` appears only if the block finishes."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, mode) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            os.unlink(tmp)
-        raise
-
-
-@contextlib.contextmanager
-def building(final_dir) -> Iterator[Path]:
-    """Yield an empty temp folder beside `final_dir`; publish it under that name on success.
-
-    An existing (incomplete or stale) `final_dir` is swapped out and deleted only after the new
-    one is in place. On an exception the temp folder is removed and `final_dir` is untouched.
-    """
-    final_dir = Path(final_dir)
-    final_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{final_dir.name}.building.{os.getpid()}.",
-                                dir=final_dir.parent))
-    try:
-        yield tmp
-        publish_dir(tmp, final_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-
-
-def publish_dir(tmp_dir, final_dir) -> Path:
-    """Move a finished folder to its final name (replacing what was there) atomically."""
-    tmp_dir, final_dir = Path(tmp_dir), Path(final_dir)
-    old = None
-    if final_dir.exists():
-        old = final_dir.parent / f".{final_dir.name}.old.{os.getpid()}.{time.time_ns()}"
-        os.replace(final_dir, old)
-    os.replace(tmp_dir, final_dir)
-    if old is not None:
-        shutil.rmtree(old, ignore_errors=True)
-    return final_dir
-
-
-_PID = re.compile(r"\.(?:building|old)\.(\d+)\.")
-
-
-def _alive(pid: int) -> bool:
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
-def clean_stale_temps(folder) -> None:
-    """Remove temp folders left by killed runs (names start with '.' and hold '.building.' or
-    '.old.'). Those of a process still running (another piece working in the same --out)
-    are left alone."""
-    folder = Path(folder)
-    if not folder.is_dir():
-        return
-    for p in folder.iterdir():
-        n = p.name
-        m = _PID.search(n)
-        if n.startswith(".") and m and not _alive(int(m.group(1))):
-            if p.is_dir():
-                shutil.rmtree(p, ignore_errors=True)
-            else:
-                with contextlib.suppress(FileNotFoundError):
-                    p.unlink()
 
 
 # ---------------------------------------------------------------------------------------

@@ -12,7 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from stagejax import interface_registry as registry
+from stagejax._host import atomic_write_bytes
 from stagejax.config import INTERFACE_LABELS  # live view of the registry's labels
+from stagejax.experiment.stats import wilson_interval
 
 
 def _color(interface: str) -> str:
@@ -31,8 +33,6 @@ def _pyplot():
 
 def _save(fig, path, svg: bool = False) -> Path:
     """PNG at `path` (and, with svg, the same figure beside it as .svg)."""
-    from stagejax.experiment.artifacts import atomic_write_bytes
-
     buf = io.BytesIO()
     fig.savefig(buf, format="png", dpi=120, bbox_inches="tight",
                 metadata={"Software": None})  # no version stamp: same CSV -> same bytes
@@ -50,8 +50,6 @@ def _save(fig, path, svg: bool = False) -> Path:
 
 def per_task_plot(res, path) -> Path:
     """Grouped bars: success % per task and interface, pooled over runs, Wilson 95% bars."""
-    from stagejax.experiment.report import wilson_interval
-
     plt = _pyplot()
     tasks = res.tasks
     fig, ax = plt.subplots(figsize=(max(6, 1.1 * len(tasks) + 2), 3.6))

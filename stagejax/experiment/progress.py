@@ -11,6 +11,8 @@ import threading
 import time
 from dataclasses import dataclass, field
 
+from stagejax._host import fmt_seconds
+
 _COMPILE_EVENT_PREFIX = "/jax/core/compile/"  # trace + lowering + backend compile
 _lock = threading.Lock()
 _compile_seconds = [0.0]
@@ -75,17 +77,6 @@ class Timer:
     def record(self) -> dict:
         return {"wall_s": round(self.wall_s, 3), "compile_s": round(self.compile_s, 3),
                 "peak_device_bytes": peak_device_bytes()}
-
-
-def fmt_seconds(s: float | None) -> str:
-    if s is None:
-        return "?"
-    s = int(round(s))
-    if s >= 3600:
-        return f"{s // 3600}h{s % 3600 // 60:02d}m"
-    if s >= 60:
-        return f"{s // 60}m{s % 60:02d}s"
-    return f"{s}s"
 
 
 @dataclass

@@ -62,11 +62,13 @@ from pathlib import Path
 import numpy as np
 
 from stagejax import interface_registry as registry
+from stagejax._host import atomic_write_bytes
 from stagejax.config import INTERFACE_LABELS  # live view of the registry's labels
 from stagejax.errors import InputError
+from stagejax.experiment import plots as plots_mod  # matplotlib loads only when a figure is drawn
+from stagejax.experiment.stats import Z95, wilson_interval  # noqa: F401 (report.wilson_interval)
 
 ARRANGEMENTS = ("direct", "continuation")
-Z95 = 1.959963984540054  # standard normal 97.5% quantile
 BOOTSTRAP_RESAMPLES = 10_000
 BOOTSTRAP_SEED = 0
 # The pairs (A, B) whose difference A - B is reported are `interface_registry.pairs()`: each
@@ -100,19 +102,6 @@ def mean_std(values) -> tuple[float, float]:
     if v.size == 0:
         return math.nan, math.nan
     return float(v.mean()), float(v.std(ddof=1)) if v.size > 1 else math.nan
-
-
-def wilson_interval(k: int, n: int, z: float = Z95) -> tuple[float, float]:
-    """Wilson score interval for k successes in n trials, as fractions in [0, 1]."""
-    if n <= 0:
-        return math.nan, math.nan
-    p = k / n
-    denom = 1.0 + z * z / n
-    center = (p + z * z / (2 * n)) / denom
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / denom
-    lo = 0.0 if k == 0 else max(0.0, center - half)  # exact ends: no 1 - 1e-16
-    hi = 1.0 if k == n else min(1.0, center + half)
-    return lo, hi
 
 
 def fmt(x: float, digits: int = 2) -> str:
@@ -280,16 +269,20 @@ def episodes_note(res: Results) -> str:
             f"(CSV rows); runs = train seeds {seeds}; mean ± sample std (ddof 1) over runs.")
 
 
-# Issue 15's range for Original's direct mean: high enough that interfaces can differ (the
-# study's is 57.45%), low enough that they are not all at the ceiling; and no task at 0%.
-TARGET_ORIGINAL_DIRECT = (40.0, 90.0)
+# Issue 15's range for Original's direct mean, per preset: for `paper`, high enough that the
+# interfaces can differ (the study's is 57.45%) and low enough that they are not all at the
+# ceiling, with no task at 0%; for the laptop-sized `cpu` preset, at least 20%. `smoke`
+# trains a few steps: no target.
+LEARNING_TARGETS = {"paper": (40.0, 90.0), "cpu": (20.0, 100.0)}
 
 
-def learning_target_note(res: Results) -> str:
-    """One line: is Original's direct mean in the range where interfaces can be compared?"""
-    if "original" not in res.interfaces or not res.seeds:
+def learning_target_note(res: Results, preset: str | None = "paper") -> str:
+    """One line: is Original's direct mean where interfaces can be compared? ('' without a
+    target for the preset; a run that does not record its preset is held to `paper`'s)."""
+    target = LEARNING_TARGETS.get(preset or "paper")
+    if target is None or "original" not in res.interfaces or not res.seeds:
         return ""
-    lo, hi = TARGET_ORIGINAL_DIRECT
+    lo, hi = target
     means = []
     for s in res.seeds:
         k, n = res.counts("original", s)
@@ -303,10 +296,17 @@ def learning_target_note(res: Results) -> str:
         why.append(f"the mean is {'below' if mean < lo else 'above'} that range")
     if zero:
         why.append(f"task id(s) {', '.join(str(t) for t in zero)} never succeed")
+    span = f"at least {lo:.0f}%" if hi >= 100 else f"{lo:.0f}-{hi:.0f}%"
     return (f"**Learning target {'met' if ok else 'not met'}:** Original's direct mean is "
-            f"{mean:.1f}% (target {lo:.0f}-{hi:.0f}% with no task at 0%; the study: 57.45%)"
+            f"{mean:.1f}% (target for preset `{preset or 'paper'}`: {span} with no task at 0%; "
+            f"the study: 57.45%)"
             + ("." if ok else f": {'; '.join(why)}. Differences between interfaces at this "
                "level say little."))
+
+
+def _preset_name(arrangement_dir) -> str | None:
+    info = _optional_json(Path(arrangement_dir) / "config.json")
+    return info.get("name") if isinstance(info, dict) else None
 
 
 def source_quality_md(run_dir) -> str:
@@ -791,8 +791,6 @@ def pointer_diagnostics_md(table: list[list], task_names: dict) -> str:
 
 
 def _write(path: Path, text: str | bytes) -> Path:
-    from stagejax.experiment.artifacts import atomic_write_bytes
-
     return atomic_write_bytes(path, text.encode() if isinstance(text, str) else text)
 
 
@@ -834,8 +832,7 @@ def preset_note(arrangement_dir) -> str:
     the runner writes beside episodes.csv); '' for `paper` or when not recorded."""
     from stagejax.config import PRESET_ABOUT
 
-    info = _optional_json(Path(arrangement_dir) / "config.json")
-    name = info.get("name") if isinstance(info, dict) else None
+    name = _preset_name(arrangement_dir)
     if not name or name == "paper":
         return ""
     about = PRESET_ABOUT.get(name, "a preset of its own, not the study's protocol")
@@ -881,7 +878,7 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
         pt_header += [f"{i}_successes", f"{i}_episodes", f"{i}_rate"]
     written["per_task.csv"] = _write(d / "per_task.csv", _csv_text(pt_header, per_task))
 
-    target = learning_target_note(res) if arrangement == "direct" else ""
+    target = learning_target_note(res, _preset_name(d)) if arrangement == "direct" else ""
     preset = preset_note(d)
     parts = [f"# {arrangement}: success rates from `{csv_path.name}`\n\n",
              *([f"{preset}\n\n"] if preset else []),
@@ -944,8 +941,6 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
     from stagejax._optional import available
 
     if plots and available("matplotlib", "report plots"):
-        from stagejax.experiment import plots as plots_mod
-
         written["per_task.png"] = plots_mod.per_task_plot(res, d / "per_task.png")
         ann = d.parent / "demos" / "annotations.json"
         written["pointer.png"] = plots_mod.pointer_plot(load_rows(csv_path), d / "pointer.png",
@@ -973,8 +968,6 @@ def write_summary_figures(out_dir, *, resamples: int = BOOTSTRAP_RESAMPLES,
              for a in ARRANGEMENTS if (out / a / "episodes.csv").is_file()}
     if not found or not available("matplotlib", "report plots"):
         return []
-    from stagejax.experiment import plots as plots_mod
-
     diffs = {a: difference_rows(r, resamples=resamples, seed=seed) for a, r in found.items()}
     return [plots_mod.headline_plot(found, out / HEADLINE_FIGURE),
             plots_mod.forest_plot(diffs, {a: published_means(a) for a in found},

@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import csv
 import dataclasses
-import inspect
 import io
 import json
 import shutil
@@ -29,10 +28,11 @@ from pathlib import Path
 from typing import Any, NamedTuple
 
 from stagejax import config as config_mod
+from stagejax._host import NUM_TASKS, device_info, fmt_seconds, provenance, select_devices
 from stagejax.config import INTERFACES, StudyConfig
 from stagejax.errors import ConfigError
 from stagejax.experiment import artifacts as art
-from stagejax.experiment.progress import Progress, Timer, fmt_seconds
+from stagejax.experiment.progress import Progress, Timer
 
 
 
@@ -127,28 +127,7 @@ class Runner:
         print(msg, file=self.stream or sys.stdout, flush=True)
 
     def _devices(self):
-        import jax
-
-        devices = jax.devices()
-        n = self.opts.devices
-        if n is None:
-            return devices
-        if not 1 <= n <= len(devices):
-            raise ConfigError(f"--devices {n}: this machine has {len(devices)} visible "
-                              f"{devices[0].platform} device(s)")
-        return devices[:n]
-
-    def _with_devices(self, fn, kwargs: dict) -> dict:
-        """Add `devices=` / `n_devices=` when the colleague's function accepts it."""
-        try:
-            params = inspect.signature(fn).parameters
-        except (TypeError, ValueError):
-            return kwargs
-        if "devices" in params:
-            kwargs["devices"] = self._devices()
-        elif "n_devices" in params:
-            kwargs["n_devices"] = len(self._devices())
-        return kwargs
+        return select_devices(self.opts.devices)
 
     def _record_timing(self, name: str, record: dict) -> None:
         path = self.out / "timings.json"
@@ -158,8 +137,6 @@ class Runner:
             data = {}
         data.setdefault("steps", {})[name] = record
         data["preset"] = self.cfg.name
-        from stagejax.experiment.provenance import device_info
-
         data["device"] = device_info()
         art.atomic_write_json(path, data)
 
@@ -314,7 +291,7 @@ class Runner:
     def demo_tasks(self) -> tuple[int, ...]:
         """Tasks with demonstrations (and corpus episodes): all ten unless the config's data
         section names fewer (`data.tasks`, for tiny presets)."""
-        return tuple(getattr(self.cfg.data, "tasks", None) or range(10))
+        return tuple(getattr(self.cfg.data, "tasks", None) or range(NUM_TASKS))
 
     def demos(self, tasks=None) -> Path:
         """The demos of all ten tasks; `tasks` makes only those now (a resumable piece: the
@@ -380,7 +357,7 @@ class Runner:
                                snapshot=snap)
         return folder
 
-    def finetune(self, arrangement: str, seed: int, interface: str, prog: Progress | None = None):
+    def finetune(self, arrangement: str, seed: int, interface: str):
         """The checkpoint of one (arrangement, seed, interface), trained if missing."""
         folder = self.folder(arrangement, seed, interface, "ckpt")
         key = self.key(arrangement, seed=seed, interface=interface)
@@ -482,7 +459,7 @@ class Runner:
         self.log(f"[{name}] done in {fmt_seconds(t.wall_s)} (compile {fmt_seconds(t.compile_s)})")
         return t.wall_s
 
-    def evaluate(self, arrangement: str, seed: int, interface: str, prog: Progress | None = None):
+    def evaluate(self, arrangement: str, seed: int, interface: str):
         ckpt, _ = self.finetune(arrangement, seed, interface)
         progress_ckpt = self.progress_model()
         folder = self.folder(arrangement, seed, interface, "eval")
@@ -580,12 +557,12 @@ class Runner:
         for seed, interface in cells:
             label = config_mod.INTERFACE_LABELS[interface]
             if self.opts.only != "eval":
-                _, sec = self.finetune(arrangement, seed, interface, prog)
+                _, sec = self.finetune(arrangement, seed, interface)
                 prog.finish_unit(sec)
                 prog.line(f"seed {seed} {label}: checkpoint "
                           f"{'reused' if sec is None else 'trained in ' + fmt_seconds(sec)}")
             if self.opts.only != "train":
-                folder, sec = self.evaluate(arrangement, seed, interface, prog)
+                folder, sec = self.evaluate(arrangement, seed, interface)
                 k, n = _success_counts(folder / "episodes.csv")
                 prog.add_success(label, k, n)
                 prog.finish_unit(sec)
@@ -1063,9 +1040,9 @@ def _train_pretrain(r: Runner, corpus_dir: Path, tmp: Path, snapshot=None) -> di
     prompts = PromptTable.build(tok, cfg.model, list(corpus.instructions), list(corpus.phrases))
     params = policy.init(jax.random.PRNGKey(cfg.train.pretrain_seed), cfg.model)
     mask = policy.trainable_mask(params, "pretrain")
-    result = train.train(params, mask, "flow", corpus.dataset, prompts, "original", cfg,
-                         cfg.train.pretrain_steps, cfg.train.pretrain_seed, None,
-                         lr=cfg.train.pretrain_lr, name="pretrain", snapshot=snapshot,
+    result = train.train(params, mask, loss_name="flow", dataset=corpus.dataset, prompts=prompts,
+                         interface="original", cfg=cfg, steps=cfg.train.pretrain_steps,
+                         seed=cfg.train.pretrain_seed, lr=cfg.train.pretrain_lr, name="pretrain", snapshot=snapshot,
                          **_watch(r, snapshot, tmp))
     # Its interface: the LIBERO-10 prompts it is evaluated with (the selected set's phrases;
     # the pretraining corpus prompts are never LIBERO's).
@@ -1094,9 +1071,9 @@ def _train_progress(r: Runner, demos_dir: Path, source: Path, tmp: Path, snapsho
     prompts = _task_prompts(r, tok, demos_dir)
     params = _load_params(source, cfg)
     mask = policy.trainable_mask(params, "progress")
-    result = train.train(params, mask, "progress", dataset, prompts, "original", cfg,
-                         cfg.train.progress_steps, cfg.train.progress_seed, None,
-                         name="progress", snapshot=snapshot, **_watch(r, snapshot, tmp))
+    result = train.train(params, mask, loss_name="progress", dataset=dataset, prompts=prompts,
+                         interface="original", cfg=cfg, steps=cfg.train.progress_steps,
+                         seed=cfg.train.progress_seed, name="progress", snapshot=snapshot, **_watch(r, snapshot, tmp))
     return _save_checkpoint(tmp, result, cfg, tok, {"phase": "progress"}, run=r,
                             demos_dir=demos_dir)
 
@@ -1111,8 +1088,9 @@ def _train_finetune(r: Runner, demos_dir: Path, init_ckpt: Path, tmp: Path, inte
     prompts = _task_prompts(r, tok, demos_dir)
     params = _load_params(init_ckpt, cfg)
     mask = policy.trainable_mask(params, "finetune")
-    result = train.train(params, mask, "flow", dataset, prompts, interface, cfg, steps, seed,
-                         None, name=f"finetune {seed} {interface}", snapshot=snapshot,
+    result = train.train(params, mask, loss_name="flow", dataset=dataset, prompts=prompts,
+                         interface=interface, cfg=cfg, steps=steps, seed=seed,
+                         name=f"finetune {seed} {interface}", snapshot=snapshot,
                          **_watch(r, snapshot, tmp))
     return _save_checkpoint(tmp, result, cfg, tok,
                             {"phase": "finetune", "interface": interface, "seed": seed,
@@ -1143,9 +1121,9 @@ def _train_group(r: Runner, demos_dir: Path, inits: list[Path], members, steps: 
     mask = policy.trainable_mask(next(iter(unique.values())), "finetune")
     # The members are split over the selected devices (`--devices`); results do not depend
     # on how many.
-    result = train.train_many(params, mask, "flow", dataset, prompts, [i for _, i in members],
-                              cfg, steps, [s for s, _ in members], None,
-                              name=f"finetune x{len(members)}", devices=r._devices(),
+    result = train.train_many(params, mask, loss_name="flow", dataset=dataset, prompts=prompts,
+                              interfaces_=[i for _, i in members], cfg=cfg, steps=steps,
+                              seeds=[s for s, _ in members], name=f"finetune x{len(members)}", devices=r._devices(),
                               snapshot=snapshot, **_watch(r, snapshot))
     per_member = [train.TrainResult(train.member(result.params, j),
                                     train.member(result.opt_state, j), result.step, result.log)
@@ -1187,8 +1165,8 @@ def _run_eval(r: Runner, ckpt: Path, progress_ckpt: Path | None, tmp: Path, *, i
     else:
         scene, prompts, norm = _scene(r), inputs.prompts, inputs.norm_stats
         params, progress_params = inputs.params, inputs.progress_params
-    kwargs = r._with_devices(rollout.evaluate, {"n_envs": cfg.rollout.n_envs, "log": r.log,
-                                                "label": f"{arrangement} {seed} {interface}"})
+    kwargs = {"n_envs": cfg.rollout.n_envs, "log": r.log, "devices": r._devices(),
+              "label": f"{arrangement} {seed} {interface}"}
     t0 = _time.perf_counter()
     records = rollout.evaluate(scene, params, progress_params, interface, prompts, norm, cfg,
                                cfg.rollout.tasks, cfg.rollout.episodes_per_task, **kwargs)
@@ -1215,8 +1193,8 @@ def _eval_many(r: Runner, ckpts: list[Path], progress_ckpt: Path, members, arran
     params = stack_params([_load_params(p, cfg) for p in ckpts])
     progress_params = _load_params(progress_ckpt, cfg)
     label = f"{arrangement} x{len(members)}"
-    kwargs = r._with_devices(rollout.evaluate_many, {"n_envs": cfg.rollout.n_envs,
-                                                     "log": r.log, "label": label})
+    kwargs = {"n_envs": cfg.rollout.n_envs, "log": r.log, "devices": r._devices(),
+              "label": label}
     t0 = _time.perf_counter()
     records = rollout.evaluate_many(scene, params, progress_params, [i for _, i in members],
                                     prompts, norm, cfg, cfg.rollout.tasks,
@@ -1245,7 +1223,6 @@ def _write_eval(r: Runner, records, ckpt: Path, progress_ckpt: Path, tmp: Path, 
     """One cell's eval folder contents: episodes.csv, provenance.json, summary.json and the
     records. With `group` (the members evaluated together) and `group_records` (all their
     records) eval_s and the rates in the summary are the group's; the counts are this cell's."""
-    from stagejax.experiment.provenance import provenance
     from stagejax.rollout import csv as rollout_csv
 
     cfg = r.cfg
@@ -1314,8 +1291,8 @@ def _write_videos(r: Runner, ckpt: Path, progress_ckpt: Path | None, eval_dir: P
                             NormStats.load(demos_dir / "norm_stats.json"),
                             _load_params(ckpt, cfg), _load_params(progress_ckpt, cfg),
                             _stage_phrases(r, demos_dir))
-    kwargs = r._with_devices(video.save_videos, {"n_envs": cfg.rollout.n_envs, "log": r.log,
-                                                 "phrases": inputs.phrases})
+    kwargs = {"n_envs": cfg.rollout.n_envs, "log": r.log, "devices": r._devices(),
+              "phrases": inputs.phrases}
     paths = video.save_videos(
         _scene(r), inputs.params, inputs.progress_params, interface, inputs.prompts,
         inputs.norm_stats, cfg, _load_records(eval_dir / RECORDS_FILE), eval_dir / "videos",

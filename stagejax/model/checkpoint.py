@@ -22,8 +22,6 @@ import hashlib
 import json
 import os
 import pathlib
-import shutil
-import tempfile
 from typing import Any, NamedTuple
 
 import jax
@@ -31,6 +29,7 @@ import numpy as np
 from safetensors.numpy import load_file, save_file
 
 from stagejax import config as config_lib
+from stagejax._host import atomic_write_text, building, library_versions
 from stagejax.errors import CheckpointError
 
 FORMAT = "stagejax-checkpoint/2"
@@ -172,23 +171,6 @@ def restore_into(template, flat: dict[str, np.ndarray], where: str):
     return jax.tree_util.tree_unflatten(jax.tree_util.tree_structure(template), out)
 
 
-def _versions() -> dict:
-    v = {"jax": jax.__version__, "jaxlib": getattr(jax.lib, "__version__", None)}
-    try:
-        import mujoco  # noqa: PLC0415
-
-        v["mujoco"] = mujoco.__version__
-    except ImportError:
-        v["mujoco"] = None
-    try:
-        import stagejax  # noqa: PLC0415
-
-        v["stagejax"] = stagejax.__version__
-    except (ImportError, AttributeError):
-        pass
-    return v
-
-
 def _model_cfg(cfg):
     return cfg.model if hasattr(cfg, "model") else cfg
 
@@ -218,7 +200,8 @@ def tokenizer_dict(tok) -> dict:
 
 def save_tokenizer(folder, tok) -> None:
     """tokenizer.json in `folder` (atomic)."""
-    _atomic_text(pathlib.Path(folder) / TOKENIZER_FILE, json.dumps(tokenizer_dict(tok), indent=1))
+    atomic_write_text(pathlib.Path(folder) / TOKENIZER_FILE,
+                      json.dumps(tokenizer_dict(tok), indent=1))
 
 
 def load_tokenizer(folder):
@@ -235,18 +218,6 @@ def load_tokenizer(folder):
         raise CheckpointError(f"{path}: field 'fingerprint' {d['fingerprint']!r} does not match "
                               f"its words ({tok.fingerprint}); the file was edited or truncated")
     return tok
-
-
-def _atomic_text(path: pathlib.Path, text: str) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
 
 
 def _read_json(path: pathlib.Path, what: str):
@@ -300,7 +271,7 @@ def save(ckpt_dir, params, opt_state, step: int, cfg, extra: dict | None = None,
         "config_hash": config_lib.config_hash(cfg),
         "model_hash": config_lib.config_hash(model_cfg),
         "extra": extra,
-        "versions": _versions(),
+        "versions": library_versions(),
         "params": {k: list(v.shape) for k, v in flat_params.items()},
         "files": files,
         "has_opt_state": opt_state is not None,
@@ -309,8 +280,7 @@ def save(ckpt_dir, params, opt_state, step: int, cfg, extra: dict | None = None,
            "checkpoint": section}
     state = {"format": FORMAT, "step": int(step), "key": _key_list(key),
              "has_opt_state": opt_state is not None}
-    tmp = pathlib.Path(tempfile.mkdtemp(dir=ckpt_dir.parent, prefix=f".{ckpt_dir.name}.tmp-"))
-    try:
+    with building(ckpt_dir) as tmp:  # the whole folder appears at once, or not at all
         save_file(flat_params, str(tmp / PARAMS_FILE))
         (tmp / STATE_DIR).mkdir()
         if opt_state is not None:
@@ -322,16 +292,6 @@ def save(ckpt_dir, params, opt_state, step: int, cfg, extra: dict | None = None,
             (tmp / NORM_FILE).write_text(json.dumps(norm_stats.to_dict(), indent=1))
         (tmp / CONFIG_FILE).write_text(json.dumps(doc, indent=1, default=_json_default))
         _readable(tmp)
-        old = None
-        if ckpt_dir.exists():
-            old = ckpt_dir.with_name(f".{ckpt_dir.name}.old-{os.getpid()}")
-            os.replace(ckpt_dir, old)
-        os.replace(tmp, ckpt_dir)
-        if old is not None:
-            shutil.rmtree(old, ignore_errors=True)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
 
 
 def _readable(folder: pathlib.Path) -> None:

@@ -18,7 +18,6 @@ from __future__ import annotations
 import math
 import os
 import sys
-import tempfile
 import time
 import json
 from typing import Callable, NamedTuple, Sequence
@@ -28,6 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from stagejax._host import atomic_write_text, atomic_writer, fmt_seconds
 from stagejax.config import config_hash, to_dict
 from stagejax.data.stages import K_MAX
 from stagejax.errors import ConfigError, InputError
@@ -122,12 +122,7 @@ _TB_WARNED: list = []  # warn once per process that tensorboardX is missing
 
 def _write_jsonl(path: str, chunks: list) -> None:
     """The whole jsonl from the log's chunk records, atomically."""
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".jsonl.tmp")
-    with os.fdopen(fd, "w") as f:
-        f.writelines(json.dumps(r) + "\n" for r in chunks)
-    os.replace(tmp, path)
+    atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in chunks))
 
 
 class TrainResult(NamedTuple):
@@ -244,29 +239,15 @@ def _codes(interface) -> np.ndarray:
     return np.asarray([interfaces.interface_code(i) for i in seq], np.int32)
 
 
-def _fmt_time(s: float) -> str:
-    s = int(max(s, 0))
-    return f"{s // 60}m{s % 60:02d}s"
-
-
 def _save_snapshot(snap: Snapshot, state, done: int, steps: int, log: dict) -> None:
     leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(state)]
     meta = {"tag": snap.tag, "done": done, "steps": steps, "log": log,
             "leaves": [[list(x.shape), str(x.dtype)] for x in leaves]}
-    folder = os.path.dirname(os.path.abspath(snap.path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=".snapshot.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            blob = json.dumps(meta).encode()
-            f.write(len(blob).to_bytes(8, "little") + blob)
-            for x in leaves:
-                f.write(np.ascontiguousarray(x).tobytes())
-        os.replace(tmp, snap.path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with atomic_writer(snap.path, "wb") as f:
+        blob = json.dumps(meta).encode()
+        f.write(len(blob).to_bytes(8, "little") + blob)
+        for x in leaves:
+            f.write(np.ascontiguousarray(x).tobytes())
 
 
 def _load_snapshot(snap: Snapshot, state, steps: int, out):
@@ -375,7 +356,7 @@ def _train_chunks(name, state, chunk_fns, dataset, prompts, codes, base_key, ste
         watch.chunk(record)
         print(f"[{name}] step {start_step + done}/{start_step + steps} loss {loss_t[:, -1].mean():.5f}"
               f" lr {float(schedule(done - 1)):.2e} {rate:.1f} steps/s"
-              f" ETA {_fmt_time((steps - done) / rate)}", file=out, flush=True)
+              f" ETA {fmt_seconds((steps - done) / rate)}", file=out, flush=True)
         if on_chunk is not None:  # e.g. intermediate checkpoints of a learning curve
             on_chunk(done, state)
         if snapshot is not None and done < steps and time.perf_counter() - last_save >= snapshot.every_s:
@@ -402,8 +383,8 @@ def _prep(params, mask, loss_name, cfg, steps, lr, opt_state, batch_size, sample
     return tx, schedule, step, batch_size
 
 
-def train(params, mask, loss_name: str, dataset, prompts, interface, cfg, steps: int, seed: int,
-          log_path=None, *, lr: float | None = None, opt_state=None, start_step: int = 0,
+def train(params, mask, *, loss_name: str, dataset, prompts, interface, cfg, steps: int,
+          seed: int, log_path=None, lr: float | None = None, opt_state=None, start_step: int = 0,
           batch_size: int | None = None, sample_fn: Callable | None = None,
           name: str = "train", snapshot: Snapshot | None = None,
           on_chunk: Callable | None = None, jsonl_path=None, tensorboard=None) -> TrainResult:
@@ -439,8 +420,8 @@ def train(params, mask, loss_name: str, dataset, prompts, interface, cfg, steps:
     return TrainResult(state.params, state.opt_state, start_step + steps, log)
 
 
-def train_many(params, mask, loss_name: str, dataset, prompts, interfaces_: Sequence,
-               cfg, steps: int, seeds: Sequence[int], log_path=None, *, lr: float | None = None,
+def train_many(params, mask, *, loss_name: str, dataset, prompts, interfaces_: Sequence,
+               cfg, steps: int, seeds: Sequence[int], log_path=None, lr: float | None = None,
                batch_size: int | None = None, sample_fn: Callable | None = None,
                name: str = "train_many", devices=None,
                snapshot: Snapshot | None = None, jsonl_path=None,
@@ -512,12 +493,7 @@ def write_log(log_path, log: dict) -> None:
     """JSON log, its per-chunk lines (same name, .jsonl; see `TrainWatch`) and a loss-curve
     PNG beside it, all written atomically."""
     log_path = os.fspath(log_path)
-    folder = os.path.dirname(os.path.abspath(log_path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".json.tmp")
-    with os.fdopen(fd, "w") as f:
-        json.dump(log, f)
-    os.replace(tmp, log_path)
+    atomic_write_text(log_path, json.dumps(log))
     if "chunks" in log:
         _write_jsonl(os.path.splitext(log_path)[0] + ".jsonl", log["chunks"])
     plot_loss(log, os.path.splitext(log_path)[0] + ".png")
@@ -550,9 +526,6 @@ def plot_loss(log: dict, png_path: str) -> None:
         ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    folder = os.path.dirname(os.path.abspath(png_path))
-    fd, tmp = tempfile.mkstemp(dir=folder, suffix=".png.tmp")
-    os.close(fd)
-    fig.savefig(tmp, format="png")
+    with atomic_writer(png_path, "wb") as f:
+        fig.savefig(f, format="png")
     plt.close(fig)
-    os.replace(tmp, png_path)

@@ -27,6 +27,8 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
+from stagejax._host import atomic_write_text, provenance
+from stagejax.config import config_hash
 from stagejax.errors import InputError
 
 LEGACY_COLUMNS = ("arrangement", "interface", "run", "train_seed", "task_id", "task", "episode",
@@ -121,8 +123,6 @@ def format_rows(rows: Iterable[Mapping]) -> str:
 
 def write_rows(path, rows: Iterable[Mapping]) -> Path:
     """Write rows atomically (temp file + os.replace)."""
-    from stagejax.experiment.artifacts import atomic_write_text
-
     return atomic_write_text(Path(path), format_rows(rows))
 
 
@@ -193,9 +193,5 @@ def _parse_terms(row: dict, where: str) -> None:
 
 def write_provenance(path, cfg=None, **extra) -> Path:
     """Provenance JSON (config hash, jax/mujoco versions, device, XLA flags) beside a CSV."""
-    from stagejax.config import config_hash
-    from stagejax.experiment.artifacts import atomic_write_text
-    from stagejax.experiment.provenance import provenance
-
     rec = provenance(config_hash(cfg) if cfg is not None else None, **extra)
     return atomic_write_text(Path(path), json.dumps(rec, indent=2, sort_keys=True, default=str) + "\n")

@@ -32,15 +32,13 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from stagejax.config import INTERFACES
+from stagejax._host import NUM_INIT_STATES, NUM_TASKS, fmt_seconds, select_devices
 from stagejax.data.stages import K_MAX
 from stagejax.errors import ConfigError, InputError, UnknownTaskError
-from stagejax.experiment.progress import fmt_seconds
 from stagejax.model.interfaces import interface_code
 from stagejax.rollout import loop
 
 EPISODE_STRIDE = 10_000  # global episode index = task_id * EPISODE_STRIDE + episode
-NUM_INIT_STATES = 50  # LIBERO's fixed evaluation states per task
 
 
 @dataclass(frozen=True)
@@ -124,14 +122,12 @@ def episode_keys(rollout_seed: int, task_ids, episodes):
 
 
 def _check_task(t) -> int:
-    from stagejax.data.stages import NUM_STAGES
-
     try:
         t = int(t)
     except (TypeError, ValueError):
-        raise UnknownTaskError(f"task id {t!r} is not an integer 0..{len(NUM_STAGES) - 1}") from None
-    if not 0 <= t < len(NUM_STAGES):
-        raise UnknownTaskError(f"task id {t} is not one of LIBERO-10's tasks 0..{len(NUM_STAGES) - 1}")
+        raise UnknownTaskError(f"task id {t!r} is not an integer 0..{NUM_TASKS - 1}") from None
+    if not 0 <= t < NUM_TASKS:
+        raise UnknownTaskError(f"task id {t} is not one of LIBERO-10's tasks 0..{NUM_TASKS - 1}")
     return t
 
 
@@ -301,12 +297,7 @@ def shard_batch(fn, mesh, n_consts: int):
 def _mesh(devices):
     if devices is None:
         return None
-    if isinstance(devices, int):
-        avail = jax.devices()
-        if not 1 <= devices <= len(avail):
-            raise ConfigError(f"--devices {devices}: {len(avail)} device(s) visible")
-        devices = avail[:devices]
-    devices = list(devices)
+    devices = select_devices(devices) if isinstance(devices, int) else list(devices)
     return None if len(devices) == 1 else Mesh(np.asarray(devices), ("env",))
 
 
@@ -505,41 +496,3 @@ def _check_prompts(prompts, task_ids):
 
 def log_to_stderr(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
-
-
-def evaluate_to_dir(out_dir, scene, policy_params, progress_params, interface, prompts,
-                    norm_stats, cfg, *, arrangement: str, run: int, train_seed: int, tasks=None,
-                    episodes=None, n_envs=None, devices=None, video: str = "none",
-                    log=None) -> dict:
-    """`evaluate`, then write `out_dir/episodes.csv`, `out_dir/provenance.json` and (with
-    `video` failures|all) `out_dir/videos/*.mp4`. Returns {records, csv, provenance, videos,
-    wall_s}. The runner's one call per (arrangement, seed, interface) evaluation."""
-    from pathlib import Path
-
-    from stagejax.rollout import csv as ecsv
-    from stagejax.rollout import video as video_mod
-
-    if video not in video_mod.VIDEO_MODES:
-        raise ConfigError(f"--video {video!r}: choose from {list(video_mod.VIDEO_MODES)}")
-    out = Path(out_dir)
-    t0 = time.perf_counter()
-    records = evaluate(scene, policy_params, progress_params, interface, prompts, norm_stats,
-                       cfg, tasks, episodes, n_envs=n_envs, devices=devices, log=log)
-    wall = time.perf_counter() - t0
-    rows = ecsv.records_to_rows(records, arrangement=arrangement, run=run, train_seed=train_seed)
-    csv_path = ecsv.write_rows(out / "episodes.csv", rows)
-    n_dev = 1 if devices is None else (devices if isinstance(devices, int) else len(devices))
-    prov = ecsv.write_provenance(
-        out / "provenance.json", cfg, arrangement=arrangement, interface=INTERFACES[records.interface],
-        run=run, train_seed=train_seed, episodes=len(records), successes=int(records.success.sum()),
-        n_envs=int(n_envs or cfg.rollout.n_envs), lanes=cfg.rollout.lanes, eval_devices=n_dev,
-        eval_wall_s=round(wall, 3),
-        env_steps_per_s=round(float(records.steps.sum() + len(records) * cfg.sim.wait_steps)
-                              / max(wall, 1e-9), 1))
-    videos = []
-    if video != "none":
-        videos = video_mod.save_videos(scene, policy_params, progress_params, interface, prompts,
-                                       norm_stats, cfg, records, out / "videos", which=video,
-                                       n_envs=n_envs, devices=devices, log=log)
-    return {"records": records, "csv": csv_path, "provenance": prov, "videos": videos,
-            "wall_s": wall}

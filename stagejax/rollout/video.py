@@ -16,7 +16,10 @@ from pathlib import Path
 import numpy as np
 
 from stagejax.config import INTERFACES
+from stagejax.data.stages import annotation_set
 from stagejax.errors import ConfigError
+from stagejax.model.interfaces import interface_code
+from stagejax.rollout import evaluation  # one direction only: evaluation never imports video
 
 VIDEO_MODES = ("none", "failures", "all")
 
@@ -64,10 +67,7 @@ def save_videos(scene, policy_params, progress_params, interface, prompts, norm_
 
     `phrases[t]` are task t's stage phrases, as the prompts were built (default: the
     selected annotation set's, `cfg.data.annotations`)."""
-    from stagejax.data.stages import annotation_set
-    from stagejax.model.interfaces import interface_code
-    from stagejax.rollout import evaluation
-    from stagejax.sim import video as sim_video
+    from stagejax.sim import video as sim_video  # the simulator (MuJoCo) loads only to film
     from stagejax.sim.tasks import TASKS
 
     idx = select_episodes(records, which)

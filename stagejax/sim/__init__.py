@@ -83,9 +83,7 @@ def sample_init_states(scene: Scene, key, task_id, n) -> InitState:
 
 
 def observe(scene, state, cam_cfg):
-    from stagejax.sim.camera import observe as _observe
-
-    return _observe(scene, state, cam_cfg)
+    return _env.observe(scene, state, cam_cfg)
 
 
 def write_scene_images(out_dir, cfg):

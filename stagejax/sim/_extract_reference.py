@@ -8,6 +8,8 @@ import json
 import os
 import sys
 
+from stagejax._host import atomic_write_text
+
 
 # per site: world pose at init state 0 (xmat: region boxes follow the site's own rotation) and
 # the pose in its own LIBERO body (local_*: tests cross-check the replica's local rotation);
@@ -43,10 +45,7 @@ def main(kit: str) -> None:
         "init_qpos": p["init_qpos"], "controller": p["controller"], "actuators": p["actuators"],
     }
     out = os.path.join(os.path.dirname(__file__), "data", "libero10.json")
-    tmp = out + ".tmp"
-    with open(tmp, "w") as f:
-        json.dump({"source": ref["source"], "tasks": tasks, "panda": robot}, f)
-    os.replace(tmp, out)
+    atomic_write_text(out, json.dumps({"source": ref["source"], "tasks": tasks, "panda": robot}))
     print("wrote", out, os.path.getsize(out))
 
 

@@ -1,8 +1,9 @@
 """Pure-JAX ray-cast cameras for the MJX LIBERO-10 replica.
 
 `RenderInputs` is everything a frame needs (geom shapes, colours, world poses, camera poses);
-`render(inputs, resolution)` turns it into `uint8[C, H, W, 3]` images. `observe(scene, state,
-cam_cfg)` is the policy observation `{"images", "state"}`.
+`render(inputs, resolution)` turns it into `uint8[C, H, W, 3]` images. The policy observation
+`{"images", "state"}` is `sim.env.observe(scene, state, cam_cfg)` (the env builds the inputs;
+this module knows nothing of the env).
 
 The caster intersects every camera ray with every geom analytically in the geom's local
 frame (plane, sphere, capsule, ellipsoid, cylinder, box; other types are never hit) and keeps
@@ -391,24 +392,3 @@ def render_batch(inputs: RenderInputs, resolution: int, libero_flip: bool = True
         return render(RenderInputs(**fields, **static), resolution, libero_flip)
 
     return jax.vmap(one)(batched)
-
-
-# ----------------------------------------------------------------------------- observation
-
-
-def observe(scene, state, cam_cfg, libero_flip: bool = True) -> dict:
-    """The policy observation of one env: {"images": u8[C,H,W,3], "state": f32[8]}."""
-    from stagejax.sim import env  # lazy: the env imports this module
-
-    inputs = env.render_inputs(scene, state)
-    host_types = getattr(getattr(scene, "mj_model", None), "geom_type", None)
-    if host_types is not None and np.shape(host_types) == np.shape(inputs.geom_type)[-1:]:
-        # one geom structure for all tasks: the host copy keeps the per-type fast path
-        inputs = inputs._replace(geom_type=np.asarray(host_types, np.int32))
-    n_cams = np.shape(inputs.cam_fovy)[-1]
-    if n_cams != len(cam_cfg.cameras):
-        raise InputError(
-            f"observe: scene renders {n_cams} cameras but cfg.camera.cameras lists "
-            f"{len(cam_cfg.cameras)} ({list(cam_cfg.cameras)})")
-    images = render(inputs, cam_cfg.resolution, libero_flip)
-    return {"images": images, "state": jnp.asarray(env.robot_state(scene, state), jnp.float32)}

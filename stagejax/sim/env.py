@@ -1,4 +1,5 @@
-"""The batched functional LIBERO-10 env: reset / step / robot_state / privileged / success.
+"""The batched functional LIBERO-10 env: reset / step / robot_state / privileged / success,
+and what the cameras see (render_inputs -> `camera.render`; observe = images + robot state).
 
 Everything here is pure and works under jit and vmap (task_id may be traced). The public
 wrappers in `stagejax.sim` check inputs on the host and then call these.
@@ -20,9 +21,11 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from stagejax.sim import robot
+from stagejax.errors import ConfigError, InputError
+from stagejax.sim import camera, robot
 from stagejax.sim.scene import FINGER_OPEN, Scene, model_for_task, park_pose, task_params_for
-from stagejax.sim.tasks import (BASKET_SLOT, FIXTURE_JOINTS, FIXTURES, N_SLOTS, REGIONS, TASKS)
+from stagejax.sim.tasks import (BASKET_SLOT, FIXTURE_JOINTS, FIXTURES, N_SLOTS, NUM_TASKS, REGIONS,
+                                TASKS)
 
 PAD_MARGIN = 0.01  # m; a pad "touches" a box when its centre is within the box grown by this
 CONTACT_TOL = 0.002  # m; contact distance counted as touching (LIBERO: any MuJoCo contact)
@@ -197,8 +200,6 @@ def step(scene: Scene, state: EnvState, action, off: tuple = ()) -> EnvState:
     substep, "grasp" drops the grasp assist (and the pinning of unused slots)."""
     bad = [p for p in off if p not in STEP_PARTS]
     if bad:
-        from stagejax.errors import ConfigError
-
         raise ConfigError(f"env.step off={bad}: choose from {list(STEP_PARTS)}")
     cfg = scene.cfg
     m = model_for_task(scene, state.task_id)
@@ -417,7 +418,8 @@ def success(scene: Scene, state: EnvState, task_id: int | None = None) -> dict:
             return jnp.stack(vals)
         return f
 
-    v = jax.lax.switch(jnp.clip(state.task_id, 0, 9), [branch(i) for i in range(len(TASKS))], state)
+    v = jax.lax.switch(jnp.clip(state.task_id, 0, NUM_TASKS - 1),
+                       [branch(i) for i in range(NUM_TASKS)], state)
     out = {f"goal_{k}": v[k] for k in range(MAX_TERMS)}
     out["success"] = jnp.all(v)
     return out
@@ -428,18 +430,32 @@ MAX_TERMS = 3
 
 def render_inputs(scene: Scene, state: EnvState):
     """Geoms + the agentview (LIBERO pose per scene) and robot0_eye_in_hand cameras."""
-    from stagejax.sim.camera import RenderInputs
-
     m = model_for_task(scene, state.task_id)
     tp = task_params_for(scene, state.task_id)
     d = state.data
     lp, lr = robot.fk(state.arm_q, tp.robot_base)
     eye_p = lp[8] + lr[8] @ robot.PANDA.eye_pos
     eye_r = lr[8] @ robot.PANDA.eye_rot
-    return RenderInputs(
+    return camera.RenderInputs(
         geom_type=jnp.asarray(scene.mj_model.geom_type, jnp.int32), geom_size=m.geom_size.astype(jnp.float32),
         geom_rgba=m.geom_rgba.astype(jnp.float32), geom_xpos=d.geom_xpos.astype(jnp.float32),
         geom_xmat=d.geom_xmat.reshape(-1, 3, 3).astype(jnp.float32), geom_visible=tp.geom_visible,
         cam_pos=jnp.stack([tp.agent_cam_pos, eye_p]).astype(jnp.float32),
         cam_xmat=jnp.stack([tp.agent_cam_xmat, eye_r]).astype(jnp.float32),
         cam_fovy=jnp.stack([tp.agent_cam_fovy, jnp.float32(robot.PANDA.eye_fovy)]))
+
+
+def observe(scene, state, cam_cfg, libero_flip: bool = True) -> dict:
+    """The policy observation of one env: {"images": u8[C,H,W,3], "state": f32[8]}."""
+    inputs = render_inputs(scene, state)
+    host_types = getattr(getattr(scene, "mj_model", None), "geom_type", None)
+    if host_types is not None and np.shape(host_types) == np.shape(inputs.geom_type)[-1:]:
+        # one geom structure for all tasks: the host copy keeps the per-type fast path
+        inputs = inputs._replace(geom_type=np.asarray(host_types, np.int32))
+    n_cams = np.shape(inputs.cam_fovy)[-1]
+    if n_cams != len(cam_cfg.cameras):
+        raise InputError(
+            f"observe: scene renders {n_cams} cameras but cfg.camera.cameras lists "
+            f"{len(cam_cfg.cameras)} ({list(cam_cfg.cameras)})")
+    images = camera.render(inputs, cam_cfg.resolution, libero_flip)
+    return {"images": images, "state": jnp.asarray(robot_state(scene, state), jnp.float32)}

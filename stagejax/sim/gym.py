@@ -35,8 +35,8 @@ from gymnasium.vector.utils import batch_space
 
 from stagejax import config as _config
 from stagejax.errors import InputError, UnknownTaskError
+from stagejax.sim.tasks import NUM_INIT_STATES
 
-N_INIT_STATES = 50  # LIBERO's fixed evaluation states per task
 ENV_ID = "stagejax/LIBERO10-Task{}-v0"
 MAX_EPISODE_STEPS = _config.SimConfig().max_episode_steps  # 520: libero_10's horizon
 IMAGE_KEYS = ("stacked", "libero")  # observation layouts (see the module docstring)
@@ -211,7 +211,7 @@ class LiberoVectorEnv(VectorEnv):
         return jax.tree.map(lambda *x: jnp.asarray(np.stack(x)), *rows)
 
     def _draw_init(self, n):
-        return self.np_random.integers(0, N_INIT_STATES, size=n)
+        return self.np_random.integers(0, NUM_INIT_STATES, size=n)
 
     def _parse_init(self, options):
         if options is None or "init_state" not in options:
@@ -220,8 +220,8 @@ class LiberoVectorEnv(VectorEnv):
         if idx.ndim == 0:
             idx = np.full(self.num_envs, idx)
         if idx.shape != (self.num_envs,) or not np.issubdtype(idx.dtype, np.integer) \
-                or np.any((idx < 0) | (idx >= N_INIT_STATES)):
-            raise InputError(f"options['init_state'] must be an int in 0..{N_INIT_STATES - 1} or "
+                or np.any((idx < 0) | (idx >= NUM_INIT_STATES)):
+            raise InputError(f"options['init_state'] must be an int in 0..{NUM_INIT_STATES - 1} or "
                              f"{self.num_envs} of them, got {options['init_state']!r}")
         return idx.astype(np.int64)
 
@@ -319,9 +319,9 @@ class LiberoEnv(gymnasium.Env):
         if options is not None and "init_state" in options:
             idx = options["init_state"]
         else:
-            idx = int(self.np_random.integers(0, N_INIT_STATES))
+            idx = int(self.np_random.integers(0, NUM_INIT_STATES))
         if isinstance(idx, bool) or not isinstance(idx, (int, np.integer)):
-            raise InputError(f"options['init_state'] must be an int in 0..{N_INIT_STATES - 1}, "
+            raise InputError(f"options['init_state'] must be an int in 0..{NUM_INIT_STATES - 1}, "
                              f"got {idx!r}")
         obs, info = self._vec.reset(options={"init_state": int(idx)})
         return _unbatch(obs), _unbatch(info)

@@ -13,6 +13,8 @@ import zlib
 import jax
 import numpy as np
 
+from stagejax._host import atomic_write_bytes
+
 
 def png_bytes(rgb: np.ndarray) -> bytes:
     """An 8-bit RGB PNG of a (H, W, 3) uint8 array (stdlib zlib: no image library needed)."""
@@ -44,9 +46,6 @@ def write_scene_images(out_dir, cfg, resolution: int = 256):
         img = np.asarray(draw(reset(np.int32(t), init)))
         pic = np.concatenate([img[0], img[1]], axis=1)
         path = os.path.join(folder, f"task{t}.png")
-        tmp = path + ".tmp.png"
-        with open(tmp, "wb") as f:
-            f.write(png_bytes(pic))
-        os.replace(tmp, path)
+        atomic_write_bytes(path, png_bytes(pic))
         paths.append(path)
     return paths

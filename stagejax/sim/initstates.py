@@ -18,6 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from stagejax.sim.env import InitState
+from stagejax.sim.robot import quat_mul, yaw_quat
 from stagejax.sim.scene import park_pose
 from stagejax.sim.tasks import FIXTURE_JOINTS, LIBERO_FIXTURE_JOINTS, N_SLOTS, TASKS
 
@@ -77,13 +78,8 @@ def sample_init_states(scene, key, task_id, n) -> InitState:
         k1, k2, k3 = jax.random.split(k, 3)
         xy = jax.random.uniform(k1, lo.shape, minval=lo, maxval=hi)
         yaw = jax.random.uniform(k2, (N_SLOTS,), minval=-0.1, maxval=0.1)
-        qz = jnp.stack([jnp.cos(yaw / 2), 0 * yaw, 0 * yaw, jnp.sin(yaw / 2)], -1)
-        q0 = jnp.asarray(base_quat)
-        quat = jnp.stack([  # yaw (world z) applied on top of LIBERO's orientation
-            qz[:, 0] * q0[:, 0] - qz[:, 3] * q0[:, 3],
-            qz[:, 0] * q0[:, 1] - qz[:, 3] * q0[:, 2],
-            qz[:, 0] * q0[:, 2] + qz[:, 3] * q0[:, 1],
-            qz[:, 0] * q0[:, 3] + qz[:, 3] * q0[:, 0]], -1)
+        # yaw (world z) applied on top of LIBERO's orientation
+        quat = quat_mul(yaw_quat(yaw), jnp.asarray(base_quat))
         fq = jax.random.uniform(k3, (len(FIXTURE_JOINTS),), minval=jnp.asarray(fq_lo), maxval=jnp.asarray(fq_hi))
         pos = jnp.concatenate([xy, jnp.asarray(base_pos[:, 2:])], -1)
         return InitState(pos, quat, fq)

@@ -7,6 +7,8 @@ arm contacts), and it makes a zero action hold the pose exactly. Each control st
 LIBERO's delta action into a target end-effector pose (position + 0.05 a, rotation
 exp(0.5 a) R in the world frame, OSC_POSE's delta semantics) and solves it with a few
 damped-least-squares steps within the joint limits.
+
+Also home of the package's quaternion helpers (`quat_mul`, `yaw_quat`, `quat_to_mat`, ...).
 """
 
 from __future__ import annotations
@@ -32,6 +34,11 @@ def _load_panda():
         return json.load(f)["panda"]
 
 
+# ----------------------------------------------------------------------------- quaternions
+# The package's one set of quaternion helpers; (w, x, y, z), as in MuJoCo. The `_np` ones are
+# host-side (numpy, float64: scene building); the batched ones take leading axes (`...`).
+
+
 def quat_to_mat_np(q):
     w, x, y, z = q
     return np.array([
@@ -39,6 +46,101 @@ def quat_to_mat_np(q):
         [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
         [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
     ])
+
+
+def quat_mul_np(a, b):
+    w1, x1, y1, z1 = a
+    w2, x2, y2, z2 = b
+    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
+                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
+
+
+def yaw_quat_np(a):
+    """Rotation by `a` rad about world z."""
+    return np.array([np.cos(a / 2), 0, 0, np.sin(a / 2)])
+
+
+def quat_mul(a, b):
+    """Hamilton product a * b (batched)."""
+    aw, ax, ay, az = a[..., 0], a[..., 1], a[..., 2], a[..., 3]
+    bw, bx, by, bz = b[..., 0], b[..., 1], b[..., 2], b[..., 3]
+    return jnp.stack([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ], axis=-1)
+
+
+def quat_conj(q):
+    return q * jnp.array([1.0, -1.0, -1.0, -1.0], q.dtype)
+
+
+def yaw_quat(yaw):
+    """Rotation by `yaw` rad about world z (batched)."""
+    return jnp.stack([jnp.cos(yaw / 2), jnp.zeros_like(yaw), jnp.zeros_like(yaw),
+                      jnp.sin(yaw / 2)], axis=-1)
+
+
+def quat_yaw(q):
+    """Heading (rotation about world z) of the body's x axis (batched)."""
+    w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
+    return jnp.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+
+
+def axis_angle_to_quat(v):
+    """Rotation vector (axis * angle) -> unit quaternion (batched)."""
+    angle = jnp.linalg.norm(v, axis=-1, keepdims=True)
+    safe = jnp.maximum(angle, 1e-9)
+    axis = jnp.where(angle > 1e-9, v / safe, jnp.zeros_like(v))
+    return jnp.concatenate([jnp.cos(angle / 2), axis * jnp.sin(angle / 2)], axis=-1)
+
+
+def quat_to_rotvec(q):
+    """Rotation vector of the shortest rotation, angle in [0, pi] (batched); near identity it
+    tends to 2 * (x, y, z) instead of snapping to zero, so a servo on it has no dead zone (the
+    scripted experts' orientation error). `quat_to_axis_angle` is robosuite's, for the state."""
+    q = jnp.where(q[..., :1] < 0, -q, q)
+    v = q[..., 1:]
+    s = jnp.linalg.norm(v, axis=-1, keepdims=True)
+    angle = 2.0 * jnp.arctan2(s, q[..., :1])
+    return jnp.where(s > 1e-9, v / jnp.maximum(s, 1e-9) * angle, 2.0 * v)
+
+
+def mat_to_quat(r):
+    """Rotation matrix -> unit quaternion (w, x, y, z), branch-free and NaN-free."""
+    tr = r[0, 0] + r[1, 1] + r[2, 2]
+    cands = jnp.stack([
+        jnp.stack([1 + tr, r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]),
+        jnp.stack([r[2, 1] - r[1, 2], 1 + r[0, 0] - r[1, 1] - r[2, 2], r[0, 1] + r[1, 0], r[0, 2] + r[2, 0]]),
+        jnp.stack([r[0, 2] - r[2, 0], r[0, 1] + r[1, 0], 1 - r[0, 0] + r[1, 1] - r[2, 2], r[1, 2] + r[2, 1]]),
+        jnp.stack([r[1, 0] - r[0, 1], r[0, 2] + r[2, 0], r[1, 2] + r[2, 1], 1 - r[0, 0] - r[1, 1] + r[2, 2]]),
+    ])
+    k = jnp.argmax(jnp.stack([tr, r[0, 0], r[1, 1], r[2, 2]]))
+    q = cands[k]
+    q = q / jnp.maximum(jnp.linalg.norm(q), 1e-12)
+    return q * jnp.where(q[0] < 0, -1.0, 1.0)
+
+
+def quat_to_mat(q):
+    w, x, y, z = q[0], q[1], q[2], q[3]
+    return jnp.stack([
+        jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)]),
+        jnp.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)]),
+        jnp.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]),
+    ])
+
+
+def quat_to_axis_angle(q):
+    """robosuite's quat2axisangle (w-first input): angle * axis, zero near identity."""
+    q = q * jnp.where(q[0] < 0, -1.0, 1.0)
+    v = q[1:]
+    s = jnp.linalg.norm(v)
+    angle = 2.0 * jnp.arctan2(s, q[0])
+    return jnp.where(s > 1e-8, v * (angle / jnp.maximum(s, 1e-8)), jnp.zeros(3))
+
+
+# ----------------------------------------------------------------------------- the arm
 
 
 class PandaModel:
@@ -100,39 +202,6 @@ def hand_pose(q, base_pos):
 def _vee_skew(m):
     a = 0.5 * (m - m.T)
     return jnp.stack([a[2, 1], a[0, 2], a[1, 0]])
-
-
-def mat_to_quat(r):
-    """Rotation matrix -> unit quaternion (w, x, y, z), branch-free and NaN-free."""
-    tr = r[0, 0] + r[1, 1] + r[2, 2]
-    cands = jnp.stack([
-        jnp.stack([1 + tr, r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]),
-        jnp.stack([r[2, 1] - r[1, 2], 1 + r[0, 0] - r[1, 1] - r[2, 2], r[0, 1] + r[1, 0], r[0, 2] + r[2, 0]]),
-        jnp.stack([r[0, 2] - r[2, 0], r[0, 1] + r[1, 0], 1 - r[0, 0] + r[1, 1] - r[2, 2], r[1, 2] + r[2, 1]]),
-        jnp.stack([r[1, 0] - r[0, 1], r[0, 2] + r[2, 0], r[1, 2] + r[2, 1], 1 - r[0, 0] - r[1, 1] + r[2, 2]]),
-    ])
-    k = jnp.argmax(jnp.stack([tr, r[0, 0], r[1, 1], r[2, 2]]))
-    q = cands[k]
-    q = q / jnp.maximum(jnp.linalg.norm(q), 1e-12)
-    return q * jnp.where(q[0] < 0, -1.0, 1.0)
-
-
-def quat_to_mat(q):
-    w, x, y, z = q[0], q[1], q[2], q[3]
-    return jnp.stack([
-        jnp.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)]),
-        jnp.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)]),
-        jnp.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]),
-    ])
-
-
-def quat_to_axis_angle(q):
-    """robosuite's quat2axisangle (w-first input): angle * axis, zero near identity."""
-    q = q * jnp.where(q[0] < 0, -1.0, 1.0)
-    v = q[1:]
-    s = jnp.linalg.norm(v)
-    angle = 2.0 * jnp.arctan2(s, q[0])
-    return jnp.where(s > 1e-8, v * (angle / jnp.maximum(s, 1e-8)), jnp.zeros(3))
 
 
 def axis_angle_to_mat(w):

@@ -49,10 +49,10 @@ import numpy as np
 from mujoco import mjx
 
 from stagejax.sim import robot
-from stagejax.sim.robot import PANDA, quat_to_mat_np
+from stagejax.sim.robot import PANDA, quat_mul_np, quat_to_mat_np, yaw_quat_np
 from stagejax.sim.tasks import (BASKET_SLOT, FIXTURE_JOINTS, FIXTURES, LIBERO_FIXTURE_BODIES,
                                 LIBERO_FIXTURE_JOINTS, LIBERO_REGIONS, N_OBJECT_SLOTS, N_SLOTS,
-                                REGIONS, TASKS)
+                                NUM_TASKS, REGIONS, TASKS)
 
 _DATA = os.path.join(os.path.dirname(__file__), "data", "libero10.json")
 PARK_Z = 5.0  # unused object slots are pinned high above a far corner of the floor
@@ -87,17 +87,6 @@ def _load():
 
 def _fmt(v):
     return " ".join(f"{float(x):.6g}" for x in v)
-
-
-def _quat_mul(a, b):
-    w1, x1, y1, z1 = a
-    w2, x2, y2, z2 = b
-    return np.array([w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2, w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
-                     w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2, w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2])
-
-
-def _quat_z(a):
-    return np.array([np.cos(a / 2), 0, 0, np.sin(a / 2)])
 
 
 def boxes_aabb(geoms):
@@ -161,7 +150,7 @@ def _joint_q0(task_json, lib_joint):
 
 def _fixture_geometry(data):
     """Fixture geoms (body-frame poses, at joint value 0) from the task that has each fixture."""
-    t = {i: data["tasks"][i] for i in range(10)}
+    t = {i: data["tasks"][i] for i in range(NUM_TASKS)}
     fx = {}
     # cabinet (task 3): shell + 3 drawers along local y
     cab = _body(t[3], "white_cabinet_1_main")
@@ -187,9 +176,9 @@ def _fixture_geometry(data):
     q0 = _joint_q0(t[9], "microwave_1_microjoint")
     hinge = np.array([-0.1725, -0.0865, 0.0])  # derived from the open door pose (see report)
     c_open = np.array(door["local_pos"])
-    rz = quat_to_mat_np(_quat_z(-q0))
+    rz = quat_to_mat_np(yaw_quat_np(-q0))
     c_closed = hinge + rz @ (c_open - hinge)
-    q_closed = _quat_mul(_quat_z(-q0), np.array(door["local_quat"]))
+    q_closed = quat_mul_np(yaw_quat_np(-q0), np.array(door["local_quat"]))
     fx["microwave"] = {"shell": shell, "hinge": hinge,
                        "door": [dict(door, local_pos=list(c_closed - hinge), local_quat=list(q_closed))]}
     # caddy (task 5) and wine rack (task 3, AABB)
@@ -476,8 +465,9 @@ def build_scene(cfg) -> Scene:
     """Host, once: compile the ten same-structure variants and stack their differences."""
     data = _load()
     fx = _fixture_geometry(data)
-    lays = [task_layout(data, i) for i in range(10)]
-    mjs = [mujoco.MjModel.from_xml_string(_mjcf(cfg, lays[i], fx, TASKS[i].scene)) for i in range(10)]
+    lays = [task_layout(data, i) for i in range(NUM_TASKS)]
+    mjs = [mujoco.MjModel.from_xml_string(_mjcf(cfg, lays[i], fx, TASKS[i].scene))
+           for i in range(NUM_TASKS)]
     m0 = mjs[0]
     for m in mjs[1:]:
         assert m.ngeom == m0.ngeom and m.nbody == m0.nbody and (m.geom_type == m0.geom_type).all()

@@ -20,6 +20,7 @@ import json
 import os
 from dataclasses import dataclass
 
+from stagejax._host import NUM_INIT_STATES, NUM_TASKS  # noqa: F401 (re-exported for sim and up)
 from stagejax.errors import UnknownTaskError
 
 _DATA = os.path.join(os.path.dirname(__file__), "data", "libero10.json")
@@ -121,6 +122,8 @@ def _build_tasks():
 
 
 TASKS = _build_tasks()
+if len(TASKS) != NUM_TASKS:  # the packaged table must match the count every layer sizes by
+    raise RuntimeError(f"{_DATA}: {len(TASKS)} tasks, expected LIBERO-10's {NUM_TASKS}")
 
 
 def check_task_id(task_id) -> int:

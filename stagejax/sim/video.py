@@ -13,10 +13,10 @@ from __future__ import annotations
 
 import os
 import sys
-import tempfile
 
 import numpy as np
 
+from stagejax._host import atomic_path
 from stagejax.errors import InputError
 
 PANEL = 256  # pixels per camera panel (nearest-neighbour upscale keeps the real pixels visible)
@@ -178,30 +178,24 @@ def write_episode(path, images, task: str, success=False, stages=None, fps: int 
         raise InputError(f"write_episode({path}): fps must be a positive int, got {fps!r}")
 
     path = os.fspath(path)
-    folder = os.path.dirname(os.path.abspath(path))
-    os.makedirs(folder, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(suffix=".mp4", prefix=".tmp-", dir=folder)
-    os.close(fd)
     writer = None
-    try:
-        for t in range(T):
-            lines = episode_lines(task, start_step + t, bool(succ[t]),
-                                  None if stages is None else stages[t])
-            frame = compose_frame(images[t], lines, panel, bool(succ[t]))
-            if writer is None:
-                h, w = frame.shape[:2]
-                writer = _open_writer(tmp, fps, w, h)
-            writer.write(frame)
-        writer.close()
-        writer = None
-        os.replace(tmp, path)
-    except BaseException:
-        if writer is not None:
-            try:
-                writer.close()
-            except Exception:  # already failing: the first error is the one to report
-                pass
-        if os.path.exists(tmp):
-            os.remove(tmp)
-        raise
+    with atomic_path(path, suffix=".mp4") as tmp:  # the encoders pick the container by suffix
+        try:
+            for t in range(T):
+                lines = episode_lines(task, start_step + t, bool(succ[t]),
+                                      None if stages is None else stages[t])
+                frame = compose_frame(images[t], lines, panel, bool(succ[t]))
+                if writer is None:
+                    h, w = frame.shape[:2]
+                    writer = _open_writer(os.fspath(tmp), fps, w, h)
+                writer.write(frame)
+            writer.close()
+            writer = None
+        except BaseException:
+            if writer is not None:
+                try:
+                    writer.close()
+                except Exception:  # already failing: the first error is the one to report
+                    pass
+            raise
     return path

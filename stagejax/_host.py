@@ -1,0 +1,245 @@
+"""Host utilities every layer shares, each defined once: atomic file and folder writes,
+duration text, library versions and provenance, the `--devices` check, LIBERO-10's sizes.
+
+Standard library only (JAX is imported inside the functions that ask it about devices), so
+`config`, the CLI, the report and the CSV reader can import it; it sits below `sim`, and
+everything from `sim` to `experiment` imports it rather than keeping its own copy.
+`sim.tasks` re-exports `NUM_TASKS` / `NUM_INIT_STATES` (and checks its task table against
+them); they are defined here only because the JAX-free modules cannot import `sim`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import importlib.metadata
+import json
+import os
+import platform
+import re
+import shutil
+import subprocess
+import tempfile
+import time
+from pathlib import Path
+from typing import Iterator
+
+import stagejax
+from stagejax.errors import ConfigError
+
+NUM_TASKS = 10  # LIBERO-10, benchmark order
+NUM_INIT_STATES = 50  # LIBERO's fixed evaluation init states per task
+
+
+# ---------------------------------------------------------------------------------------
+# atomic files and folders: written under a temp name beside the target, then `os.replace`,
+# so a crash leaves the old file (or nothing), never half of one under the final name.
+
+
+@contextlib.contextmanager
+def atomic_path(path, suffix: str = ".tmp") -> Iterator[Path]:
+    """`with atomic_path(p, ".mp4") as tmp:` write `tmp` by name (for writers that open their
+    own file: video encoders, savefig); it becomes `p` only if the block finishes."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=suffix, dir=path.parent)
+    os.close(fd)
+    try:
+        yield Path(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+
+
+@contextlib.contextmanager
+def atomic_writer(path, mode: str = "w") -> Iterator:
+    """`with atomic_writer(p) as f: ...` — `p` appears (flushed to disk) only if the block
+    finishes."""
+    with atomic_path(path) as tmp:
+        with open(tmp, mode) as f:
+            yield f
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def atomic_write_bytes(path, data: bytes) -> Path:
+    """Write `data` to `path` via a temp file in the same folder and `os.replace`."""
+    with atomic_writer(path, "wb") as f:
+        f.write(data)
+    return Path(path)
+
+
+def atomic_write_text(path, text: str) -> Path:
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_json(path, obj) -> Path:
+    """JSON with sorted keys, indent 2 and a final newline (markers, summaries, timings)."""
+    return atomic_write_text(path, json.dumps(obj, indent=2, sort_keys=True) + "\n")
+
+
+@contextlib.contextmanager
+def building(final_dir) -> Iterator[Path]:
+    """Yield an empty temp folder beside `final_dir`; publish it under that name on success.
+
+    An existing (incomplete or stale) `final_dir` is swapped out and deleted only after the new
+    one is in place. On an exception the temp folder is removed and `final_dir` is untouched.
+    """
+    final_dir = Path(final_dir)
+    final_dir.parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final_dir.name}.building.{os.getpid()}.",
+                                dir=final_dir.parent))
+    try:
+        yield tmp
+        publish_dir(tmp, final_dir)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+
+
+def publish_dir(tmp_dir, final_dir) -> Path:
+    """Move a finished folder to its final name (replacing what was there) atomically."""
+    tmp_dir, final_dir = Path(tmp_dir), Path(final_dir)
+    old = None
+    if final_dir.exists():
+        old = final_dir.parent / f".{final_dir.name}.old.{os.getpid()}.{time.time_ns()}"
+        os.replace(final_dir, old)
+    os.replace(tmp_dir, final_dir)
+    if old is not None:
+        shutil.rmtree(old, ignore_errors=True)
+    return final_dir
+
+
+_PID = re.compile(r"\.(?:building|old)\.(\d+)\.")
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clean_stale_temps(folder) -> None:
+    """Remove temp folders left by killed runs (names start with '.' and hold '.building.' or
+    '.old.'). Those of a process still running (another piece working in the same --out)
+    are left alone."""
+    folder = Path(folder)
+    if not folder.is_dir():
+        return
+    for p in folder.iterdir():
+        n = p.name
+        m = _PID.search(n)
+        if n.startswith(".") and m and not _alive(int(m.group(1))):
+            if p.is_dir():
+                shutil.rmtree(p, ignore_errors=True)
+            else:
+                with contextlib.suppress(FileNotFoundError):
+                    p.unlink()
+
+
+# ---------------------------------------------------------------------------------------
+# durations
+
+
+def fmt_seconds(s: float | None) -> str:
+    """'42s', '3m07s', '2h05m' ('?' for None): progress lines, ETAs, step timings."""
+    if s is None:
+        return "?"
+    s = int(round(max(0.0, float(s))))
+    if s >= 3600:
+        return f"{s // 3600}h{s % 3600 // 60:02d}m"
+    if s >= 60:
+        return f"{s // 60}m{s % 60:02d}s"
+    return f"{s}s"
+
+
+# ---------------------------------------------------------------------------------------
+# versions and provenance
+
+
+def _dist_version(dist: str) -> str | None:
+    try:
+        return importlib.metadata.version(dist)
+    except importlib.metadata.PackageNotFoundError:  # not installed
+        return None
+
+
+def library_versions() -> dict:
+    """Python and the libraries a result depends on (None when one is not installed), read
+    from the installed distributions, so nothing heavy is imported."""
+    out = {"python": platform.python_version()}
+    for dist in ("jax", "jaxlib", "mujoco", "mujoco-mjx", "numpy"):
+        out[dist.replace("-", "_")] = _dist_version(dist)
+    out["stagejax"] = stagejax.__version__
+    return out
+
+
+def git_commit(repo: Path | None = None) -> str | None:
+    """The checkout's HEAD commit (with '+dirty' when tracked files changed), if any."""
+    repo = Path(repo or Path(__file__).resolve().parents[1])
+    try:
+        head = subprocess.run(["git", "-C", str(repo), "rev-parse", "HEAD"], capture_output=True,
+                              text=True, timeout=5)
+        if head.returncode != 0:
+            return None
+        dirty = subprocess.run(["git", "-C", str(repo), "status", "--porcelain",
+                                "--untracked-files=no"], capture_output=True, text=True,
+                               timeout=5).stdout.strip()
+        return head.stdout.strip() + ("+dirty" if dirty else "")
+    except (OSError, subprocess.SubprocessError):
+        return None
+
+
+def device_info() -> dict:
+    import jax  # noqa: PLC0415
+
+    devices = jax.devices()
+    return {
+        "platform": devices[0].platform,
+        "device_kind": devices[0].device_kind,
+        "device_count": len(devices),
+        "devices": [str(d) for d in devices],
+    }
+
+
+def provenance(config_hash: str | None = None, **extra) -> dict:
+    """A JSON-ready record of the software and hardware that produced a result."""
+    import jax  # noqa: PLC0415
+
+    return {
+        "config_hash": config_hash,
+        "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        **library_versions(),
+        "platform": platform.platform(),
+        "git_commit": git_commit(),
+        "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "jax_platforms": os.environ.get("JAX_PLATFORMS", ""),
+        "jax_compilation_cache_dir": jax.config.jax_compilation_cache_dir,
+        **device_info(),
+        **extra,
+    }
+
+
+# ---------------------------------------------------------------------------------------
+# devices
+
+
+def select_devices(n: int | None = None) -> list:
+    """The first `n` visible JAX devices (all of them for None); `--devices n` outside
+    1..count raises ConfigError naming the count and the platform."""
+    import jax  # noqa: PLC0415
+
+    devices = jax.devices()
+    if n is None:
+        return list(devices)
+    if not 1 <= n <= len(devices):
+        raise ConfigError(f"--devices {n}: this machine has {len(devices)} visible "
+                          f"{devices[0].platform} device(s); choose 1..{len(devices)}")
+    return list(devices[:n])
