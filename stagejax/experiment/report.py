@@ -63,9 +63,10 @@ import numpy as np
 
 from stagejax import interface_registry as registry
 from stagejax._host import atomic_write_bytes
-from stagejax.config import INTERFACE_LABELS  # live view of the registry's labels
+from stagejax.config import INTERFACE_LABELS, PRESET_ABOUT  # labels: the registry's (live)
 from stagejax.errors import InputError
 from stagejax.experiment import plots as plots_mod  # matplotlib loads only when a figure is drawn
+from stagejax.experiment import source_quality
 from stagejax.experiment.stats import Z95, wilson_interval  # noqa: F401 (report.wilson_interval)
 
 ARRANGEMENTS = ("direct", "continuation")
@@ -283,11 +284,7 @@ def learning_target_note(res: Results, preset: str | None = "paper") -> str:
     if target is None or "original" not in res.interfaces or not res.seeds:
         return ""
     lo, hi = target
-    means = []
-    for s in res.seeds:
-        k, n = res.counts("original", s)
-        means.append(100 * k / n if n else math.nan)
-    mean = float(np.mean(means))
+    mean = float(np.mean(res.run_rates("original")))
     zero = [t for t in res.tasks
             if sum(res.counts("original", s, t)[0] for s in res.seeds) == 0]
     ok = lo <= mean <= hi and not zero
@@ -311,8 +308,6 @@ def _preset_name(arrangement_dir) -> str | None:
 
 def source_quality_md(run_dir) -> str:
     """The source checkpoint's own check (OUT/pretrain/quality), '' when absent."""
-    from stagejax.experiment import source_quality
-
     result = source_quality.load(Path(run_dir) / "pretrain" / "quality" / source_quality.FILE)
     return source_quality.markdown(result) if result else ""
 
@@ -830,8 +825,6 @@ def annotation_note(arrangement_dir) -> str:
 def preset_note(arrangement_dir) -> str:
     """One sentence on what the run's preset is (from `<dir>/config.json`, the resolved config
     the runner writes beside episodes.csv); '' for `paper` or when not recorded."""
-    from stagejax.config import PRESET_ABOUT
-
     name = _preset_name(arrangement_dir)
     if not name or name == "paper":
         return ""

@@ -32,6 +32,7 @@ from stagejax._host import NUM_TASKS, device_info, fmt_seconds, provenance, sele
 from stagejax.config import INTERFACES, StudyConfig
 from stagejax.errors import ConfigError
 from stagejax.experiment import artifacts as art
+from stagejax.experiment import source_quality
 from stagejax.experiment.progress import Progress, Timer
 
 
@@ -211,8 +212,6 @@ class Runner:
             # code (another keep rule, other prompts) is rebuilt, not silently reused.
             return art.artifact_key(cfg, SPECS[step], format=_formats()[step])
         if step == "source_quality":
-            from stagejax.experiment import source_quality
-
             return art.artifact_key(cfg, SPECS[step], {"pretrain": art.hash_key(
                 self.key("pretrain"))}, format=source_quality.FORMAT)
         up = {"demos": art.hash_key(self.key("demos"))}
@@ -1051,12 +1050,12 @@ def _train_pretrain(r: Runner, corpus_dir: Path, tmp: Path, snapshot=None) -> di
 
 
 def _check_source(r: Runner, source: Path, corpus_dir: Path, tmp: Path) -> dict:
-    from stagejax.experiment import source_quality as sq
+    from stagejax.model import checkpoint
 
-    res = sq.measure(_scene(r), _load_params(source, r.cfg), _load_tokenizer(source),
-                     corpus_dir, r.cfg, log=r.log)
-    art.atomic_write_json(Path(tmp) / sq.FILE, res)
-    art.atomic_write_text(Path(tmp) / "source_quality.md", sq.markdown(res))
+    res = source_quality.measure(_scene(r), checkpoint.load_pretrained(source), corpus_dir,
+                                 r.cfg, log=r.log)
+    art.atomic_write_json(Path(tmp) / source_quality.FILE, res)
+    art.atomic_write_text(Path(tmp) / "source_quality.md", source_quality.markdown(res))
     r.log(f"[source check] first sub-task done in {res['mean_success']:.0%} of "
           f"{sum(v['episodes'] for v in res['per_task'].values())} episodes")
     return {"mean_success": res["mean_success"]}

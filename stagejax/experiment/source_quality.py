@@ -56,16 +56,17 @@ def check_config(cfg):
                                     tasks=tuple(cfg.data.tasks)))
 
 
-def measure(scene, params, tok, corpus_dir, cfg, *, log=None) -> dict:
-    """Run the check; returns the JSON-able result (see module doc)."""
-    from stagejax.data import pretrain_corpus
+def measure(scene, source, corpus_dir, cfg, *, log=None) -> dict:
+    """Run the check; returns the JSON-able result (see module doc).
+
+    source: the source checkpoint (`checkpoint.load_pretrained`): its params, tokenizer and
+    the corpus's norm stats it was trained with; corpus_dir: only corpus.json is read."""
     from stagejax.data.stages import annotation_set
     from stagejax.model.interfaces import PromptTable
     from stagejax.rollout import evaluation
     from stagejax.sim.tasks import TASKS
 
     meta = json.loads((Path(corpus_dir) / "corpus.json").read_text())
-    corpus = pretrain_corpus.load_corpus(corpus_dir, horizon=cfg.data.horizon)
     ccfg = check_config(cfg)
     tasks = list(ccfg.rollout.tasks)
     chosen = first_subtask_prompts(meta, tasks)
@@ -73,9 +74,10 @@ def measure(scene, params, tok, corpus_dir, cfg, *, log=None) -> dict:
     # one row per LIBERO-10 task (prompt_id == task_id); unmeasured tasks keep their own text
     texts = [chosen.get(t, TASKS[t].language) for t in range(len(TASKS))]
     phrases = [fine.phrases[t] for t in range(len(TASKS))]
-    prompts = PromptTable.build(tok, cfg.model, texts, phrases)
-    records = evaluation.evaluate(scene, params, params, "original", prompts, corpus.norm_stats,
-                                  ccfg, log=log, label="source check")
+    prompts = PromptTable.build(source.tokenizer, cfg.model, texts, phrases)
+    # Original never reads the pointer, so the source's own (untrained) progress head drives it
+    records = evaluation.evaluate(scene, source.params, source.params, "original", prompts,
+                                  source.norm_stats, ccfg, log=log, label="source check")
     reached = np.any(records.true_stage >= 2, axis=1)
     per_task = {}
     for t in tasks:
