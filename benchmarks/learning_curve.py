@@ -72,6 +72,7 @@ def main(argv=None) -> int:
     from stagejax import config as C
     from stagejax import run
     from stagejax.experiment import artifacts as art
+    from stagejax.experiment import jobs
     from stagejax.experiment import runner as R
     from stagejax.experiment.provenance import provenance
     from stagejax.model import checkpoint, policy, train
@@ -130,14 +131,13 @@ def main(argv=None) -> int:
         folder = args.out / "curves" / name
         ckpts = {s: folder / f"step{s}" for s in points}
         missing = [s for s in points if not (ckpts[s] / art.DONE).is_file()]
-        r = R.Runner(cfg, R.RunOptions(out=args.out / "shared"))
-        r._cache = shared._cache  # same demos and scene in memory
+        src = jobs.Sources(cfg, demos_dir, cache=shared._cache)  # same demos and scene in memory
         if missing:
-            tok = R._load_tokenizer(source)
-            dataset, norm = R._finetune_data(r, demos_dir)
-            iface = R._interface_spec(r, "original", demos_dir)
-            prompts = R._task_prompts(r, tok, demos_dir)
-            params = R._load_params(source, cfg)
+            tok = jobs.load_tokenizer(source)
+            dataset, norm = src.finetune_data()
+            iface = jobs.interface_spec(cfg, "original", src)
+            prompts = src.task_prompts(tok)
+            params = jobs.load_params(source, cfg)
             mask = policy.trainable_mask(params, "finetune")
             snap = train.Snapshot(str(folder / ".snapshot"), art.hash_key(
                 {"recipe": name, "cfg": C.config_hash(cfg), "source": str(source)}))
@@ -171,8 +171,8 @@ def main(argv=None) -> int:
             part = todo[i:i + size]
             t2 = time.perf_counter()
             members = [(SEED, "original")] * len(part)
-            records, _ = R._eval_many(r, [ckpts[s] for s in part], source, members,
-                                      f"curve-{name}")
+            records, _ = jobs.eval_many(src, [ckpts[s] for s in part], source, members,
+                                        f"curve-{name}", log=shared.log, devices=None)
             wall = round(time.perf_counter() - t2, 1)
             for s, rec_s in zip(part, records):
                 ok = np.asarray(rec_s.success, bool)

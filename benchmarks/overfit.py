@@ -194,8 +194,9 @@ def run_probe(*, task: int, demos: int = 8, steps: int = 4000, batch: int = 32, 
         def run(label, episodes, cfg_eval, inits=None):
             t1 = time.perf_counter()
             res, _ = evaluation.run_episodes(
-                scene, params, params, "original", prompts, norm, cfg_eval,
-                np.full(len(episodes), task, np.int32), np.asarray(episodes, np.int32),
+                scene, evaluation.Agent(policy_params=params, progress_params=params,
+                                        interface="original", prompts=prompts, norm_stats=norm),
+                cfg_eval, np.full(len(episodes), task, np.int32), np.asarray(episodes, np.int32),
                 log=log, label=label, inits=inits)
             timings[f"eval_{label}_s"] = time.perf_counter() - t1
             return np.asarray(res.success, bool), np.asarray(res.steps)

@@ -241,7 +241,8 @@ def test_assembled_run_names_its_annotation_set_in_the_report(tmp_path):
     import os
 
     from stagejax.experiment import report
-    from stagejax.experiment.runner import ANNOTATION_INFO, RunOptions, Runner
+    from stagejax.experiment.jobs import ANNOTATION_INFO
+    from stagejax.experiment.runner import RunOptions, Runner
     from test_runner import _write_cell
 
     cfg = C.override(C.get_preset("smoke"), ["data.annotations=fine"])

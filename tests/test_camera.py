@@ -278,9 +278,10 @@ def test_real_scene_agentview_task0():
         return camera.render(inp, res), camera.raycast(inp, res), inp.cam_pos, inp.cam_xmat, obs
 
     img, (depth, gid, _), cam_pos, cam_xmat, obs = jax.device_get(look(init))
-    assert obs["images"].shape == (2, res, res, 3) and obs["images"].dtype == np.uint8
-    assert obs["state"].shape == (8,) and obs["state"].dtype == np.float32
-    np.testing.assert_array_equal(obs["images"], img)
+    assert isinstance(obs, sim.Observation)
+    assert obs.images.shape == (2, res, res, 3) and obs.images.dtype == np.uint8
+    assert obs.state.shape == (8,) and obs.state.dtype == np.float32
+    np.testing.assert_array_equal(obs.images, img)
     img, gid = np.asarray(img), np.asarray(gid)
     pos, R, fovy = _reference_camera(0, "agentview")
     np.testing.assert_allclose(cam_pos[0], pos, atol=1e-3)  # LIBERO's pose

@@ -213,19 +213,19 @@ class _FakeRollout:
 
     def __init__(self, monkeypatch):
         from stagejax import rollout
-        from stagejax.experiment import runner
+        from stagejax.experiment import jobs
 
         self.calls = []
         monkeypatch.setattr(rollout, "evaluate", self)
-        monkeypatch.setattr(runner, "_scene", lambda r: "scene")
+        monkeypatch.setattr(jobs.Sources, "scene", lambda src: "scene")
 
-    def __call__(self, scene, params, progress_params, interface, prompts, norm, cfg, tasks,
-                 episodes, **kw):
+    def __call__(self, scene, agent, cfg, tasks, episodes, **kw):
         from stagejax.rollout.evaluation import EpisodeRecords
 
-        self.calls.append(dict(params=params, progress_params=progress_params,
-                               interface=interface, prompts=prompts, norm=norm, cfg=cfg,
-                               tasks=tuple(tasks), episodes=episodes))
+        self.calls.append(dict(params=agent.policy_params, progress_params=agent.progress_params,
+                               interface=agent.interface, prompts=agent.prompts,
+                               norm=agent.norm_stats, cfg=cfg, tasks=tuple(tasks),
+                               episodes=episodes))
         n = len(tasks) * episodes
         z = np.zeros(n, np.int32)
         return EpisodeRecords(
@@ -234,7 +234,7 @@ class _FakeRollout:
             success=np.zeros(n, bool), steps=z + cfg.rollout.max_steps, final_stage=z + 1,
             num_stages=z + 3, advance_steps=np.full((n, 5), -1, np.int32),
             progress=np.zeros((n, 2), np.float32), stage=np.ones((n, 2), np.int32),
-            interface=C.INTERFACES.index(interface), rollout_seed=cfg.rollout.rollout_seed,
+            interface=C.INTERFACES.index(agent.interface), rollout_seed=cfg.rollout.rollout_seed,
             pointer=cfg.rollout.pointer)
 
 

@@ -23,6 +23,7 @@ from stagejax.data import annotations as A
 from stagejax.data import dataset as D
 from stagejax.data import demos
 from stagejax.data.stages import NUM_STAGES, STAGE_PHRASES
+from stagejax.sim import Observation
 
 from test_annotations import LIBERO10
 
@@ -72,7 +73,7 @@ def _make_fake_sim():
         r = cam_cfg.resolution
         v = jnp.clip(st.p[0] * 1000, 0, 255).astype(jnp.uint8)
         img = jnp.broadcast_to(v, (len(cam_cfg.cameras), r, r, 3))
-        return {"images": img, "state": sim.robot_state(scene, st)}
+        return Observation(images=img, state=sim.robot_state(scene, st))
 
     sim.observe = observe
     sim.sample_init_states = lambda scene, key, task_id, n: FakeInit(jnp.stack([  # row i: fold_in(key, i)

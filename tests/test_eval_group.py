@@ -17,7 +17,7 @@ import pytest
 from stagejax import config as C
 from stagejax.errors import ConfigError, InputError
 from stagejax.experiment import artifacts as art
-from stagejax.experiment import runner as runner_mod
+from stagejax.experiment import groups, jobs
 from stagejax.experiment.runner import RunOptions, Runner
 from stagejax.rollout import evaluation, loop
 
@@ -27,8 +27,9 @@ FIELDS = ("success", "steps", "final_stage", "advance_steps", "stage")
 
 
 def _toy_run(spec):
-    """A per-batch function with the real one's signature over a 1-D toy env: the 'policy
-    params' set the speed, the interface code adds a bias, the progress reads x."""
+    """A per-batch function with the real one's signature, (Agent, task_ids, inits, keys), over a
+    1-D toy env: the 'policy params' set the speed, the interface code adds a bias, the
+    progress reads x, the 'prompts' are the stage counts."""
 
     def reset(task_id, init):
         return {"x": jnp.float32(init), "task": task_id}
@@ -39,16 +40,16 @@ def _toy_run(spec):
     env = loop.EnvFns(reset, step, lambda s: {"x": s["x"]},
                       lambda s: s["x"] >= jnp.array([0.55, 100.0, 1.2])[s["task"]])
 
-    def run(policy_params, progress_params, interface, prompts, norm_stats, t, i, k):
+    def run(agent: evaluation.Agent, t, i, k):
         def act(obs, task_id, kk, key):
             noise = jax.random.uniform(key, (8, 7), minval=-1, maxval=1)
-            speed = policy_params["w"] + 0.1 * interface.astype(jnp.float32)
+            speed = agent.policy_params["w"] + 0.1 * agent.interface.astype(jnp.float32)
             return noise.at[:, 0].set(speed)
 
         def progress(obs, task_id, kk):
-            return jnp.clip(obs["x"] * progress_params, 0, 1).astype(jnp.float32)
+            return jnp.clip(obs["x"] * agent.progress_params, 0, 1).astype(jnp.float32)
 
-        return loop.run_batch(env, loop.AgentFns(act, progress), spec, prompts, t, i, k)
+        return loop.run_batch(env, loop.AgentFns(act, progress), spec, agent.prompts, t, i, k)
 
     return run
 
@@ -59,17 +60,21 @@ def test_toy_members_equal_their_single_runs_and_lines_count_every_member():
     tasks, eps = evaluation.episode_plan([0, 1, 2], 3)
     inits = (eps.astype(np.float32) - 1) / 4
     keys = evaluation.episode_keys(7001, tasks, eps)
-    shared = (jnp.float32(1.5), jnp.int32(0), jnp.array([3, 5, 2]), jnp.float32(0.0))
+    shared = evaluation.Agent(policy_params=None, progress_params=jnp.float32(1.5),
+                              interface=None, prompts=jnp.array([3, 5, 2]),
+                              norm_stats=jnp.float32(0.0))
     ws, codes = [0.3, 1.0, 0.6], [2, 0, 1]
     single = jax.jit(run)
-    alone = [evaluation.drive(single, ({"w": jnp.float32(w)}, shared[0], jnp.int32(c),
-                                       shared[2], shared[3]), tasks, inits, keys,
-                              n_envs=4, lanes=2)[0] for w, c in zip(ws, codes)]
+    alone = [evaluation.drive(single, (shared._replace(policy_params={"w": jnp.float32(w)},
+                                                       interface=jnp.int32(c)),),
+                              tasks, inits, keys, n_envs=4, lanes=2)[0]
+             for w, c in zip(ws, codes)]
     lines = []
     many = jax.jit(evaluation._over_members(run))
-    stacked = evaluation.stack_params([{"w": jnp.float32(w)} for w in ws])
-    res = evaluation.drive(many, (stacked, shared[0], jnp.asarray(codes, jnp.int32), shared[2],
-                                  shared[3]), tasks, inits, keys, n_envs=4, lanes=2,
+    stacked = shared._replace(
+        policy_params=evaluation.stack_params([{"w": jnp.float32(w)} for w in ws]),
+        interface=jnp.asarray(codes, jnp.int32))
+    res = evaluation.drive(many, (stacked,), tasks, inits, keys, n_envs=4, lanes=2,
                            log=lines.append, members=3)[0]
     assert res.success.shape == (9, 3)  # env-major: [episodes, members]
     for j in range(3):
@@ -98,12 +103,14 @@ run = evaluation._over_members(T._toy_run(spec))
 tasks, eps = evaluation.episode_plan([0, 1, 2], 3)
 inits = (eps.astype(np.float32) - 1) / 4
 keys = evaluation.episode_keys(7001, tasks, eps)
-consts = (evaluation.stack_params([{"w": jnp.float32(w)} for w in (0.3, 1.0)]), jnp.float32(1.5),
-          jnp.array([2, 0], jnp.int32), jnp.array([3, 5, 2]), jnp.float32(0.0))
+consts = (evaluation.Agent(
+    policy_params=evaluation.stack_params([{"w": jnp.float32(w)} for w in (0.3, 1.0)]),
+    progress_params=jnp.float32(1.5), interface=jnp.array([2, 0], jnp.int32),
+    prompts=jnp.array([3, 5, 2]), norm_stats=jnp.float32(0.0)),)
 one = evaluation.drive(jax.jit(run), consts, tasks, inits, keys, n_envs=4, lanes=1,
                        members=2)[0]
 mesh = evaluation._mesh(4)
-fn4 = jax.jit(evaluation.shard_batch(run, mesh, n_consts=5))
+fn4 = jax.jit(evaluation.shard_batch(run, mesh, n_consts=1))
 four = evaluation.drive(fn4, consts, tasks, inits, keys, n_envs=4, lanes=1, mesh=mesh,
                         members=2)[0]
 for name in ("success", "steps", "final_stage", "advance_steps", "stage", "progress"):
@@ -127,12 +134,15 @@ def real_setup():
 def test_real_env_members_equal_single_checkpoint_evaluations(real_setup):
     cfg, scene, pols, prog, prompts, ns = real_setup
     interfaces = ["stage_state", "original", "taskctx"]
-    alone = [evaluation.evaluate(scene, p, prog, i, prompts, ns, cfg, tasks=(0,), episodes=2,
-                                 n_envs=2) for p, i in zip(pols, interfaces)]
+    shared = evaluation.Agent(policy_params=None, progress_params=prog, interface=None,
+                              prompts=prompts, norm_stats=ns)
+    alone = [evaluation.evaluate(scene, shared._replace(policy_params=p, interface=i), cfg,
+                                 tasks=(0,), episodes=2, n_envs=2)
+             for p, i in zip(pols, interfaces)]
     lines = []
-    many = evaluation.evaluate_many(scene, evaluation.stack_params(pols), prog, interfaces,
-                                    prompts, ns, cfg, tasks=(0,), episodes=2, n_envs=2,
-                                    log=lines.append)
+    many = evaluation.evaluate_many(
+        scene, shared._replace(policy_params=evaluation.stack_params(pols), interface=interfaces),
+        cfg, tasks=(0,), episodes=2, n_envs=2, log=lines.append)
     assert len(many) == 3
     for a, m in zip(alone, many):
         assert m.interface == a.interface and m.rollout_seed == a.rollout_seed
@@ -148,8 +158,24 @@ def test_real_env_members_equal_single_checkpoint_evaluations(real_setup):
                for a in alone[1:])
     assert lines[-1].startswith("[eval x3] 6/6 episodes")
     with pytest.raises(InputError, match="stack one checkpoint per interface"):
-        evaluation.evaluate_many(scene, evaluation.stack_params(pols[:2]), prog, interfaces,
-                                 prompts, ns, cfg, tasks=(0,), episodes=1)
+        evaluation.evaluate_many(
+            scene, shared._replace(policy_params=evaluation.stack_params(pols[:2]),
+                                   interface=interfaces), cfg, tasks=(0,), episodes=1)
+
+
+def test_evaluations_take_one_agent_and_say_what_is_wrong_with_it():
+    """The evaluated checkpoint travels as one `Agent`; a bare params dict, or members with a
+    single interface name (which would iterate its letters), is refused on the host."""
+    cfg = C.get_preset("smoke")
+    with pytest.raises(InputError, match="rollout.evaluation.Agent"):
+        evaluation.evaluate(None, {"w": 1.0}, cfg)
+    one = evaluation.Agent(policy_params={"w": jnp.ones(2)}, progress_params=None,
+                           interface="original", prompts=None, norm_stats=None)
+    with pytest.raises(InputError, match="sequence of M names or codes"):
+        evaluation.evaluate_many(None, one, cfg)
+    with pytest.raises(InputError, match="stack one checkpoint per interface"):
+        evaluation.run_episodes_many(None, one._replace(interface=["original"] * 3), cfg,
+                                     [0], [0])
 
 
 # ----------------------------------------------------------------------------- config
@@ -196,7 +222,8 @@ def test_eval_group_is_part_of_the_eval_key_only():
         assert len({art.hash_key(r.key(step, seed=202, interface="taskctx"))
                     for r in runners.values()}) == 1
     # Membership: from the config alone (a narrower interface selection is another program).
-    assert runners["seed"].eval_group("direct", 101, "original") == [(101, i) for i in C.INTERFACES]
+    assert groups.eval_group(runners["seed"].cfg, "direct", 101, "original") == [
+        (101, i) for i in C.INTERFACES]
     narrow = Runner(_with_group(dataclasses.replace(cfg, interfaces=("original", "taskctx")),
                                 "seed"), RunOptions(out=Path("x")))
     assert narrow.key("eval", **kw) != keys["seed"]
@@ -221,13 +248,13 @@ def grouped_runner(tmp_path, monkeypatch):
     recorded instead of run (the real program is pinned by the slow test above)."""
     calls = []
 
-    def fake_eval_many(r, ckpts, progress_ckpt, members, arrangement):
+    def fake_eval_many(src, ckpts, progress_ckpt, members, arrangement, *, log, devices):
         calls.append(list(members))
         return [_fake_records(s, i) for s, i in members], 1.0
 
-    monkeypatch.setattr(runner_mod, "_eval_many", fake_eval_many)
+    monkeypatch.setattr(jobs, "eval_many", fake_eval_many)
     monkeypatch.setattr(Runner, "finetune",
-                        lambda self, a, s, i, prog=None: (self.folder(a, s, i, "ckpt"), None))
+                        lambda self, a, s, i: (self.folder(a, s, i, "ckpt"), None))
     monkeypatch.setattr(Runner, "progress_model", lambda self: self.folder("progress"))
     cfg = _with_group(C.get_preset("smoke"), "seed")
 

@@ -14,6 +14,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from stagejax.errors import InputError, UnknownTaskError
+from stagejax.sim import Observation
 from stagejax.sim import gym as sgym
 
 RES = 8
@@ -24,8 +25,8 @@ def _toy_backend(sim_cfg, resolution):
 
     def obs(x):
         level = jnp.clip(x * 100, 0, 255).astype(jnp.uint8)
-        return {"images": jnp.broadcast_to(level, (2, resolution, resolution, 3)),
-                "state": jnp.full((8,), x, jnp.float32)}
+        return Observation(images=jnp.broadcast_to(level, (2, resolution, resolution, 3)),
+                           state=jnp.full((8,), x, jnp.float32))
 
     def reset_one(task_id, init):
         x = init["x"] + 0.0 * task_id

@@ -17,7 +17,8 @@ from stagejax import config as C
 from stagejax import run
 from stagejax.errors import ConfigError
 from stagejax.experiment import report
-from stagejax.experiment.runner import RunOptions, Runner, split_group
+from stagejax.experiment.groups import eval_group, split_group, train_group
+from stagejax.experiment.runner import RunOptions, Runner
 from stagejax.rollout.csv import COLUMNS, write_rows
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -96,21 +97,20 @@ def test_runner_groups_30_seeds_by_the_cap_and_keys_name_the_members():
         cfg.train, seeds=seeds, group="all", group_size=40, eval_group_size=20),
         rollout=dataclasses.replace(cfg.rollout, eval_group="all"))
     r = Runner(cfg, RunOptions(out=Path("x")))
-    groups = {tuple(r.train_group("direct", s, i)) for s in seeds for i in C.INTERFACES}
+    groups = {tuple(train_group(cfg, "direct", s, i)) for s in seeds for i in C.INTERFACES}
     assert sorted(len(g) for g in groups) == [30, 30, 30]
     assert sorted(m for g in groups for m in g) == sorted((s, i) for s in seeds
                                                          for i in C.INTERFACES)
-    assert r.train_group("direct", 1111, "original")[0] == (1111, "original")  # 2nd part
-    eval_groups = {tuple(r.eval_group("direct", s, i)) for s in seeds for i in C.INTERFACES}
+    assert train_group(cfg, "direct", 1111, "original")[0] == (1111, "original")  # 2nd part
+    eval_groups = {tuple(eval_group(cfg, "direct", s, i)) for s in seeds for i in C.INTERFACES}
     assert sorted(len(g) for g in eval_groups) == [18] * 5  # ceil(90 / 20) = 5 parts
     # matched has one interface: 30 members, one part under the cap of 40
-    assert r.train_group("matched", 202, "original") == [(s, "original") for s in seeds]
+    assert train_group(cfg, "matched", 202, "original") == [(s, "original") for s in seeds]
     key = r.key("direct", seed=202, interface="taskctx")
-    assert key["extra"]["group"] == [list(m) for m in r.train_group("direct", 202, "taskctx")]
+    assert key["extra"]["group"] == [list(m) for m in train_group(cfg, "direct", 202, "taskctx")]
     # No cap: the whole arrangement, as before the cap existed.
-    uncapped = Runner(dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, group_size=0)),
-                      RunOptions(out=Path("x")))
-    assert len(uncapped.train_group("direct", 202, "taskctx")) == 90
+    uncapped = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, group_size=0))
+    assert len(train_group(uncapped, "direct", 202, "taskctx")) == 90
 
 
 # ----------------------------------------------------------------------------- precision

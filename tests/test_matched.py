@@ -17,7 +17,7 @@ from stagejax import run
 from stagejax.errors import ConfigError
 from stagejax.experiment import artifacts as art
 from stagejax.experiment import report
-from stagejax.experiment import runner as runner_mod
+from stagejax.experiment import groups, jobs
 from stagejax.experiment.runner import ARRANGEMENTS, RunOptions, Runner
 from stagejax.rollout.csv import COLUMNS, write_rows
 
@@ -35,7 +35,7 @@ def _quiet(cfg, out, **kw):
 def test_matched_cells_keys_and_folders():
     r = Runner(SMOKE, RunOptions(out=Path("x")))
     assert "matched" in ARRANGEMENTS
-    assert r._cells("matched") == [(s, "original") for s in SMOKE.train.seeds]
+    assert groups.cells(SMOKE, "matched") == [(s, "original") for s in SMOKE.train.seeds]
     assert r.folder("matched", 101, "original", "ckpt") == Path("x/matched/101/original/ckpt")
     key = r.key("matched", seed=101, interface="original")
     assert key != r.key("direct", seed=101, interface="original")
@@ -47,9 +47,9 @@ def test_matched_cells_keys_and_folders():
         "direct", seed=101, interface="original")
     # The matched Original does not start from a direct checkpoint (no "source" upstream).
     assert "source" not in key["upstream"] and "pretrain" in key["upstream"]
-    narrow = Runner(dataclasses.replace(SMOKE, interfaces=("taskctx",)), RunOptions(out=Path("x")))
+    narrow = dataclasses.replace(SMOKE, interfaces=("taskctx",))
     with pytest.raises(ConfigError, match="matched trains only \\['original'\\]"):
-        narrow._cells("matched")
+        groups.cells(narrow, "matched")
 
 
 def test_matched_trains_original_from_the_source_for_both_budgets(tmp_path, monkeypatch):
@@ -58,11 +58,11 @@ def test_matched_trains_original_from_the_source_for_both_budgets(tmp_path, monk
     monkeypatch.setattr(Runner, "demos", lambda self, tasks=None: self.folder("demos"))
     monkeypatch.setattr(Runner, "pretrain", lambda self: self.folder("pretrain"))
 
-    def fake_finetune(r, demos_dir, init_ckpt, tmp, interface, steps, seed, snapshot=None):
+    def fake_finetune(src, init_ckpt, tmp, *, interface, steps, seed, snapshot, logs):
         calls.append((Path(init_ckpt).relative_to(tmp_path).as_posix(), interface, steps, seed))
         return {}
 
-    monkeypatch.setattr(runner_mod, "_train_finetune", fake_finetune)
+    monkeypatch.setattr(jobs, "train_finetune", fake_finetune)
     r = _quiet(SMOKE, tmp_path)
     r.finetune("direct", 202, "original")
     r.finetune("matched", 202, "original")
@@ -77,11 +77,11 @@ def test_grouped_matched_trains_every_seed_in_one_program(tmp_path, monkeypatch)
     seen = []
     monkeypatch.setattr(Runner, "demos", lambda self, tasks=None: self.folder("demos"))
     monkeypatch.setattr(Runner, "pretrain", lambda self: self.folder("pretrain"))
-    monkeypatch.setattr(runner_mod, "_train_group",
-                        lambda r_, d, inits, members, steps, snapshot=None:
+    monkeypatch.setattr(jobs, "train_group",
+                        lambda src, inits, members, steps, **kw:
                         seen.append((inits, members, steps)) or ([None] * len(members), None))
-    monkeypatch.setattr(runner_mod, "_save_checkpoint", lambda *a, **k: {})
-    r = _quiet(SMOKE, tmp_path, train_group="all")
+    monkeypatch.setattr(jobs, "save_checkpoint", lambda *a, **k: {})
+    r = _quiet(C.override(SMOKE, ["train.group=all"]), tmp_path)
     r.finetune("matched", 101, "original")
     (inits, members, steps), = seen
     assert members == [(s, "original") for s in SMOKE.train.seeds]
@@ -198,7 +198,7 @@ def test_matched_and_a_seed_count_through_the_smoke_protocol(tmp_path):
     budget = cfg.train.direct_steps + cfg.train.continuation_steps
     for seed in (101, 202):
         log = json.loads((out / "matched" / str(seed) / "original" / "ckpt" /
-                          runner_mod.TRAIN_LOG).read_text())
+                          jobs.TRAIN_LOG).read_text())
         assert max(log["step"]) == budget, log["step"]
         # 6 direct cells under a cap of 4: two programs of 3 members
         marker = art.read_marker(out / "direct" / str(seed) / "taskctx" / "ckpt")

@@ -171,7 +171,7 @@ def test_oracle_needs_stage_predicates_and_learned_without_them_records_none():
 def test_pointer_option_config_cli_and_eval_key():
     with pytest.raises(ConfigError, match="rollout.pointer 'x'"):
         C.RolloutConfig(pointer="x")
-    from stagejax.experiment.runner import SPECS
+    from stagejax.experiment.artifacts import SPECS
     from stagejax.run import build_parser, resolve_config
 
     assert "pointer" in SPECS["eval"]["rollout"]  # oracle cells never reuse learned ones
@@ -304,9 +304,10 @@ def test_real_env_learned_records_the_true_stage_and_oracle_drives_the_pointer()
 
     cfg, scene, pols, prog, prompts, ns = real_env_setup(1, max_steps=48)
     cfg = C.override(cfg, ["data.annotations=fine"])  # the fixture's prompts are the fine set
-    recs = {p: evaluation.evaluate(scene, pols[0], prog, "stage_state", prompts, ns,
-                                   C.override(cfg, [f"rollout.pointer={p}"]), tasks=(0,),
-                                   episodes=2, n_envs=2) for p in C.POINTERS}
+    agent = evaluation.Agent(policy_params=pols[0], progress_params=prog,
+                             interface="stage_state", prompts=prompts, norm_stats=ns)
+    recs = {p: evaluation.evaluate(scene, agent, C.override(cfg, [f"rollout.pointer={p}"]),
+                                   tasks=(0,), episodes=2, n_envs=2) for p in C.POINTERS}
     learned, orc = recs["learned"], recs["oracle"]
     assert learned.pointer == "learned" and orc.pointer == "oracle"
     live = learned.stage > 0
@@ -318,7 +319,7 @@ def test_real_env_learned_records_the_true_stage_and_oracle_drives_the_pointer()
     assert {r["pointer"] for r in rows} == {"oracle"}
     # prompts of the fine set with the study's annotation: no oracle for those stages
     with pytest.raises(ConfigError, match="stage counts differ"):
-        evaluation.evaluate(scene, pols[0], prog, "stage_state", prompts, ns,
+        evaluation.evaluate(scene, agent,
                             C.override(cfg, ["data.annotations=study", "rollout.pointer=oracle"]),
                             tasks=(0,), episodes=1, n_envs=1)
 

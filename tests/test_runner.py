@@ -20,6 +20,7 @@ import pytest
 from stagejax import config as C
 from stagejax.errors import ConfigError
 from stagejax.experiment import artifacts as art
+from stagejax.experiment import groups, jobs
 from stagejax.experiment.progress import Progress
 from stagejax.experiment.runner import RunOptions, Runner
 
@@ -101,40 +102,43 @@ def test_cache_keys_ignore_what_cannot_change_results():
         "continuation", seed=101, interface="taskctx")
 
 
+def _grouped(cfg, group):
+    return C.override(cfg, [f"train.group={group}"])
+
+
 def test_train_group_is_part_of_the_checkpoint_key():
     cfg = C.get_preset("smoke")
     cell = Runner(cfg, RunOptions(out=Path("x")))
-    seed = Runner(cfg, RunOptions(out=Path("x"), train_group="seed"))
-    assert seed.train_group("direct", 202, "taskctx") == [(202, i) for i in C.INTERFACES]
-    assert Runner(cfg, RunOptions(out=Path("x"), train_group="all")).train_group(
-        "direct", 202, "taskctx") == [(s, i) for s in cfg.train.seeds for i in C.INTERFACES]
+    seed = Runner(_grouped(cfg, "seed"), RunOptions(out=Path("x")))
+    assert groups.train_group(seed.cfg, "direct", 202, "taskctx") == [(202, i) for i in C.INTERFACES]
+    assert groups.train_group(_grouped(cfg, "all"), "direct", 202, "taskctx") == [
+        (s, i) for s in cfg.train.seeds for i in C.INTERFACES]
     k_cell = cell.key("direct", seed=202, interface="taskctx")
     k_seed = seed.key("direct", seed=202, interface="taskctx")
     assert k_cell != k_seed and "group" in k_seed["extra"] and "group" not in k_cell["extra"]
     # a narrower --interfaces selection is a different program, hence a different key
-    narrow = dataclasses.replace(cfg, interfaces=("original", "taskctx"))
-    assert Runner(narrow, RunOptions(out=Path("x"), train_group="seed")).key(
+    narrow = dataclasses.replace(_grouped(cfg, "seed"), interfaces=("original", "taskctx"))
+    assert Runner(narrow, RunOptions(out=Path("x"))).key(
         "direct", seed=202, interface="taskctx") != k_seed
+    bad = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, group="pairs"))
     with pytest.raises(ConfigError, match="train group"):
-        Runner(cfg, RunOptions(out=Path("x"), train_group="pairs")).train_group("direct", 1, "x")
+        groups.train_group(bad, "direct", 1, "x")
 
 
 def test_grouped_finetune_returns_the_asked_cells_checkpoint(tmp_path, monkeypatch):
     """A group trained on behalf of (101, taskctx), with (101, original) already complete,
     must hand back taskctx's checkpoint, not the group's first member's."""
-    from stagejax.experiment import runner as runner_mod
-
-    cfg = C.get_preset("smoke")
-    r = _quiet(cfg, tmp_path, train_group="seed")
+    cfg = _grouped(C.get_preset("smoke"), "seed")
+    r = _quiet(cfg, tmp_path)
     done = r.folder("direct", 101, "original", "ckpt")
     done.mkdir(parents=True)
     art.mark_done(done, r.key("direct", seed=101, interface="original"), step="direct")
     monkeypatch.setattr(Runner, "demos", lambda self, tasks=None: self.folder("demos"))
     monkeypatch.setattr(Runner, "pretrain", lambda self: self.folder("pretrain"))
-    monkeypatch.setattr(runner_mod, "_train_group",
-                        lambda r_, d, inits, members, steps, snapshot=None: ([None] * len(members), None))
+    monkeypatch.setattr(jobs, "train_group",
+                        lambda src, inits, members, steps, **kw: ([None] * len(members), None))
     saved = []
-    monkeypatch.setattr(runner_mod, "_save_checkpoint",
+    monkeypatch.setattr(jobs, "save_checkpoint",
                         lambda tmp, res, cfg_, tok, extra, **kw: saved.append(extra["interface"]))
     folder, sec = r.finetune("direct", 101, "taskctx")
     assert folder == r.folder("direct", 101, "taskctx", "ckpt") and sec is not None

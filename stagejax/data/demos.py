@@ -128,7 +128,7 @@ class Recorder:
         sim = self.sim
         if self.render:
             obs = sim.observe(self.scene, carry.env, self.cfg.camera)
-            images, state8 = obs["images"], obs["state"]
+            images, state8 = obs.images, obs.state
         else:
             state8 = sim.robot_state(self.scene, carry.env)
             res = self.cfg.camera.resolution

@@ -1,3 +1,5 @@
-"""Running the study: `runner.Runner` (direct / continuation / eval over cached artifacts),
-`artifacts` (atomic writes, DONE markers, resume), `provenance`, `progress` (ETA lines,
-timings), `stats` (Wilson intervals) and `report` (tables and plots from CSVs)."""
+"""Running the study: `runner.Runner` (schedules direct / continuation / matched / eval over
+cached artifacts), `artifacts` (keys, folders, atomic writes, DONE markers, resume), `groups`
+(the cells and how they are batched), `jobs` (the training / evaluation work), `provenance`,
+`progress` (ETA lines, timings), `stats` (Wilson intervals) and `report` (tables and plots
+from CSVs)."""

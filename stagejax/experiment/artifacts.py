@@ -8,24 +8,33 @@ only when its marker exists and the hash matches; a folder whose marker names an
 made by another config, and `check_complete` says which fields differ (unless `force`).
 
 Folders are built in a hidden temp sibling and published with `os.replace`, so a crash leaves
-either the old folder or nothing — never half an artifact under the final name.
+either the old folder or nothing — never half an artifact under the final name
+(`publish_step`: build, write config.json and DONE.json, publish).
+
+The study's own keys and folders: `SPECS` (the config fields each step depends on),
+`step_key(cfg, step, ...)` (those fields, the upstream steps' hashes, the format versions and,
+for grouped cells, the group's members) and `step_folder(out, step, ...)`.
 """
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import hashlib
 import json
 import time
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Iterator, Mapping, Sequence
 
 # The atomic file / folder writers are defined once in stagejax._host (model and data use
 # them too); re-exported here, where the runner and the benchmarks look for them.
 from stagejax._host import (atomic_path, atomic_write_bytes, atomic_write_json,  # noqa: F401
                             atomic_write_text, atomic_writer, building, clean_stale_temps,
                             publish_dir)
+from stagejax import config as config_mod
 from stagejax.config import StudyConfig, to_dict
 from stagejax.errors import ConfigError
+from stagejax.experiment import groups
 
 DONE = "DONE.json"
 CONFIG = "config.json"
@@ -39,6 +48,24 @@ MARKER_FORMAT = "stagejax-done/1"
 def step_dir(out, *parts) -> Path:
     """`OUT/part/part/...` as a Path; parts may be ints (seeds) or strings."""
     return Path(out).joinpath(*(str(p) for p in parts))
+
+
+_STEP_DIRS = {"demos": ("demos",), "corpus": ("pretrain", "corpus"), "pretrain": ("pretrain", "ckpt"),
+              "source_quality": ("pretrain", "quality"), "progress": ("progress", "ckpt")}
+
+
+def step_folder(out, step: str, seed=None, interface=None, part=None, *,
+                pointer: str = "learned") -> Path:
+    """The folder of a step under `out`: a shared step's (`demos`, `corpus`, `pretrain`,
+    `source_quality`, `progress`) or an arrangement cell's part (`ckpt`, `eval`; the
+    evaluation of a pointer other than the learned one goes beside it, `eval-<pointer>`)."""
+    if step in _STEP_DIRS:
+        return step_dir(out, *_STEP_DIRS[step])
+    if step in groups.ARRANGEMENTS:
+        if part == "eval" and pointer != "learned":
+            part = f"eval-{pointer}"  # beside the learned pointer's
+        return step_dir(out, step, seed, interface, part)
+    raise ValueError(step)
 
 
 # ---------------------------------------------------------------------------------------
@@ -86,12 +113,128 @@ def artifact_key(cfg: StudyConfig, spec: Spec, upstream: Mapping[str, str] | Non
     return key
 
 
+# Fields of the config that change each of the study's artifacts. Anything not listed
+# (rollout.n_envs, the seed list itself, ...) can change without invalidating the cache;
+# results must not depend on it. Upstream artifacts enter through their own hashes.
+_OPT = ["weight_decay", "warmup_ratio", "grad_clip", "batch_size", "log_every"]
+SPECS = {
+    "demos": {"sim": None, "camera": None, "data": None},
+    "corpus": {"sim": None, "camera": None, "data": None},
+    "pretrain": {"model": None, "train": _OPT + ["pretrain_lr", "pretrain_steps", "pretrain_seed"]},
+    "progress": {"model": None, "train": _OPT + ["lr", "progress_steps", "progress_seed"]},
+    "direct": {"model": None, "train": _OPT + ["lr", "direct_steps"]},
+    "continuation": {"model": None, "train": _OPT + ["lr", "continuation_steps"]},
+    "matched": {"model": None, "train": _OPT + ["lr", "direct_steps", "continuation_steps"]},
+    "eval": {"sim": None, "camera": None, "model": None,
+             # eval_group enters as the group's members (step_key), as train.group does
+             "rollout": [f.name for f in dataclasses.fields(config_mod.RolloutConfig)
+                         if f.name not in ("n_envs", "eval_group", "source_check_episodes",
+                                           "source_check_steps")]},
+    "source_quality": {"sim": None, "camera": None, "model": None,
+                       "data": ["tasks", "horizon"],
+                       "rollout": ["action_stride", "progress_stride", "min_stage_frames",
+                                   "rollout_seed", "lanes", "source_check_episodes",
+                                   "source_check_steps"]},
+}
+
+
+def formats() -> dict:
+    """Format versions of the artifacts whose content changes with the code, not the config
+    (in their keys, so folders made by older code are rebuilt rather than reused)."""
+    from stagejax.data import demos, pretrain_corpus
+    from stagejax.experiment import source_quality
+    from stagejax.model import checkpoint
+    from stagejax.rollout import csv as rollout_csv
+
+    return {"demos": demos.FORMAT, "corpus": pretrain_corpus.FORMAT,
+            "eval": rollout_csv.FORMAT, "checkpoint": checkpoint.FORMAT,
+            "source_quality": source_quality.FORMAT}
+
+
+def step_key(cfg: StudyConfig, step: str, *, arrangement: str | None = None,
+             seed: int | None = None, interface: str | None = None,
+             demos_source: str | None = None, annotations: str | None = None) -> dict:
+    """The artifact key of one of the study's steps: `SPECS[step]`'s config fields, the
+    upstream steps' hashes and extras. seed / interface name an arrangement cell (and, with
+    `arrangement`, its evaluation, step "eval"). demos_source: the fingerprint of a dataset the
+    demos were imported from (their DONE marker's `source`); annotations: the hash of a
+    user's annotation file (`--annotations FILE`)."""
+    def key(name, **cell):
+        return step_key(cfg, name, demos_source=demos_source, annotations=annotations, **cell)
+
+    fmt = formats()
+    if step in ("demos", "corpus"):
+        # The format names the code's version of the artifact, so a folder made by older
+        # code (another keep rule, other prompts) is rebuilt, not silently reused.
+        return artifact_key(cfg, SPECS[step], format=fmt[step])
+    if step == "source_quality":
+        return artifact_key(cfg, SPECS[step], {"pretrain": hash_key(key("pretrain"))},
+                            format=fmt["source_quality"])
+    if step == "pretrain":
+        return artifact_key(cfg, SPECS[step], {"corpus": hash_key(key("corpus"))},
+                            format=fmt["checkpoint"])
+    up = {"demos": hash_key(key("demos"))}
+    if demos_source:  # demos imported from a dataset (demos --from-lerobot), not generated
+        up["demos_source"] = hash_key({"source": demos_source})
+    if annotations:
+        up["annotations"] = annotations
+    up["pretrain"] = hash_key(key("pretrain"))
+    if step == "progress":
+        return artifact_key(cfg, SPECS[step], up, format=fmt["checkpoint"])
+    if step in groups.ARRANGEMENTS:
+        if groups.ARRANGEMENT_SPECS[step].init == "direct_original":
+            up["source"] = hash_key(key("direct", seed=seed, interface="original"))
+        more = {}
+        members = groups.train_group(cfg, step, seed, interface)
+        if len(members) > 1:  # a vmapped program: its members are part of what made it
+            more["group"] = [list(m) for m in members]
+        # the checkpoint format: folders written by older code are rebuilt, not reused
+        return artifact_key(cfg, SPECS[step], up, seed=seed, interface=interface,
+                            format=fmt["checkpoint"], **more)
+    if step == "eval":
+        up = {"ckpt": hash_key(key(arrangement, seed=seed, interface=interface)),
+              "progress": hash_key(key("progress"))}
+        more = {}
+        members = groups.eval_group(cfg, arrangement, seed, interface)
+        if len(members) > 1:  # one vmapped program: records differ in float rounding
+            more["group"] = [list(m) for m in members]
+        return artifact_key(cfg, SPECS["eval"], up, arrangement=arrangement, seed=seed,
+                            interface=interface, format=fmt["eval"], **more)
+    raise ValueError(step)
+
+
 # ---------------------------------------------------------------------------------------
 # markers
 
 
 def write_config(folder, cfg: StudyConfig) -> Path:
     return atomic_write_json(Path(folder) / CONFIG, to_dict(cfg))
+
+
+def write_step_config(folder, cfg: StudyConfig) -> None:
+    """A step folder's config.json; a checkpoint's own config.json (the same resolved config
+    plus its `interface` and `checkpoint` sections, `model.checkpoint`) is kept."""
+    try:
+        if "checkpoint" in json.loads((Path(folder) / CONFIG).read_text()):
+            return
+    except (FileNotFoundError, json.JSONDecodeError, TypeError):
+        pass
+    write_config(folder, cfg)
+
+
+def finish_step(folder, cfg: StudyConfig, key: Mapping, step: str) -> Path:
+    """The last writes of a step folder: its config.json, then its DONE marker."""
+    write_step_config(folder, cfg)
+    return mark_done(folder, key, step=step, hash_of_config=config_mod.config_hash(cfg))
+
+
+@contextlib.contextmanager
+def publish_step(folder, cfg: StudyConfig, key: Mapping, step: str) -> Iterator[Path]:
+    """Build a step folder in a temp folder (yielded), finish it (`finish_step`) and publish
+    it whole under `folder`; nothing is published if the body raises."""
+    with building(folder) as tmp:
+        yield tmp
+        finish_step(tmp, cfg, key, step)
 
 
 def mark_done(folder, key: Mapping, step: str, **info) -> Path:

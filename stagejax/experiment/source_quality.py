@@ -76,8 +76,9 @@ def measure(scene, source, corpus_dir, cfg, *, log=None) -> dict:
     phrases = [fine.phrases[t] for t in range(len(TASKS))]
     prompts = PromptTable.build(source.tokenizer, cfg.model, texts, phrases)
     # Original never reads the pointer, so the source's own (untrained) progress head drives it
-    records = evaluation.evaluate(scene, source.params, source.params, "original", prompts,
-                                  source.norm_stats, ccfg, log=log, label="source check")
+    agent = evaluation.Agent(policy_params=source.params, progress_params=source.params,
+                             interface="original", prompts=prompts, norm_stats=source.norm_stats)
+    records = evaluation.evaluate(scene, agent, ccfg, log=log, label="source check")
     reached = np.any(records.true_stage >= 2, axis=1)
     per_task = {}
     for t in tasks:

@@ -8,13 +8,15 @@ its key is `fold_in(key(rollout_seed), task_id * EPISODE_STRIDE + e)`: every epi
 depends only on (seed, task, episode), never on `n_envs`, on the batch it landed in, on the
 device count or on which other tasks were run.
 
-One jit serves every batch, interface and checkpoint of a process (params, prompts, norm stats
-and the interface code are traced arguments). With several devices the env batch is sharded
-along a 1-D `jax.sharding.Mesh` (NamedSharding); the per-episode computation is unchanged.
+One jit serves every batch, interface and checkpoint of a process: what is evaluated is one
+`Agent` (policy params, progress params, interface, prompts, norm stats), the traced argument
+of that jit; the scene and the config pick the compiled program and are passed beside it.
+With several devices the env batch is sharded along a 1-D `jax.sharding.Mesh`
+(NamedSharding); the per-episode computation is unchanged.
 
-`evaluate_many` runs M checkpoints (policy params stacked on a leading axis, one interface code
-each) over the same episode list as one program: the per-batch function vmapped over members,
-so a batch steps M x n_envs envs (MJX on a GPU is latency-bound: wider batches cost little
+`evaluate_many` runs M checkpoints (an Agent whose policy params are stacked on a leading
+axis, one interface each) over the same episode list as one program: the per-batch function
+vmapped over members, so a batch steps M x n_envs envs (MJX on a GPU is latency-bound: wider batches cost little
 more). Member j's records equal `evaluate` of checkpoint j up to float rounding (its matmuls
 run at another batch width).
 """
@@ -25,13 +27,14 @@ import dataclasses
 import sys
 import time
 from dataclasses import dataclass
-from typing import Sequence
+from typing import Any, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from stagejax import interface_registry
 from stagejax._host import NUM_INIT_STATES, NUM_TASKS, fmt_seconds, select_devices
 from stagejax.data.stages import K_MAX
 from stagejax.errors import ConfigError, InputError, UnknownTaskError
@@ -39,6 +42,27 @@ from stagejax.model.interfaces import interface_code
 from stagejax.rollout import loop
 
 EPISODE_STRIDE = 10_000  # global episode index = task_id * EPISODE_STRIDE + episode
+
+
+class Agent(NamedTuple):
+    """What an evaluation runs: the traced argument of the one jit (`_batch_fn`).
+
+    The scene and the config are not in it: they are static (they pick the compiled program
+    and key its cache), while everything here may change between calls of one program. For
+    the member functions (`evaluate_many`, `run_episodes_many`) `policy_params` carry a leading
+    member axis (`stack_params`) and `interface` is a sequence of M names or codes; the other
+    fields are shared by the members (`MEMBER_AXES`)."""
+
+    policy_params: Any  # the VLA's params (`model.policy.init`)
+    progress_params: Any  # the progress model's params
+    interface: Any  # name or code (i32 inside the jit); M of them for the member functions
+    prompts: Any  # `model.interfaces.PromptTable`, one row per LIBERO-10 task
+    norm_stats: Any  # `data.dataset.NormStats` of the policy's training data
+
+
+# vmap axes of an Agent over members: one checkpoint and interface each, the rest shared
+MEMBER_AXES = Agent(policy_params=0, progress_params=None, interface=0, prompts=None,
+                    norm_stats=None)
 
 
 @dataclass(frozen=True)
@@ -142,26 +166,30 @@ def binarize_gripper(actions):
     return jnp.concatenate([arm, grip], axis=-1).astype(jnp.float32)
 
 
-def make_agent(cfg, policy_params, progress_params, interface, prompts, norm_stats) -> loop.AgentFns:
-    """Per-env policy and progress functions over the VLA and the shared progress model.
+def make_agent(cfg, agent: Agent) -> loop.AgentFns:
+    """Per-env policy and progress functions (over one `sim.Observation`) of an Agent: the VLA
+    and the progress model.
 
-    Inputs are traced values (the caller passes them through jit). The policy sees the
-    pointer only through `interfaces.policy_inputs`; the progress estimate is never an input.
+    The agent's fields are traced values (the caller passes them through jit; its interface is
+    a code). The policy sees the pointer only through `interfaces.policy_inputs`; the progress
+    estimate is never an input.
     """
     from stagejax.model import interfaces, policy, progress
 
     mcfg, stride, k_max = cfg.model, cfg.rollout.action_stride, cfg.data.k_max
+    prompts, norm_stats = agent.prompts, agent.norm_stats
 
     def _one(obs, task_id):
-        images = obs["images"][None]  # (1, C, H, W, 3) uint8
-        state8 = norm_stats.normalize_state(obs["state"][None].astype(jnp.float32))
+        images = obs.images[None]  # (1, C, H, W, 3) uint8
+        state8 = norm_stats.normalize_state(obs.state[None].astype(jnp.float32))
         return images, state8, jnp.asarray(task_id, jnp.int32)[None]
 
     def act(obs, task_id, k, key):
         images, state8, pid = _one(obs, task_id)
-        tokens, state64 = interfaces.policy_inputs(interface, prompts, pid, jnp.asarray(k)[None],
-                                                   state8, k_max, mcfg.max_state_dim)
-        chunk = policy.sample_actions(policy_params, mcfg, images, tokens, state64, key[None])
+        tokens, state64 = interfaces.policy_inputs(agent.interface, prompts, pid,
+                                                   jnp.asarray(k)[None], state8, k_max,
+                                                   mcfg.max_state_dim)
+        chunk = policy.sample_actions(agent.policy_params, mcfg, images, tokens, state64, key[None])
         actions = norm_stats.denormalize_action(chunk[0, :stride])  # (stride, 7)
         return binarize_gripper(actions)
 
@@ -169,9 +197,9 @@ def make_agent(cfg, policy_params, progress_params, interface, prompts, norm_sta
         images, state8, pid = _one(obs, task_id)
         tokens, state64 = interfaces.progress_inputs(prompts, pid, jnp.asarray(k)[None], state8,
                                                      mcfg.max_state_dim)
-        return progress.predict(progress_params, mcfg, images, tokens, state64)[0]
+        return progress.predict(agent.progress_params, mcfg, images, tokens, state64)[0]
 
-    return loop.AgentFns(act, progress_fn)
+    return loop.AgentFns(act=act, progress=progress_fn)
 
 
 def make_env(scene, cfg, oracle_set: str | None = None) -> loop.EnvFns:
@@ -244,9 +272,10 @@ _JIT_CACHE: dict = {}
 def _batch_fn(scene, cfg, spec: loop.LoopSpec, mesh, members: bool = False,
               oracle_set: str | None = None):
     """The one jit'd entry point, cached per (scene, sim/camera/model config, spec, mesh,
-    members). With `members` the policy params and interface code carry a leading member axis
-    (everything else shared) and the results come back env-major, [B, M, ...], so that the
-    env axis stays the sharded one and the host driver cuts batches along it as before."""
+    members). Its arguments are (Agent, task_ids, inits, keys). With `members` the agent's
+    policy params and interface code carry a leading member axis (`MEMBER_AXES`) and the
+    results come back env-major, [B, M, ...], so that the env axis stays the sharded one and
+    the host driver cuts batches along it as before."""
     key = (id(scene), cfg.sim, cfg.camera, cfg.model, cfg.data.k_max, cfg.rollout.action_stride,
            spec, None if mesh is None else tuple(d.id for d in mesh.devices.flat), members,
            oracle_set)
@@ -254,22 +283,22 @@ def _batch_fn(scene, cfg, spec: loop.LoopSpec, mesh, members: bool = False,
     if hit is not None and hit[0] is scene:
         return hit[1]
 
-    def run(policy_params, progress_params, interface, prompts, norm_stats, task_ids, inits, keys):
-        agent = make_agent(cfg, policy_params, progress_params, interface, prompts, norm_stats)
-        return loop.run_batch(make_env(scene, cfg, oracle_set), agent, spec, prompts.num_stages,
-                              task_ids, inits, keys)
+    def run(agent: Agent, task_ids, inits, keys):
+        return loop.run_batch(make_env(scene, cfg, oracle_set), make_agent(cfg, agent), spec,
+                              agent.prompts.num_stages, task_ids, inits, keys)
 
     if members:
         run = _over_members(run)
-    fn = jax.jit(shard_batch(run, mesh, n_consts=5))
+    fn = jax.jit(shard_batch(run, mesh, n_consts=1))
     _JIT_CACHE[key] = (scene, fn)
     return fn
 
 
 def _over_members(run):
-    """`run` vmapped over a leading member axis of (policy params, interface code), with the
-    results moved to env-major [B, M, ...]."""
-    many = jax.vmap(run, in_axes=(0, None, 0, None, None, None, None, None))
+    """`run(agent, task_ids, inits, keys)` vmapped over a leading member axis of the agent's
+    policy params and interface code (`MEMBER_AXES`), with the results moved to env-major
+    [B, M, ...]."""
+    many = jax.vmap(run, in_axes=(MEMBER_AXES, None, None, None))
 
     def wrapped(*args):
         out = many(*args)
@@ -317,20 +346,33 @@ def _init_rows(scene, task_ids, init_idx):
     return jax.tree_util.tree_map(lambda *xs: np.stack(xs), *rows)
 
 
-def run_episodes(scene, policy_params, progress_params, interface, prompts, norm_stats, cfg,
-                 task_ids, episodes, *, n_envs=None, devices=None, record_frames=False,
-                 log=None, label="", inits=None):
-    """Run explicit (task_ids[i], episodes[i]) pairs; returns (EpisodeResult as numpy, wall s).
+def _check_agent(agent, where: str, members: bool = False) -> None:
+    if not isinstance(agent, Agent):
+        raise InputError(f"{where}: pass the evaluated checkpoint as a rollout.evaluation.Agent("
+                         f"policy_params, progress_params, interface, prompts, norm_stats), got "
+                         f"{type(agent).__name__}")
+    if members and (isinstance(agent.interface, (str, int, np.integer))
+                    or np.ndim(agent.interface) != 1):
+        raise InputError(f"{where}: Agent.interface must be a sequence of M names or codes (one "
+                         f"per stacked checkpoint), got {agent.interface!r}")
+
+
+def run_episodes(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=None, devices=None,
+                 record_frames=False, log=None, label="", inits=None):
+    """Run explicit (task_ids[i], episodes[i]) pairs of one Agent; returns (EpisodeResult as
+    numpy, wall s).
 
     Used by `evaluate` and by the video pass (`record_frames=True`). inits: an InitState with
     one row per pair (e.g. the demos' sampled training states) instead of LIBERO's state
     episodes[i] mod 50; the episode key is unchanged."""
-    code = interface_code(interface)
+    _check_agent(agent, "run_episodes")
+    code = interface_code(agent.interface)
     task_ids = np.asarray(task_ids, np.int32)
     episodes = np.asarray(episodes, np.int32)
     mesh = _mesh(devices)
     spec = loop.LoopSpec.from_config(cfg, record_frames=record_frames)
-    fn = _batch_fn(scene, cfg, spec, mesh, oracle_set=oracle_set_for(cfg, prompts, task_ids))
+    fn = _batch_fn(scene, cfg, spec, mesh,
+                   oracle_set=oracle_set_for(cfg, agent.prompts, task_ids))
     if inits is None:
         inits = _init_rows(scene, task_ids, episodes % NUM_INIT_STATES)
     else:
@@ -340,21 +382,22 @@ def run_episodes(scene, policy_params, progress_params, interface, prompts, norm
                              f"({len(task_ids)}), got leading axes {sorted(map(str, rows))}")
         inits = jax.tree_util.tree_map(np.asarray, inits)
     keys = episode_keys(cfg.rollout.rollout_seed, task_ids, episodes)
-    consts = (policy_params, progress_params, jnp.int32(code), prompts, norm_stats)
+    consts = (agent._replace(interface=jnp.int32(code)),)
     return drive(fn, consts, task_ids, inits, keys, n_envs=int(n_envs or cfg.rollout.n_envs),
                  lanes=spec.lanes, mesh=mesh, log=log, label=label)
 
 
-def run_episodes_many(scene, policy_params, progress_params, interfaces, prompts, norm_stats,
-                      cfg, task_ids, episodes, *, n_envs=None, devices=None, log=None, label=""):
-    """`run_episodes` for M members at once: `policy_params` stacked on a leading axis of M
-    (`stack_params`), `interfaces` M names or codes; the episodes, progress params, prompts and
-    norm stats are shared. A batch holds `n_envs` episodes of the list for every member
-    (M x n_envs envs). Returns ([EpisodeResult as numpy] * M, wall s)."""
-    codes = np.asarray([interface_code(i) for i in interfaces], np.int32)
+def run_episodes_many(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=None,
+                      devices=None, log=None, label=""):
+    """`run_episodes` for M members at once: the agent's `policy_params` stacked on a leading
+    axis of M (`stack_params`), its `interface` M names or codes; the episodes, progress
+    params, prompts and norm stats are shared. A batch holds `n_envs` episodes of the list for
+    every member (M x n_envs envs). Returns ([EpisodeResult as numpy] * M, wall s)."""
+    _check_agent(agent, "evaluate_many", members=True)
+    codes = np.asarray([interface_code(i) for i in agent.interface], np.int32)
     m = len(codes)
     lead = {np.shape(x)[0] if np.ndim(x) else None
-            for x in jax.tree_util.tree_leaves(policy_params)}
+            for x in jax.tree_util.tree_leaves(agent.policy_params)}
     if m < 1 or lead != {m}:
         raise InputError(f"evaluate_many: {m} interface(s) but policy params with leading "
                          f"axes {sorted(map(str, lead))}; stack one checkpoint per interface")
@@ -363,10 +406,10 @@ def run_episodes_many(scene, policy_params, progress_params, interfaces, prompts
     mesh = _mesh(devices)
     spec = loop.LoopSpec.from_config(cfg)
     fn = _batch_fn(scene, cfg, spec, mesh, members=True,
-                   oracle_set=oracle_set_for(cfg, prompts, task_ids))
+                   oracle_set=oracle_set_for(cfg, agent.prompts, task_ids))
     inits = _init_rows(scene, task_ids, episodes % NUM_INIT_STATES)
     keys = episode_keys(cfg.rollout.rollout_seed, task_ids, episodes)  # the same for every member
-    consts = (policy_params, progress_params, jnp.asarray(codes), prompts, norm_stats)
+    consts = (agent._replace(interface=jnp.asarray(codes)),)
     res, wall = drive(fn, consts, task_ids, inits, keys, n_envs=int(n_envs or cfg.rollout.n_envs),
                       lanes=spec.lanes, mesh=mesh, log=log, label=label, members=m)
     return [jax.tree_util.tree_map(lambda a: a[:, j], res) for j in range(m)], wall
@@ -429,45 +472,48 @@ def drive(fn, consts, task_ids, inits, keys, *, n_envs: int, lanes: int = 0, mes
     return result, time.perf_counter() - t0
 
 
-def evaluate(scene, policy_params, progress_params, interface, prompts, norm_stats, cfg,
-             tasks=None, episodes=None, *, n_envs=None, devices=None, log=None,
-             label="") -> EpisodeRecords:
-    """Closed-loop evaluation of tasks x episodes -> EpisodeRecords (host numpy, sorted).
+def evaluate(scene, agent: Agent, cfg, tasks=None, episodes=None, *, n_envs=None, devices=None,
+             log=None, label="") -> EpisodeRecords:
+    """Closed-loop evaluation of one Agent on tasks x episodes -> EpisodeRecords (host numpy,
+    sorted).
 
+    agent: the checkpoint evaluated (`Agent`; its interface a name or code);
     tasks: task ids (default cfg.rollout.tasks); episodes: count per task (default
-    cfg.rollout.episodes_per_task) or explicit indices; interface: name or code;
+    cfg.rollout.episodes_per_task) or explicit indices;
     n_envs: batch size (default cfg.rollout.n_envs; results do not depend on it);
     devices: None (default device), an int N (the first N of jax.devices()) or a device list;
     log: callable for progress lines (e.g. print).
     """
     tasks = cfg.rollout.tasks if tasks is None else tasks
     episodes = cfg.rollout.episodes_per_task if episodes is None else episodes
-    code = interface_code(interface)
+    _check_agent(agent, "evaluate")
+    code = interface_code(agent.interface)
     task_ids, eps = episode_plan(tasks, episodes)
-    _check_prompts(prompts, task_ids)
-    res, _ = run_episodes(scene, policy_params, progress_params, code, prompts, norm_stats,
-                          cfg, task_ids, eps, n_envs=n_envs, devices=devices, log=log,
-                          label=label or INTERFACES[code])
+    _check_prompts(agent.prompts, task_ids)
+    res, _ = run_episodes(scene, agent._replace(interface=code), cfg, task_ids, eps,
+                          n_envs=n_envs, devices=devices, log=log,
+                          label=label or interface_registry.names()[code])
     return _records(task_ids, eps, res, code, cfg)
 
 
-def evaluate_many(scene, policy_params, progress_params, interfaces, prompts, norm_stats, cfg,
-                  tasks=None, episodes=None, *, n_envs=None, devices=None, log=None,
-                  label="") -> list[EpisodeRecords]:
+def evaluate_many(scene, agent: Agent, cfg, tasks=None, episodes=None, *, n_envs=None,
+                  devices=None, log=None, label="") -> list[EpisodeRecords]:
     """`evaluate` of M checkpoints as one program -> one EpisodeRecords per member, in order.
 
-    policy_params: the members' params stacked on a leading axis (`stack_params`);
-    interfaces: M names or codes (member j runs checkpoint j with interfaces[j]); everything
-    else as in `evaluate`, shared by all members (same episodes, init states and keys).
-    n_envs counts episodes per member, so a batch steps M x n_envs envs."""
+    agent: an Agent whose policy_params are the members' params stacked on a leading axis
+    (`stack_params`) and whose interface is M names or codes (member j runs checkpoint j with
+    interface[j]); everything else as in `evaluate`, shared by all members (same episodes,
+    init states and keys). n_envs counts episodes per member, so a batch steps M x n_envs
+    envs."""
     tasks = cfg.rollout.tasks if tasks is None else tasks
     episodes = cfg.rollout.episodes_per_task if episodes is None else episodes
-    codes = [interface_code(i) for i in interfaces]
+    _check_agent(agent, "evaluate_many", members=True)
+    codes = [interface_code(i) for i in agent.interface]
     task_ids, eps = episode_plan(tasks, episodes)
-    _check_prompts(prompts, task_ids)
-    res, _ = run_episodes_many(scene, policy_params, progress_params, codes, prompts,
-                               norm_stats, cfg, task_ids, eps, n_envs=n_envs, devices=devices,
-                               log=log, label=label or f"x{len(codes)}")
+    _check_prompts(agent.prompts, task_ids)
+    res, _ = run_episodes_many(scene, agent._replace(interface=codes), cfg, task_ids, eps,
+                               n_envs=n_envs, devices=devices, log=log,
+                               label=label or f"x{len(codes)}")
     return [_records(task_ids, eps, r, c, cfg) for r, c in zip(res, codes)]
 
 

@@ -48,7 +48,7 @@ class EnvFns(NamedTuple):
 
     reset: Callable  # (task_id i32[], init) -> state
     step: Callable  # (state, action f32[7] in [-1, 1]) -> state
-    observe: Callable  # state -> obs pytree (images, state)
+    observe: Callable  # state -> observation pytree (the MJX env's: `sim.Observation`)
     success: Callable  # state -> bool[]
     # state -> bool[G] goal terms (the goal is their conjunction). When given, the loop calls
     # it instead of `success` (one goal evaluation per step) and records the terms; without

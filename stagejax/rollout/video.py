@@ -59,11 +59,11 @@ def stage_lines(stage, progress, stride: int, steps: int, phrases) -> list[str]:
     return lines
 
 
-def save_videos(scene, policy_params, progress_params, interface, prompts, norm_stats, cfg,
-                records, out_dir, which: str = "failures", *, n_envs=None, devices=None,
-                fps=None, log=None, phrases=None) -> list[Path]:
-    """Re-run the selected episodes of `records` with frames and write one mp4 each: both
-    cameras, with the task, step, success, active stage and progress estimate overlaid.
+def save_videos(scene, agent: evaluation.Agent, cfg, records, out_dir, which: str = "failures",
+                *, n_envs=None, devices=None, fps=None, log=None, phrases=None) -> list[Path]:
+    """Re-run the selected episodes of `records` (evaluated with `agent`) with frames and write
+    one mp4 each: both cameras, with the task, step, success, active stage and progress
+    estimate overlaid.
 
     `phrases[t]` are task t's stage phrases, as the prompts were built (default: the
     selected annotation set's, `cfg.data.annotations`)."""
@@ -74,9 +74,8 @@ def save_videos(scene, policy_params, progress_params, interface, prompts, norm_
     if len(idx) == 0:
         return []
     sub = records.select(idx)
-    name = INTERFACES[interface_code(interface)]
-    res, _ = evaluation.run_episodes(scene, policy_params, progress_params, interface, prompts,
-                                     norm_stats, cfg, sub.task_id, sub.episode, n_envs=n_envs,
+    name = INTERFACES[interface_code(agent.interface)]
+    res, _ = evaluation.run_episodes(scene, agent, cfg, sub.task_id, sub.episode, n_envs=n_envs,
                                      devices=devices, record_frames=True, log=log,
                                      label=f"video {name}")
     mismatch = np.flatnonzero((res.success != sub.success) | (res.steps != sub.steps))
@@ -89,7 +88,7 @@ def save_videos(scene, policy_params, progress_params, interface, prompts, norm_
     paths = []
     for j in range(len(sub)):
         task, steps = int(sub.task_id[j]), int(res.steps[j])
-        images = episode_frames(res.frames["images"][j], steps)
+        images = episode_frames(res.frames.images[j], steps)
         success = np.zeros(len(images), bool)
         success[-1] = bool(res.success[j])  # an episode ends at its first success step
         fname = video_name(name, task, int(sub.init_state[j]), int(sub.episode[j]),

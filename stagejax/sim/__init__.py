@@ -1,6 +1,7 @@
 """LIBERO-10 on MJX. Public API: `build_scene`, `reset`, `step`, `robot_state`, `privileged`,
 `success`, `render_inputs`, `observe`, `libero_init_states`, `sample_init_states`, `TASKS`,
-`EnvState`, `InitState`, `Privileged`, `write_scene_images` (pure; jit/vmap-able)."""
+`EnvState`, `InitState`, `Privileged`, `Observation` (what `observe` returns: images, state),
+`write_scene_images` (pure; jit/vmap-able)."""
 
 from __future__ import annotations
 
@@ -11,7 +12,7 @@ import numpy as np
 from stagejax.errors import InputError
 from stagejax.sim import env as _env
 from stagejax.sim import initstates as _init
-from stagejax.sim.env import EnvState, InitState, Privileged
+from stagejax.sim.env import EnvState, InitState, Observation, Privileged
 from stagejax.sim.scene import Scene, build_scene
 from stagejax.sim.tasks import FIXTURE_JOINTS, FIXTURES, N_SLOTS, REGIONS, TASKS, Task, check_task_id
 
@@ -82,7 +83,8 @@ def sample_init_states(scene: Scene, key, task_id, n) -> InitState:
     return _init.sample_init_states(scene, key, check_task_id(task_id), int(n))
 
 
-def observe(scene, state, cam_cfg):
+def observe(scene, state, cam_cfg) -> Observation:
+    """Observation(images u8[C,H,W,3] in cfg.camera.cameras order, state f32[8])."""
     return _env.observe(scene, state, cam_cfg)
 
 

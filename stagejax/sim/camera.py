@@ -2,7 +2,7 @@
 
 `RenderInputs` is everything a frame needs (geom shapes, colours, world poses, camera poses);
 `render(inputs, resolution)` turns it into `uint8[C, H, W, 3]` images. The policy observation
-`{"images", "state"}` is `sim.env.observe(scene, state, cam_cfg)` (the env builds the inputs;
+`sim.Observation(images, state)` is `sim.env.observe(scene, state, cam_cfg)` (the env builds the inputs;
 this module knows nothing of the env).
 
 The caster intersects every camera ray with every geom analytically in the geom's local

@@ -1,5 +1,6 @@
 """The batched functional LIBERO-10 env: reset / step / robot_state / privileged / success,
-and what the cameras see (render_inputs -> `camera.render`; observe = images + robot state).
+and what the cameras see (render_inputs -> `camera.render`; observe -> `Observation`: images +
+robot state).
 
 Everything here is pure and works under jit and vmap (task_id may be traced). The public
 wrappers in `stagejax.sim` check inputs on the host and then call these.
@@ -14,7 +15,9 @@ released as soon as the command is "open" (<= 0). `Privileged.attached` tells wh
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -58,6 +61,13 @@ class EnvState:
     attached: jax.Array  # i32[] slot following the hand (grasp assist), -1 none
     attach_pos: jax.Array  # f32[3] object pose in the hand frame while attached
     attach_mat: jax.Array  # f32[3,3]
+
+
+class Observation(NamedTuple):
+    """What the policy sees of one env (`observe`); batched envs add leading axes."""
+
+    images: jax.Array  # u8[C, H, W, 3] cfg.camera.cameras order (agentview, robot0_eye_in_hand)
+    state: jax.Array  # f32[8] eef position, eef axis-angle, finger joints (`robot_state`)
 
 
 @jax.tree_util.register_dataclass
@@ -177,16 +187,16 @@ def reset(scene: Scene, task_id, init: InitState) -> EnvState:
     hq0 = robot.mat_to_quat(lr[9])
     d = _set_mocap(scene, d, lp, lr, lp[9], hq0)
     d = mjx.forward(_hand_model(scene, m, lp[9], hq0), d)
-    state = EnvState(d, jnp.asarray(task_id, jnp.int32), jnp.int32(0), q_home, jnp.float32(-1.0),
-                     jnp.int32(-1), jnp.zeros(3), jnp.eye(3))
+    state = EnvState(data=d, task_id=jnp.asarray(task_id, jnp.int32), t=jnp.int32(0), arm_q=q_home,
+                     gripper_cmd=jnp.float32(-1.0), attached=jnp.int32(-1),
+                     attach_pos=jnp.zeros(3), attach_mat=jnp.eye(3))
     settle = jnp.array([0, 0, 0, 0, 0, 0, -1.0], jnp.float32)
 
     def body(s, _):
         return step(scene, s, settle), None
 
     state, _ = jax.lax.scan(body, state, None, length=scene.cfg.settle_steps)
-    return EnvState(state.data, state.task_id, jnp.int32(0), state.arm_q, state.gripper_cmd,
-                    state.attached, state.attach_pos, state.attach_mat)
+    return dataclasses.replace(state, t=jnp.int32(0))
 
 
 # Parts of `step` that benchmarks/sim_profile.py can switch off to time them (never used by
@@ -255,8 +265,8 @@ def step(scene: Scene, state: EnvState, action, off: tuple = ()) -> EnvState:
 
     d, _ = jax.lax.scan(sub, d0, jnp.arange(n, dtype=jnp.float32))
     if not grasp:
-        return EnvState(d, state.task_id, state.t + 1, q_new, g, jnp.int32(-1), state.attach_pos,
-                        state.attach_mat)
+        return dataclasses.replace(state, data=d, t=state.t + 1, arm_q=q_new, gripper_cmd=g,
+                                   attached=jnp.int32(-1))
     # --- grasp assist: attach on close when both pads touch one object, release on open
     touch = pads_touch(scene, m, d) & tp.slot_in_use
     gap = d.qpos[scene.ids.finger_qadr[0]] - d.qpos[scene.ids.finger_qadr[1]]
@@ -271,7 +281,8 @@ def step(scene: Scene, state: EnvState, action, off: tuple = ()) -> EnvState:
     fresh = (new_att >= 0) & (attached < 0)
     rel_p = jnp.where(fresh, hand_r.T @ (obj[:3] - hand_p), state.attach_pos)
     rel_r = jnp.where(fresh, hand_r.T @ obj_r, state.attach_mat)
-    return EnvState(d, state.task_id, state.t + 1, q_new, g, new_att, rel_p, rel_r)
+    return dataclasses.replace(state, data=d, t=state.t + 1, arm_q=q_new, gripper_cmd=g,
+                               attached=new_att, attach_pos=rel_p, attach_mat=rel_r)
 
 
 def pads_touch(scene, m, d):
@@ -445,8 +456,8 @@ def render_inputs(scene: Scene, state: EnvState):
         cam_fovy=jnp.stack([tp.agent_cam_fovy, jnp.float32(robot.PANDA.eye_fovy)]))
 
 
-def observe(scene, state, cam_cfg, libero_flip: bool = True) -> dict:
-    """The policy observation of one env: {"images": u8[C,H,W,3], "state": f32[8]}."""
+def observe(scene, state, cam_cfg, libero_flip: bool = True) -> Observation:
+    """The policy observation of one env: Observation(images u8[C,H,W,3], state f32[8])."""
     inputs = render_inputs(scene, state)
     host_types = getattr(getattr(scene, "mj_model", None), "geom_type", None)
     if host_types is not None and np.shape(host_types) == np.shape(inputs.geom_type)[-1:]:
@@ -458,4 +469,4 @@ def observe(scene, state, cam_cfg, libero_flip: bool = True) -> dict:
             f"observe: scene renders {n_cams} cameras but cfg.camera.cameras lists "
             f"{len(cam_cfg.cameras)} ({list(cam_cfg.cameras)})")
     images = camera.render(inputs, cam_cfg.resolution, libero_flip)
-    return {"images": images, "state": jnp.asarray(robot_state(scene, state), jnp.float32)}
+    return Observation(images=images, state=jnp.asarray(robot_state(scene, state), jnp.float32))

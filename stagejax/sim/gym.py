@@ -8,6 +8,8 @@ num_envs=8)`` or, by LIBERO's task name, ``gymnasium.make("stagejax/<LIBERO name
 Observations: {"images": u8[C,H,W,3] (agentview, robot0_eye_in_hand), "state": f32[8]}, or
 with `image_keys="libero"` LIBERO's own names, {"agentview_image": u8[H,W,3],
 "robot0_eye_in_hand_image": u8[H,W,3], "state": f32[8]}. The action is Box(-1, 1, (7,)).
+Gymnasium's Dict spaces want dicts, so this is where the sim's `Observation` (images, state)
+becomes one: the backend and `self._obs` keep the typed observation, `_observation()` converts.
 `reset(seed=..., options={"init_state": i})` picks one of LIBERO's 50 fixed evaluation states
 (i may be an int or one per env); `info["task"]` is the task's instruction.
 `terminated` is LIBERO's success, and the reward is 1.0 on the success step, else 0.0
@@ -70,8 +72,8 @@ def _programs(scene, resolution: int):
 
     def observe(s):
         inputs = env.render_inputs(scene, s)._replace(geom_type=geom_type)
-        return {"images": camera.render(inputs, resolution),
-                "state": env.robot_state(scene, s).astype(jnp.float32)}
+        return env.Observation(images=camera.render(inputs, resolution),
+                               state=env.robot_state(scene, s).astype(jnp.float32))
 
     def reset_one(task_id, init):
         s = env.reset(scene, task_id, init)
@@ -95,8 +97,9 @@ class Backend(NamedTuple):
     """What the gym wrappers need from the simulator (tests may substitute a toy one)."""
 
     scene: object
-    reset: object  # jit(vmap): (task_ids i32[N], InitState[N]) -> (EnvState[N], obs[N])
-    step: object  # jit(vmap): (EnvState[N], actions f32[N,7]) -> (EnvState[N], obs[N], bool[N])
+    reset: object  # jit(vmap): (task_ids i32[N], InitState[N]) -> (EnvState[N], Observation[N])
+    # jit(vmap): (EnvState[N], actions f32[N,7]) -> (EnvState[N], Observation[N], bool[N])
+    step: object
     select: object  # jit: (mask bool[N], a, b) -> where(mask, a, b) leaf by leaf
     inits: object  # task_id -> LIBERO's 50 InitStates (host arrays, leading axis 50)
 
@@ -231,12 +234,13 @@ class LiberoVectorEnv(VectorEnv):
                 "step": self._t.copy()}
 
     def _observation(self):
-        """The host observation in the chosen layout (`self._obs` keeps the stacked one)."""
+        """The host observation as the Dict space's dict, in the chosen layout (`self._obs`
+        keeps the typed `Observation`)."""
+        images, state = self._obs.images, self._obs.state
         if self.image_keys == "stacked":
-            return self._obs
-        images = self._obs["images"]
+            return {"images": images, "state": state}
         return {**{f"{cam}_image": images[:, c] for c, cam in enumerate(self.cameras)},
-                "state": self._obs["state"]}
+                "state": state}
 
     # --- gymnasium API
     def reset(self, *, seed=None, options=None):
@@ -287,7 +291,7 @@ class LiberoVectorEnv(VectorEnv):
             return None
         from stagejax.sim import video
 
-        return tuple(video.compose_frame(im) for im in self._obs["images"])
+        return tuple(video.compose_frame(im) for im in self._obs.images)
 
     def close_extras(self, **kwargs):
         self._states = None
