@@ -142,7 +142,7 @@ class TrainConfig:
     group: str = "cell"
     # At most this many members per vmapped fine-tune program (0: no cap): a group larger
     # than the device's memory holds (30 seeds x 3 interfaces) is cut into even consecutive
-    # parts (experiment.runner.split_group). The members enter the checkpoint keys.
+    # parts (experiment.groups.split_group). The members enter the checkpoint keys.
     group_size: int = 0
     # The same cap for the evaluation groups of `rollout.eval_group` (kept here, beside
     # group_size; a member costs n_envs envs of device memory).

@@ -64,7 +64,6 @@ class Runner:
         self._cache: dict = {}  # what the jobs build once (jobs.Sources.cache)
         self._reported: set = set()
         self._eval_shares: dict = {}  # (arrangement, seed, interface) -> seconds (eval groups)
-        self._demos_marker: tuple | None = None  # (DONE.json's stat, its `source`)
         self._annotations_hash: str | None = None
 
     # ------------------------------------------------------------------ small helpers
@@ -157,17 +156,9 @@ class Runner:
         return self._annotations_hash
 
     def _demos_source(self) -> str | None:
-        """The dataset the demos were imported from (their DONE marker's `source`), read again
-        only when the marker file changes."""
-        path = self.folder("demos") / art.DONE
-        try:
-            st = path.stat()
-        except OSError:
-            return None
-        stamp = (st.st_ino, st.st_mtime_ns, st.st_size)
-        if self._demos_marker is None or self._demos_marker[0] != stamp:
-            self._demos_marker = (stamp, (art.read_marker(path.parent) or {}).get("source"))
-        return self._demos_marker[1]
+        """The dataset the demos were imported from (their DONE marker's `source`); read each
+        time, since an import may replace the demos while this Runner lives (a small file)."""
+        return (art.read_marker(self.folder("demos")) or {}).get("source")
 
     def key(self, step: str, **cell) -> dict:
         """The artifact key of a step (`artifacts.step_key`) for this config and run folder."""
