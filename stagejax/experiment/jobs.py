@@ -20,6 +20,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, NamedTuple
 
+import numpy as np
+
 from stagejax import config as config_mod
 from stagejax._host import NUM_TASKS, provenance, select_devices
 from stagejax.config import StudyConfig
@@ -187,16 +189,12 @@ def save_checkpoint(folder: Path, result, cfg: StudyConfig, tok, extra: dict, *,
 
 
 def save_records(path: Path, records) -> None:
-    import numpy as np
-
     arrays = {f.name: getattr(records, f.name) for f in dataclasses.fields(records)}
     with art.atomic_writer(path, "wb") as f:
         np.savez_compressed(f, **{k: np.asarray(v) for k, v in arrays.items()})
 
 
 def load_records(path: Path):
-    import numpy as np
-
     from stagejax.rollout.evaluation import EpisodeRecords
 
     with np.load(path) as z:
@@ -401,8 +399,6 @@ def eval_config(cfg: StudyConfig, bundle, *, log: Log) -> StudyConfig:
 def progress_mismatch(bundle, progress) -> str | None:
     """Why a progress model cannot run beside a policy (one prompt table, one set of norm
     stats and one model config are shared by the rollout), or None."""
-    import numpy as np
-
     from stagejax.model import checkpoint
 
     skip = checkpoint._COMPATIBLE_MODEL_FIELDS
@@ -522,8 +518,6 @@ def eval_many(src: Sources, ckpts: list[Path], progress_ckpt: Path, members, arr
 def eval_summary(cfg: StudyConfig, records_list, eval_s: float) -> dict:
     """Counts and throughput of the records evaluated in `eval_s` seconds (one cell, or
     every member of a group: then the rates are the group program's)."""
-    import numpy as np
-
     n = sum(len(rec) for rec in records_list)
     k = sum(int(np.sum(rec.success)) for rec in records_list)
     executed = sum(int(np.sum(rec.steps)) for rec in records_list)
