@@ -19,8 +19,9 @@ from stagejax._host import NUM_TASKS
 from stagejax.errors import ConfigError
 
 # From the interface registry (one record per interface): INTERFACES is the order when this
-# module is imported (a plain tuple, as a dataclass default it is hashed); code that must see
-# interfaces registered later calls interface_registry.names(). The labels are a live view.
+# module is imported (a plain tuple: the default of StudyConfig.interfaces). The validation,
+# the runner's cells, the CSV writer and the checkpoint reader call interface_registry.names(),
+# so a record registered later reaches them too. The labels are a live view.
 INTERFACES = interface_registry.names()
 EVAL_GROUPS = ("cell", "seed", "all")
 POINTERS = ("learned", "oracle")  # rollout.pointer: the stage pointer's source
@@ -202,9 +203,10 @@ class StudyConfig:
     interfaces: tuple[str, ...] = INTERFACES
 
     def __post_init__(self):
-        bad = [i for i in self.interfaces if i not in INTERFACES]
+        known = interface_registry.names()  # live: a record registered after import counts
+        bad = [i for i in self.interfaces if i not in known]
         if bad:
-            raise ConfigError(f"unknown interface(s) {bad}; choose from {list(INTERFACES)}")
+            raise ConfigError(f"unknown interface(s) {bad}; choose from {list(known)}")
         if self.model.horizon != self.data.horizon:
             raise ConfigError("model.horizon must equal data.horizon")
         if self.rollout.action_stride > self.model.horizon:

@@ -105,6 +105,31 @@ def test_fourth_interface_policy_inputs():
         interfaces.interface_code("taskctx_stage_state")  # gone with its record
 
 
+def test_a_record_registered_after_import_reaches_config_cells_and_csv():
+    """stagejax.config is already imported (its INTERFACES tuple is the study's three); a
+    record registered now must still be accepted by the config, scheduled by the runner's
+    cells and named in the CSV rows (code 3 -> its name), as a record in the file would be."""
+    from stagejax.experiment import groups
+    from stagejax.rollout import csv as ecsv
+    from stagejax.rollout.evaluation import EpisodeRecords
+
+    smoke = C.get_preset("smoke")
+    with pytest.raises(ConfigError, match="unknown interface"):
+        dataclasses.replace(smoke, interfaces=(*C.INTERFACES, BOTH.name))
+    with registered(BOTH):
+        assert C.INTERFACES == ("original", "taskctx", "stage_state")  # taken at import
+        cfg = dataclasses.replace(smoke, interfaces=(*C.INTERFACES, BOTH.name))
+        assert groups.cells(cfg, "direct")[-1] == (cfg.train.seeds[-1], BOTH.name)
+        z = np.zeros(1, np.int32)
+        rec = EpisodeRecords(task_id=z, episode=z, init_state=z, success=np.ones(1, bool),
+                             steps=z + 9, final_stage=z + 2, num_stages=z + 2,
+                             advance_steps=np.full((1, 5), -1, np.int32),
+                             progress=np.zeros((1, 2), np.float32),
+                             stage=np.ones((1, 2), np.int32), interface=3, rollout_seed=7001)
+        (row,) = ecsv.records_to_rows(rec, arrangement="direct", run=1, train_seed=101)
+        assert row["interface"] == BOTH.name
+
+
 def test_fourth_interface_cli():
     from stagejax import run
 

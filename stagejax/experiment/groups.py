@@ -12,7 +12,8 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from stagejax.config import INTERFACES, StudyConfig
+from stagejax import interface_registry
+from stagejax.config import StudyConfig
 from stagejax.errors import ConfigError
 
 Cell = tuple[int, str]  # (train seed, interface)
@@ -35,7 +36,7 @@ class Arrangement:
 
     def cell_interfaces(self, cfg: StudyConfig) -> list[str]:
         wanted = cfg.interfaces if self.interfaces is None else self.interfaces
-        return [i for i in INTERFACES if i in cfg.interfaces and i in wanted]
+        return [i for i in interface_registry.names() if i in cfg.interfaces and i in wanted]
 
 
 ARRANGEMENT_SPECS = {a.name: a for a in (

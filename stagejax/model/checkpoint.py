@@ -64,7 +64,7 @@ class InterfaceSpec:
 
     @staticmethod
     def from_dict(d, where: str) -> "InterfaceSpec":
-        from stagejax.config import INTERFACES  # noqa: PLC0415
+        from stagejax.interface_registry import names as interface_names  # noqa: PLC0415
         from stagejax.data.stages import K_MAX  # noqa: PLC0415
 
         if not isinstance(d, dict):
@@ -72,9 +72,9 @@ class InterfaceSpec:
         for name in ("name", "k_max", "instructions", "stage_phrases"):
             if name not in d:
                 raise CheckpointError(f"{where}: field 'interface.{name}' missing")
-        if d["name"] is not None and d["name"] not in INTERFACES:
+        if d["name"] is not None and d["name"] not in interface_names():
             raise CheckpointError(f"{where}: interface.name {d['name']!r} is not one of "
-                                  f"{list(INTERFACES)} (or null for a progress model)")
+                                  f"{list(interface_names())} (or null for a progress model)")
         if not isinstance(d["k_max"], int) or not 2 <= d["k_max"] <= K_MAX:
             raise CheckpointError(f"{where}: interface.k_max {d['k_max']!r} must be an "
                                   f"integer 2..{K_MAX}")

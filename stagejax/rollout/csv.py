@@ -27,6 +27,7 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
+from stagejax import interface_registry
 from stagejax._host import atomic_write_text, provenance
 from stagejax.config import config_hash
 from stagejax.errors import InputError
@@ -68,12 +69,10 @@ def parse_goal_terms(text: str) -> dict[str, int]:
 def records_to_rows(records, *, arrangement: str, run: int, train_seed: int,
                     interface: str | None = None, task_names=None, goal_names=None) -> list[dict]:
     """EpisodeRecords -> CSV row dicts (strings and ints). `interface` defaults to the
-    records' interface name (config.INTERFACES); `task_names[task_id]` (default: LIBERO's
+    records' interface name (the registry's order, `interface_registry.names()`); `task_names[task_id]` (default: LIBERO's
     instructions, `sim.TASKS[t].language`) fills the `task` column; `goal_names[task_id]`
     (default: LIBERO's goal terms, `sim.tasks.libero_goal_names(t)`) names the columns of
     `records.goal_terms`."""
-    from stagejax.config import INTERFACES
-
     if task_names is None:
         from stagejax.sim import TASKS
 
@@ -84,7 +83,7 @@ def records_to_rows(records, *, arrangement: str, run: int, train_seed: int,
         from stagejax.sim.tasks import libero_goal_names
 
         goal_names = [libero_goal_names(t) for t in range(len(task_names))]
-    name = interface if interface is not None else INTERFACES[records.interface]
+    name = interface if interface is not None else interface_registry.names()[records.interface]
     rows = []
     for i in range(len(records)):
         t = int(records.task_id[i])

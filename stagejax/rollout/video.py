@@ -15,7 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
-from stagejax.config import INTERFACES
+from stagejax import interface_registry
 from stagejax.data.stages import annotation_set
 from stagejax.errors import ConfigError
 from stagejax.model.interfaces import interface_code
@@ -74,7 +74,7 @@ def save_videos(scene, agent: evaluation.Agent, cfg, records, out_dir, which: st
     if len(idx) == 0:
         return []
     sub = records.select(idx)
-    name = INTERFACES[interface_code(agent.interface)]
+    name = interface_registry.names()[interface_code(agent.interface)]
     res, _ = evaluation.run_episodes(scene, agent, cfg, sub.task_id, sub.episode, n_envs=n_envs,
                                      devices=devices, record_frames=True, log=log,
                                      label=f"video {name}")
