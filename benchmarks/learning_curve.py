@@ -51,6 +51,26 @@ def parse_recipe(text: str) -> tuple[str, list[str]]:
     return name, [a for a in rest.split(",") if a.strip()]
 
 
+def plan_recipe(base, name: str, assigns: list[str], at: list[int]):
+    """(name, assignments, resolved config, evaluation steps) of one recipe, checked before any
+    work: checkpoints can only be kept between compiled chunks of train.log_every steps."""
+    from stagejax import config as C
+
+    own_at = [a for a in assigns if a.startswith("at=")]  # NAME:...,at=2500 (one point)
+    assigns = [a for a in assigns if not a.startswith("at=")]
+    cfg = C.override(base, assigns)
+    steps = cfg.train.direct_steps
+    points = [s for s in at if s <= steps] or [steps]
+    if own_at:
+        points = sorted({int(x) for x in own_at[-1][3:].split("/") if x.strip()})
+    off = [s for s in points if s < 1 or s > steps or (s % cfg.train.log_every and s != steps)]
+    if off:
+        raise SystemExit(f"error: --recipe {name}: evaluation steps {off} must be multiples of "
+                         f"train.log_every ({cfg.train.log_every}) up to train.direct_steps "
+                         f"({steps})")
+    return name, assigns, cfg, points
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="auto")
@@ -79,7 +99,7 @@ def main(argv=None) -> int:
 
     base = C.override(C.get_preset(args.preset), args.overrides)
     at = sorted({int(x) for x in args.at.split(",") if x.strip()})
-    recipes = [parse_recipe(r) for r in args.recipe]
+    plans = [plan_recipe(base, name, assigns, at) for name, assigns in map(parse_recipe, args.recipe)]
     args.out.mkdir(parents=True, exist_ok=True)
     run.enable_compilation_cache(args.out)
     prov = provenance(C.config_hash(base))
@@ -117,14 +137,8 @@ def main(argv=None) -> int:
                                     "wall_s": round(time.perf_counter() - t0, 1)}
         save()
 
-    for name, assigns in recipes:
-        own_at = [a for a in assigns if a.startswith("at=")]  # NAME:...,at=2500 (one point)
-        assigns = [a for a in assigns if not a.startswith("at=")]
-        cfg = C.override(base, assigns)
+    for name, assigns, cfg, points in plans:
         steps = cfg.train.direct_steps
-        points = [s for s in at if s <= steps] or [steps]
-        if own_at:
-            points = sorted({int(x) for x in own_at[-1][3:].split("/") if x.strip()})
         rec = result["recipes"].setdefault(name, {})
         rec.update(assignments=assigns, batch_size=cfg.train.batch_size, lr=cfg.train.lr,
                    steps=steps, warmup_ratio=cfg.train.warmup_ratio)
@@ -186,12 +200,14 @@ def main(argv=None) -> int:
     # table
     print(f"\nOriginal direct, seed {SEED}, {len(base.rollout.tasks)} tasks x "
           f"{base.rollout.episodes_per_task} episodes on {result['card']}")
-    head = f"{'recipe':<12} {'batch':>6} {'lr':>8} " + " ".join(f"{s:>7}" for s in at) + \
+    cols = sorted({int(s) for rec in result["recipes"].values() for s in rec.get("success", {})}
+                  | set(at))  # every recipe's own points too
+    head = f"{'recipe':<12} {'batch':>6} {'lr':>8} " + " ".join(f"{s:>7}" for s in cols) + \
         f" {'steps/s':>8}"
     print(head)
     print("-" * len(head))
     for name, rec in result["recipes"].items():
-        cells = " ".join(f"{rec.get('success', {}).get(str(s), float('nan')):>7.3f}" for s in at)
+        cells = " ".join(f"{rec.get('success', {}).get(str(s), float('nan')):>7.3f}" for s in cols)
         print(f"{name:<12} {rec['batch_size']:>6} {rec['lr']:>8.1e} {cells} "
               f"{rec.get('train_steps_per_s', float('nan')):>8}")
     print(f"wrote {dest}")
