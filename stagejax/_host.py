@@ -35,6 +35,14 @@ NUM_INIT_STATES = 50  # LIBERO's fixed evaluation init states per task
 # so a crash leaves the old file (or nothing), never half of one under the final name.
 
 
+def umask_mode(directory: bool) -> int:
+    """The mode `open()` / `mkdir()` would give under the current umask (mkstemp and mkdtemp
+    make owner-only temps; a published result should be readable as any other file is)."""
+    umask = os.umask(0)
+    os.umask(umask)
+    return (0o777 if directory else 0o666) & ~umask
+
+
 @contextlib.contextmanager
 def atomic_path(path, suffix: str = ".tmp") -> Iterator[Path]:
     """`with atomic_path(p, ".mp4") as tmp:` write `tmp` by name (for writers that open their
@@ -45,6 +53,7 @@ def atomic_path(path, suffix: str = ".tmp") -> Iterator[Path]:
     os.close(fd)
     try:
         yield Path(tmp)
+        os.chmod(tmp, umask_mode(directory=False))
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(FileNotFoundError):
@@ -92,6 +101,7 @@ def building(final_dir) -> Iterator[Path]:
                                 dir=final_dir.parent))
     try:
         yield tmp
+        os.chmod(tmp, umask_mode(directory=True))
         publish_dir(tmp, final_dir)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

@@ -70,6 +70,21 @@ def test_building_publishes_whole_folders_only(tmp_path):
     assert _listing(tmp_path) == ["step"]
 
 
+def test_published_files_and_folders_have_the_umasks_permissions(tmp_path):
+    """A result written atomically is as readable as one written with open(): mode 0o644 /
+    0o755 under umask 022 (the temp files behind it start owner-only)."""
+    old = os.umask(0o022)
+    try:
+        f = art.atomic_write_text(tmp_path / "a" / "episodes.csv", "x\n")
+        with art.building(tmp_path / "step") as tmp:
+            art.atomic_write_json(tmp / "DONE.json", {"hash": "h"})
+    finally:
+        os.umask(old)
+    assert oct(f.stat().st_mode & 0o777) == oct(0o644)
+    assert oct((tmp_path / "step").stat().st_mode & 0o777) == oct(0o755)
+    assert oct((tmp_path / "step" / "DONE.json").stat().st_mode & 0o777) == oct(0o644)
+
+
 def test_markers_decide_reuse(tmp_path):
     cfg = C.get_preset("smoke")
     key = art.artifact_key(cfg, {"data": None}, {"up": "abc"}, seed=101)

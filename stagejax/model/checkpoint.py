@@ -29,7 +29,7 @@ import numpy as np
 from safetensors.numpy import load_file, save_file
 
 from stagejax import config as config_lib
-from stagejax._host import atomic_write_text, building, library_versions
+from stagejax._host import atomic_write_text, building, library_versions, umask_mode
 from stagejax.errors import CheckpointError
 
 FORMAT = "stagejax-checkpoint/2"
@@ -295,12 +295,10 @@ def save(ckpt_dir, params, opt_state, step: int, cfg, extra: dict | None = None,
 
 
 def _readable(folder: pathlib.Path) -> None:
-    """Give a published folder the umask's permissions (mkdtemp and some writers make
-    owner-only files), so that a shared checkpoint can be read by others."""
-    umask = os.umask(0)
-    os.umask(umask)
+    """Give a published folder the umask's permissions (safetensors writes owner-only files),
+    so that a shared checkpoint can be read by others."""
     for path in [folder, *folder.rglob("*")]:
-        os.chmod(path, (0o777 if path.is_dir() else 0o666) & ~umask)
+        os.chmod(path, umask_mode(directory=path.is_dir()))
 
 
 def _read_config(ckpt_dir: pathlib.Path) -> dict:
