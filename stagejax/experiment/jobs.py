@@ -349,6 +349,14 @@ class EvalInputs(NamedTuple):
     progress_params: dict
     phrases: list
 
+    def agent(self, interface):
+        """The `rollout.Agent` that evaluates these inputs with `interface`."""
+        from stagejax import rollout
+
+        return rollout.Agent(policy_params=self.params, progress_params=self.progress_params,
+                             interface=interface, prompts=self.prompts,
+                             norm_stats=self.norm_stats)
+
 
 def run_inputs(src: Sources, ckpt: Path, progress_ckpt: Path | None) -> EvalInputs:
     """EvalInputs of a checkpoint of this run folder (the demos' prompts with its tokenizer
@@ -470,18 +478,12 @@ def run_eval(src: Sources, ckpt: Path, progress_ckpt: Path | None, dest: Path, *
     from stagejax import rollout
 
     cfg = src.cfg
-    if inputs is None:
-        prompts, norm = src.task_prompts(load_tokenizer(ckpt)), src.norm_stats()
-        params, progress_params = load_params(ckpt, cfg), load_params(progress_ckpt, cfg)
-    else:
-        prompts, norm = inputs.prompts, inputs.norm_stats
-        params, progress_params = inputs.params, inputs.progress_params
+    if inputs is None:  # loaded once, for the evaluation and its videos
+        inputs = run_inputs(src, ckpt, progress_ckpt)
     kwargs = {"n_envs": cfg.rollout.n_envs, "log": log, "devices": select_devices(devices),
               "label": f"{arrangement} {seed} {interface}"}
     t0 = time.perf_counter()
-    agent = rollout.Agent(policy_params=params, progress_params=progress_params,
-                          interface=interface, prompts=prompts, norm_stats=norm)
-    records = rollout.evaluate(src.scene(), agent, cfg, cfg.rollout.tasks,
+    records = rollout.evaluate(src.scene(), inputs.agent(interface), cfg, cfg.rollout.tasks,
                                cfg.rollout.episodes_per_task, **kwargs)
     eval_s = time.perf_counter() - t0
     summary = write_eval(cfg, records, ckpt, progress_ckpt, dest, interface=interface,
@@ -565,7 +567,6 @@ def write_videos(src: Sources, ckpt: Path, progress_ckpt: Path | None, eval_dir:
     """Videos of the chosen episodes (`mode`: failures | all) into eval_dir/videos; a marker
     per mode lets a later run with videos fill in a reused evaluation. inputs: default the
     run folder's (`run_inputs`)."""
-    from stagejax import rollout
     from stagejax.rollout import video
 
     marker = eval_dir / "videos" / f".{mode}.done"
@@ -576,10 +577,7 @@ def write_videos(src: Sources, ckpt: Path, progress_ckpt: Path | None, eval_dir:
         inputs = run_inputs(src, ckpt, progress_ckpt)
     kwargs = {"n_envs": cfg.rollout.n_envs, "log": log, "devices": select_devices(devices),
               "phrases": inputs.phrases}
-    agent = rollout.Agent(policy_params=inputs.params, progress_params=inputs.progress_params,
-                          interface=interface, prompts=inputs.prompts,
-                          norm_stats=inputs.norm_stats)
-    paths = video.save_videos(src.scene(), agent, cfg, load_records(eval_dir / RECORDS_FILE),
+    paths = video.save_videos(src.scene(), inputs.agent(interface), cfg, load_records(eval_dir / RECORDS_FILE),
                               eval_dir / "videos", mode, **kwargs)
     art.atomic_write_json(marker, {"videos": [p.name for p in paths]})
     log(f"[video] {len(paths)} video(s) in {eval_dir / 'videos'}")
