@@ -63,12 +63,20 @@ def plan_recipe(base, name: str, assigns: list[str], at: list[int]):
     points = [s for s in at if s <= steps] or [steps]
     if own_at:
         points = sorted({int(x) for x in own_at[-1][3:].split("/") if x.strip()})
-    off = [s for s in points if s < 1 or s > steps or (s % cfg.train.log_every and s != steps)]
+    # step 0 is the source checkpoint itself, saved with the fine-tune's inputs (issue 24 item 2)
+    off = [s for s in points if s < 0 or s > steps or (s % cfg.train.log_every and s != steps)]
     if off:
-        raise SystemExit(f"error: --recipe {name}: evaluation steps {off} must be multiples of "
-                         f"train.log_every ({cfg.train.log_every}) up to train.direct_steps "
+        raise SystemExit(f"error: --recipe {name}: evaluation steps {off} must be 0 or multiples "
+                         f"of train.log_every ({cfg.train.log_every}) up to train.direct_steps "
                          f"({steps})")
     return name, assigns, cfg, points
+
+
+def train_state_of(params):
+    """A stand-in for the training state at step 0: `keep` reads only its params."""
+    from types import SimpleNamespace
+
+    return SimpleNamespace(params=params)
 
 
 def main(argv=None) -> int:
@@ -165,16 +173,19 @@ def main(argv=None) -> int:
                                         tokenizer=tok, norm_stats=norm, interface=iface)
                         art.mark_done(tmp, {"recipe": name, "step": done}, step=f"curve {name}")
 
-            t1 = time.perf_counter()
-            res = train.train(params, mask, loss_name="flow", dataset=dataset, prompts=prompts,
-                              interface="original", cfg=cfg, steps=steps, seed=SEED, name=f"curve {name}", snapshot=snap, on_chunk=keep)
-            Path(snap.path).unlink(missing_ok=True)
-            rec.update(train_wall_s=round(time.perf_counter() - t1, 1),
-                       train_steps_per_s=round(float(res.log["steps_per_s"]), 2),
-                       train_compile_s=round(sum(res.log["compile_s"].values()), 1),
-                       final_loss=float(res.log["loss"][-1]),
-                       resumed_at_step=res.log["resumed_at_step"])
-            save()
+            if 0 in missing:  # the start of the fine-tune: the source's weights, untrained here
+                keep(0, train_state_of(params))
+            if any(s > 0 for s in missing):
+                t1 = time.perf_counter()
+                res = train.train(params, mask, loss_name="flow", dataset=dataset, prompts=prompts,
+                                  interface="original", cfg=cfg, steps=steps, seed=SEED, name=f"curve {name}", snapshot=snap, on_chunk=keep)
+                Path(snap.path).unlink(missing_ok=True)
+                rec.update(train_wall_s=round(time.perf_counter() - t1, 1),
+                           train_steps_per_s=round(float(res.log["steps_per_s"]), 2),
+                           train_compile_s=round(sum(res.log["compile_s"].values()), 1),
+                           final_loss=float(res.log["loss"][-1]),
+                           resumed_at_step=res.log["resumed_at_step"])
+                save()
         rec.setdefault("success", {})
         rec.setdefault("per_task", {})
         rec.setdefault("eval_wall_s", {})

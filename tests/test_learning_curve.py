@@ -32,3 +32,10 @@ def test_points_on_chunk_boundaries_are_planned():
 def test_points_off_the_chunks_are_refused_up_front(assigns):
     with pytest.raises(SystemExit, match=r"--recipe b: evaluation steps \[(3|8)\]"):
         lc.plan_recipe(SMOKE, "b", assigns, [2])
+
+
+def test_step_zero_is_the_source_and_negative_steps_are_refused():
+    # step 0 is the fine-tune's start: the source checkpoint's weights, nothing trained
+    assert lc.plan_recipe(SMOKE, "a", [], [0, 4])[3] == [0, 4]
+    with pytest.raises(SystemExit, match=r"evaluation steps \[-2\]"):
+        lc.plan_recipe(SMOKE, "b", ["at=-2/4"], [2])
