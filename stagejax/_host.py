@@ -158,6 +158,56 @@ def clean_stale_temps(folder) -> None:
 # durations
 
 
+class FolderBusy(ConfigError):
+    """Another live process holds the run folder's lock."""
+
+
+LOCK_FILE = ".lock"
+
+
+@contextlib.contextmanager
+def folder_lock(folder, command: str, wait: bool = False, log=print) -> Iterator[Path]:
+    """Hold `folder/.lock` for the block: one run per run folder.
+
+    An advisory `flock` on the file, not the file's existence, is the lock: the kernel takes
+    it atomically and drops it when the holder's process is gone (killed, crashed, machine
+    rebooted), so a lock left by a dead run is stale by construction and nothing has to
+    judge pids. The file keeps the holder's pid, host, command and start time for the error
+    a second run prints. It is never deleted: unlinking a locked file would let a third run
+    lock a new inode while a second still waits on the old one. `wait`: block until free."""
+    import fcntl  # noqa: PLC0415  (POSIX only; imported where the lock is taken)
+
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / LOCK_FILE
+    f = open(path, "a+", encoding="utf-8")
+    try:
+        try:
+            fcntl.flock(f, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            f.seek(0)
+            holder = f.read().strip() or "{}"
+            try:
+                who = json.loads(holder)
+            except json.JSONDecodeError:
+                who = {}
+            desc = (f"pid {who.get('pid', '?')} on {who.get('host', '?')}, "
+                    f"'{who.get('command', '?')}' since {who.get('since', '?')}")
+            if not wait:
+                raise FolderBusy(f"{path}: the run folder is in use by {desc}; wait for it to "
+                                 "finish (or pass --wait), or use another --out") from None
+            log(f"waiting for {path}: in use by {desc}")
+            fcntl.flock(f, fcntl.LOCK_EX)
+        f.seek(0)
+        f.truncate()
+        f.write(json.dumps({"pid": os.getpid(), "host": platform.node(), "command": command,
+                            "since": time.strftime("%Y-%m-%d %H:%M:%S %z")}) + "\n")
+        f.flush()
+        yield path
+    finally:
+        f.close()  # closing the descriptor releases the flock
+
+
 def fmt_seconds(s: float | None) -> str:
     """'42s', '3m07s', '2h05m' ('?' for None): progress lines, ETAs, step timings."""
     if s is None:

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from stagejax import config as config_mod
 from stagejax import interface_registry
-from stagejax._host import NUM_INIT_STATES, NUM_TASKS, select_devices
+from stagejax._host import NUM_INIT_STATES, NUM_TASKS, folder_lock, select_devices
 from stagejax.errors import ConfigError, StagejaxError, UnknownTaskError
 
 COMMANDS = ("scenes", "demos", "pretrain", "progress", "direct", "continuation", "matched", "eval",
@@ -244,6 +244,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help="rebuild artifacts in --out that another config made")
         sp.add_argument("--devices", type=int, default=None,
                         help="number of devices to use (default: all visible)")
+        sp.add_argument("--wait", action="store_true",
+                        help="if another run holds --out, wait for it instead of stopping")
         sp.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="SECTION.FIELD=VALUE",
                         help="override one config field, e.g. --set train.direct_steps=2000 "
@@ -380,7 +382,10 @@ def main(argv=None) -> int:
     words = sys.argv[1:] if argv is None else [str(a) for a in argv]
     args = build_parser().parse_args(argv)
     with contextlib.ExitStack() as logs:
-        def start_log(out: Path) -> None:
+        def start_log(out: Path, lock: bool = True) -> None:
+            if lock:  # one run per folder: taken before anything is written there
+                logs.enter_context(folder_lock(Path(out), f"{args.command} {' '.join(words)}",
+                                               wait=getattr(args, "wait", False)))
             logs.enter_context(command_log(Path(out), args.command, words))
 
         try:
@@ -449,7 +454,7 @@ def _dispatch(args, start_log=lambda out: None) -> int:
 
         out = args.out or Path("runs") / _preset_name(args.preset)
         if Path(out).is_dir():  # (a mistyped --out is an error, not a new folder)
-            start_log(out)
+            start_log(out, lock=not args.check)  # --check only reads
         if args.check:
             if args.readme is None:
                 raise ConfigError("--check compares against a README: add --readme README.md")
