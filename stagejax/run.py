@@ -14,6 +14,7 @@ import argparse
 import contextlib
 import dataclasses
 import difflib
+import errno
 import os
 import sys
 import time
@@ -396,6 +397,15 @@ def main(argv=None) -> int:
         except KeyboardInterrupt:
             print("interrupted; rerun the same command to resume", file=sys.stderr)
             return 130
+        except OSError as e:
+            if e.errno not in (errno.ENOSPC, errno.EDQUOT):
+                raise
+            # Every artifact is written under a temp name and renamed when whole, so what
+            # was published is complete; the temps of the step in flight are cleaned on rerun.
+            print(f"error: {e.filename or 'the output folder'}: no space left on the device "
+                  f"({e.strerror}); free some space and rerun the same command to resume",
+                  file=sys.stderr)
+            return EXIT_USER_ERROR
 
 
 # ---------------------------------------------------------------------------------------
@@ -410,12 +420,20 @@ class _Tee:
 
     def write(self, text):
         n = self._stream.write(text)
-        self._log.write(text)
+        if self._log is not None:
+            try:
+                self._log.write(text)
+            except OSError:  # a full disk must not hide the terminal's error line
+                self._log = None
         return n
 
     def flush(self):
         self._stream.flush()
-        self._log.flush()
+        if self._log is not None:
+            try:
+                self._log.flush()
+            except OSError:
+                self._log = None
 
     def __getattr__(self, name):  # isatty, fileno, encoding, ...: the terminal's
         return getattr(self._stream, name)
@@ -432,19 +450,23 @@ def command_log(out: Path, command: str, words):
     line-buffered, so `tail -f` follows it) while the terminal output stays as it is."""
     path = command_log_path(out, command)
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "a", buffering=1, encoding="utf-8") as log:
+    log = open(path, "a", buffering=1, encoding="utf-8")
+    saved = sys.stdout, sys.stderr
+    try:
         stamp = time.strftime("%Y-%m-%d %H:%M:%S %z")
         log.write(f"# {stamp} python -m stagejax.run {' '.join(words)}\n")
-        saved = sys.stdout, sys.stderr
         sys.stdout, sys.stderr = _Tee(saved[0], log), _Tee(saved[1], log)
         try:
             yield path
         except BaseException as e:
             if not isinstance(e, (SystemExit, KeyboardInterrupt)):
-                log.write(traceback.format_exc())  # the terminal gets it from Python as usual
+                with contextlib.suppress(OSError):  # (a full disk: the terminal still has it)
+                    log.write(traceback.format_exc())  # the terminal gets it from Python
             raise
-        finally:
-            sys.stdout, sys.stderr = saved
+    finally:
+        sys.stdout, sys.stderr = saved
+        with contextlib.suppress(OSError):  # flushing onto a full disk
+            log.close()
 
 
 def _dispatch(args, start_log=lambda out: None) -> int:

@@ -278,7 +278,7 @@ def test_eval_ckpt_takes_everything_from_the_folder(saved, tmp_path, capsys, mon
     assert prov["pointer"] == "oracle" and prov["train_seed"] == 101
     assert art.read_marker(folder) is not None
     # nothing else was built: no demos, pretraining or progress model
-    assert {p.name for p in out.iterdir()} == {"eval-oracle", "logs", "timings.json"}
+    assert {p.name for p in out.iterdir()} == {".lock", "eval-oracle", "logs", "timings.json"}
     # a rerun reuses the result: the key is the checkpoint's content, not its place
     again = _copy(copy, tmp_path / "b")
     assert run.main(argv[:4] + [str(again)] + argv[5:]) == 0

@@ -87,3 +87,30 @@ def test_the_lock_holds_within_one_process_too(tmp_path):
                 pass
     with folder_lock(tmp_path, "again"):
         pass
+
+
+def test_a_full_disk_is_one_error_line(tmp_path, monkeypatch, capsys):
+    # Real disk-full runs are in benchmarks/faults.py; here: the CLI's handling of ENOSPC
+    # raised mid-step, with the command log on the same full disk.
+    import errno
+
+    from stagejax.experiment import runner
+
+    def full(self, *a, **k):
+        print("[demos] building ...")
+        raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "demos/x.npz"))
+
+    monkeypatch.setattr(runner.Runner, "demos", full)
+    real_tee_write = run._Tee.write
+
+    def failing_log_write(self, text):  # the log file's disk is full too
+        if self._log is not None and "building" in text:
+            self._log.write = lambda t: (_ for _ in ()).throw(OSError(errno.ENOSPC, "full"))
+        return real_tee_write(self, text)
+
+    monkeypatch.setattr(run._Tee, "write", failing_log_write)
+    rc = run.main(["demos", "--preset", "smoke", "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert err.count("\n") == 1 and err.startswith("error: ")
+    assert "demos/x.npz: no space left on the device" in err and "rerun" in err

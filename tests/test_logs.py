@@ -101,7 +101,7 @@ def test_cli_command_copies_what_it_prints_to_out_logs(tmp_path, capsys):
     assert run.main(["report", "--out", str(out)]) == 2  # a second run appends
     capsys.readouterr()
     assert (out / "logs" / "report.log").read_text().count("# ") == 2
-    assert [p.name for p in out.iterdir()] == ["logs"]  # beside the step folders
+    assert sorted(p.name for p in out.iterdir()) == [".lock", "logs"]  # beside the step folders
 
 
 def test_command_log_tees_stdout_and_restores_streams(tmp_path, capsys):
