@@ -148,6 +148,15 @@ class TrainConfig:
     # The same cap for the evaluation groups of `rollout.eval_group` (kept here, beside
     # group_size; a member costs n_envs envs of device memory).
     eval_group_size: int = 0
+    # GR00T's state dropout in the fine-tunes (model.policy.flow_loss): the chance that an
+    # example's whole state token, z included, is hidden in training (never at evaluation).
+    # The study does not state it, so 0; NVIDIA's LIBERO-10 recipe for N1.6 uses 0.8. A
+    # non-zero value enters the fine-tunes' cache keys; the source checkpoint trains with 0.
+    state_dropout: float = 0.0
+
+    def __post_init__(self):
+        if not 0.0 <= self.state_dropout <= 1.0:
+            raise ConfigError(f"train.state_dropout={self.state_dropout}: must be in [0, 1]")
 
 
 @dataclass(frozen=True)

@@ -120,3 +120,27 @@ def test_set_overrides_one_field_by_type_and_names_bad_ones():
                        ("train.direct_steps=five", "int"), ("direct_steps", "section.field=value")):
         with pytest.raises(ConfigError, match=re.escape(named)):
             C.override(base, [bad])
+
+
+def test_state_dropout_is_checked_and_enters_only_the_fine_tune_keys():
+    from stagejax.experiment import artifacts as art
+
+    base = C.get_preset("smoke")
+    assert base.train.state_dropout == 0.0  # the study does not state one
+    with pytest.raises(ConfigError, match="state_dropout"):
+        C.override(base, ["train.state_dropout=1.5"])
+    dropped = C.override(base, ["train.state_dropout=0.8"])
+    assert C.from_dict(C.to_dict(dropped)) == dropped
+
+    def key(cfg, step, **cell):
+        return art.hash_key(art.step_key(cfg, step, **cell))
+
+    cell = {"seed": 101, "interface": "stage_state"}
+    for step in ("demos", "corpus", "pretrain", "progress"):  # the shared steps are reused
+        assert key(dropped, step) == key(base, step), step
+    for arrangement in ("direct", "continuation", "matched"):
+        assert key(dropped, arrangement, **cell) != key(base, arrangement, **cell)
+        assert (key(dropped, "eval", arrangement=arrangement, **cell)
+                != key(base, "eval", arrangement=arrangement, **cell))
+    # at the default the keys hold no trace of the field: checkpoints made before it stay valid
+    assert "state_dropout" not in json.dumps(art.step_key(base, "direct", **cell))

@@ -167,8 +167,10 @@ def test_precision_table_of_a_hand_made_csv(tmp_path):
     written = report.build(d, resamples=400, plots=False)
     lines = written["precision.csv"].read_text().splitlines()
     assert lines[0] == ("a,b,runs,mean,boot_low,boot_high,boot_half_width,sd_runs,"
-                        "normal_half_width,seeds_for_pm3")
-    a, b, runs, mean, low, high, half, sd, normal, needed = lines[1].split(",")
+                        "normal_half_width,seeds_for_pm3,t_low,t_high,t_half_width")
+    a, b, runs, mean, low, high, half, sd, normal, needed, t_lo, t_hi, t_half = lines[1].split(",")
+    # paired t over the 4 runs: t(0.975, 3) = 3.182 (any t table); 3.182 * 25.82 / 2 = 41.09
+    assert (t_lo, t_hi, t_half) == ("-31.09", "51.09", "41.09")
     assert (a, b, runs, mean, sd, needed) == ("stage_state", "original", "4", "10.00",
                                               "25.82", "285")
     assert float(half) == pytest.approx((float(high) - float(low)) / 2, abs=0.006)

@@ -143,9 +143,11 @@ def test_matched_beside_continuation_on_a_hand_made_csv(tmp_path):
     for i, (mean, sd, needed, per_run) in expected.items():
         row = got[(i, "matched_original")]
         assert (row[2], row[3], row[7], row[9]) == ("3", mean, sd, needed), row
-        assert row[10:] == per_run
+        assert row[13:] == per_run
         low, high = float(row[4]), float(row[5])
         assert low <= float(mean) <= high
+    # paired t over the 3 runs, Original: 10 -+ 4.303 * 20 / sqrt(3) = 10 -+ 49.68
+    assert got[("original", "matched_original")][10:13] == ["-39.68", "59.68", "49.68"]
     md = (tmp_path / "matched" / "report.md").read_text()
     assert "## Continuation against the matched budget" in md
     assert "runs = train seeds 101, 202, 303 (those of both arrangements)" in md

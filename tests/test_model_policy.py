@@ -75,3 +75,59 @@ def test_bfloat16_compute_keeps_float32_params_and_is_close():
 def test_bad_config_is_rejected_on_host():
     with pytest.raises(ConfigError, match="dit_layers"):
         policy.init(jax.random.PRNGKey(0), dataclasses.replace(CFG.model, dit_layers=6))
+
+
+# ---------------------------------------------------------------- state dropout (GR00T's)
+N_DROP = 1024  # examples per rate: the hidden fraction's binomial sd is <= 1.6 points
+RATES = (0.0, 0.3, 0.8, 1.0)
+
+
+def _big_batch(n=N_DROP, code=2):
+    """n examples cycling over DATA, with the Stage-State interface's z in slot 9 and each
+    example's k drawn so that z is nonzero and varies."""
+    idx = np.arange(n) % DATA["state"].shape[0]
+    k = jnp.asarray(np.arange(n) % K_MAX + 1, jnp.int32)
+    tokens, s64 = interfaces.policy_inputs(code, PROMPTS, DATA["prompt_id"][idx], k,
+                                           DATA["state"][idx], K_MAX, 64)
+    actions = DATA["actions"][idx]
+    return DATA["images"][idx], tokens, s64, actions, jnp.ones(actions.shape[:2], jnp.float32)
+
+
+def test_state_dropout_hides_z_at_the_configured_rate_in_training():
+    # A hidden example's state token is replaced, so the training loss has no gradient with
+    # respect to its z (slot 9 of state64); a shown one has. Count examples whose z gradient
+    # is exactly zero: a binomial(N, rate) count, checked within 4.5 sd (a fixed key, so the
+    # test is deterministic; the bound checks the rate, not a restated mask).
+    images, tokens, s64, actions, amask = _big_batch()
+    assert np.unique(np.asarray(s64[:, 8])).size == K_MAX  # z really varies
+
+    @jax.jit
+    def z_grads(s):  # every rate in one compiled program
+        return [jax.grad(lambda s: policy.flow_loss(PARAMS, CFG.model, images, tokens, s,
+                                                    actions, amask, jax.random.PRNGKey(3),
+                                                    state_dropout=r))(s)[:, 8] for r in RATES]
+
+    for rate, g in zip(RATES, z_grads(s64)):
+        hidden = float(np.mean(np.asarray(g) == 0.0))
+        bound = 4.5 * np.sqrt(rate * (1 - rate) / N_DROP)
+        assert abs(hidden - rate) <= bound, (rate, hidden, bound)
+
+
+def test_state_dropout_draws_per_key_and_repeats_for_the_same_key():
+    images, tokens, s64, actions, amask = _big_batch(128)
+    loss = jax.jit(lambda key: policy.flow_loss(PARAMS, CFG.model, images, tokens, s64,
+                                                actions, amask, key, state_dropout=0.5))
+    k = jax.random.PRNGKey(11)
+    assert float(loss(k)) == float(loss(k))  # same seed, same result (no hidden global RNG)
+    assert float(loss(k)) != float(loss(jax.random.PRNGKey(12)))
+
+
+def test_sampling_never_hides_the_state_token():
+    # The rollout's sampler: every example's chunk moves when only its z moves. Were the
+    # state token hidden in sampling at GR00T's 0.8, about 80% of them would not move.
+    images, tokens, s64, _, _ = _big_batch(256)
+    keys = jax.random.split(jax.random.PRNGKey(4), 256)
+    base = np.asarray(_sample(PARAMS, images, tokens, s64, keys))
+    other = np.asarray(_sample(PARAMS, images, tokens, s64.at[:, 8].add(0.25), keys))
+    moved = np.abs(base - other).reshape(256, -1).max(1) > 0
+    assert moved.all(), f"{(~moved).sum()} of 256 chunks ignore z"

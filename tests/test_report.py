@@ -2,12 +2,15 @@
 
 import json
 import math
+import statistics
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from stagejax.experiment import report
 from stagejax.rollout.csv import COLUMNS, write_rows
@@ -86,7 +89,10 @@ def test_table_of_a_hand_made_csv(tmp_path):
     # Differences per run: TaskCtx - Original = -35, -25, -15 -> mean -25, 0 wins.
     diff = (d / "differences.csv").read_text().splitlines()
     assert diff[1].startswith("taskctx,original,-35.00,-25.00,-15.00,-25.00,")
-    assert diff[1].endswith(",0")
+    # paired t over the runs: sd 10, t(0.975, 2) = 4.303 -> -25 -+ 4.303 * 10 / sqrt(3)
+    # = -25 -+ 24.84; the study's direct TaskCtx beat Original in 1 of its 3 runs, ours in 0
+    assert diff[0].endswith(",t_low,t_high,study_wins,wins")
+    assert diff[1].endswith(",-49.84,-0.16,1,0")
     # Cells: k/n and Wilson per cell (12/20 -> Wilson 38.66..78.12).
     cells = (d / "cells.csv").read_text().splitlines()
     assert cells[1] == "Original,original,1,101,12,20,60.00,38.66,78.12"
@@ -97,6 +103,9 @@ def test_table_of_a_hand_made_csv(tmp_path):
     assert (d / "per_task.png").read_bytes()[:4] == b"\x89PNG"
     rep = (d / "report.md").read_text()
     assert "| Original | 64.80 | 58.96 | 48.60 | **57.45 ± 8.20** |" in rep  # published table
+    assert ("| Mean | Paired bootstrap 95% CI | Paired t 95% CI (df 2) | Runs A > B | "
+            "Study: runs A > B |") in rep
+    assert "| -25.00 | [" in rep and "] | [-49.84, -0.16] | 0/3 | 1/3 |" in rep
 
 
 def test_runs_are_ordered_by_train_seed_and_counts_read_from_rows(tmp_path):
@@ -328,3 +337,89 @@ def test_failing_terms_of_an_old_csv_are_reported_as_not_recorded(tmp_path):
     written = report.build(d, resamples=100, plots=False)
     assert "failing_terms.csv" not in written
     assert "predates the `goal_terms` column" in (d / "report.md").read_text()
+
+
+# ----------------------------------------------------------------------------- three runs
+
+
+def test_study_win_counts_follow_from_its_per_run_values():
+    # The paper's Tables 2 and 3, run by run: direct Stage-State beats TaskCtx in runs 1 and
+    # 2 (45.80 > 44.62, 62.08 > 49.00; 55.20 < 57.09), ...; continuation Stage-State beats
+    # both in all three runs, TaskCtx beats Original only in run 1 (53.89 > 47.60).
+    assert report.study_wins("direct") == {("taskctx", "original"): (1, 3),
+                                           ("stage_state", "original"): (2, 3),
+                                           ("stage_state", "taskctx"): (2, 3)}
+    assert report.study_wins("continuation") == {("taskctx", "original"): (1, 3),
+                                                 ("stage_state", "original"): (3, 3),
+                                                 ("stage_state", "taskctx"): (3, 3)}
+    assert report.study_wins("matched") == {}
+
+
+def test_readme_block_shows_both_intervals_and_the_studys_win_counts(tmp_path):
+    succ = {"original": [_first(12)] * 3, "stage_state": [_first(10), _first(14), _first(12)],
+            "taskctx": [_first(8)] * 3}
+    for arr in ("direct", "continuation"):
+        write_rows(tmp_path / arr / "episodes.csv", _rows(arr, succ))
+    block = report.readme_block(tmp_path, resamples=300)
+    direct, continuation = block.split("### Baseline-first continuation")
+    # Stage-State - Original: -10, +10, 0 -> mean 0, sd 10, t half-width 24.84
+    assert "| -10.00 | +10.00 | +0.00 | +0.00 | [" in direct
+    assert "] | [-24.84, +24.84] | 1/3 | 2/3 |" in direct
+    assert "] | [-24.84, +24.84] | 1/3 | 3/3 |" in continuation
+    for part in (direct, continuation):
+        assert "Paired t 95% CI (df 2)" in part and "Study: runs A > B" in part
+        assert "Our bootstrap 95% CI excludes 0 | Our t 95% CI excludes 0 |" in part
+
+
+T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 10: 2.228, 20: 2.086, 29: 2.045,
+        30: 2.042}  # two-sided 95% critical values, any t table (e.g. NIST/SEMATECH 1.4.4.2)
+
+
+def _t_cdf_by_quadrature(q: float, df: int) -> float:
+    """Independent float64 reference: 0.5 + the integral of the t density over [0, q]
+    (composite Simpson, 20,000 panels, density from lgamma)."""
+    c = math.exp(math.lgamma((df + 1) / 2) - math.lgamma(df / 2)) / math.sqrt(df * math.pi)
+    x = np.linspace(0.0, q, 40_001)
+    f = c * (1.0 + x * x / df) ** (-(df + 1) / 2)
+    h = x[1] - x[0]
+    return 0.5 + h / 3 * (f[0] + f[-1] + 4 * f[1:-1:2].sum() + 2 * f[2:-1:2].sum())
+
+
+def test_t_quantiles_match_the_tables_and_an_independent_quadrature():
+    from stagejax.experiment import stats
+
+    for df, value in T975.items():
+        assert round(stats.student_t_quantile(0.975, df), 3) == value, df
+    for df in range(1, 31):
+        for p in (0.6, 0.9, 0.975, 0.995):
+            q = stats.student_t_quantile(p, df)
+            assert _t_cdf_by_quadrature(q, df) == pytest.approx(p, abs=1e-9), (df, p)
+    # df 1 and 2 have closed forms: tan(pi (p - 1/2)) and (2p - 1) / sqrt(2 p (1 - p))
+    for p in (0.55, 0.8, 0.975, 0.999):
+        assert stats.student_t_quantile(p, 1) == pytest.approx(math.tan(math.pi * (p - 0.5)),
+                                                               rel=1e-12)
+        assert stats.student_t_quantile(p, 2) == pytest.approx(
+            (2 * p - 1) / math.sqrt(2 * p * (1 - p)), rel=1e-12)
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 200), st.floats(0.001, 0.999))
+def test_t_quantile_inverts_the_cdf_and_is_symmetric(df, p):
+    from stagejax.experiment import stats
+
+    q = stats.student_t_quantile(p, df)
+    assert stats.student_t_cdf(q, df) == pytest.approx(p, abs=1e-12)
+    assert stats.student_t_quantile(1 - p, df) == pytest.approx(-q, rel=1e-9, abs=1e-12)
+    # heavier tails than the normal: |t| beyond |z| at the same p
+    z = statistics.NormalDist().inv_cdf(p)
+    assert abs(q) > abs(z) or abs(p - 0.5) < 1e-9
+
+
+def test_paired_t_interval_of_three_runs():
+    from stagejax.experiment import stats
+
+    # the study's direct Stage-State - Original: -19.00, +3.12, +6.60 -> mean -3.09,
+    # sd 13.885; 4.303 * 13.885 / sqrt(3) = 34.49
+    lo, hi = stats.paired_t_interval([45.80 - 64.80, 62.08 - 58.96, 55.20 - 48.60])
+    assert (round(lo, 2), round(hi, 2)) == (-37.59, 31.40)
+    assert all(math.isnan(v) for v in stats.paired_t_interval([5.0]))

@@ -9,6 +9,7 @@ import pytest
 
 from model_fixtures import prompt_table, sample_all, sample_uniform, synthetic_dataset, tiny_cfg
 from stagejax.data.stages import K_MAX
+from stagejax.errors import InputError
 from stagejax.model import interfaces, policy, train
 
 CFG = tiny_cfg()
@@ -179,3 +180,26 @@ def test_killed_run_resumes_from_snapshot_and_matches_unbroken(tmp_path):
                         interface=2, cfg=cfg, steps=6, seed=101,
                         sample_fn=sample_uniform, snapshot=snap._replace(tag="run-b"))
     assert other.log["resumed_at_step"] == 0
+
+
+def test_state_dropout_reaches_the_fine_tune_from_the_config():
+    # At rate 1 every state token is hidden: no gradient reaches the state encoder, whose
+    # biases (no weight decay) stay bit-identical while the rest trains (at rate 0 they move:
+    # test_frozen_params_bit_identical_trainable_moved). train() takes the rate from
+    # cfg.train.state_dropout unless told otherwise; the progress loss never has one.
+    import dataclasses
+    params = policy.init(jax.random.PRNGKey(0), CFG.model)
+    mask = policy.trainable_mask(params, "finetune")
+    hide_all = dataclasses.replace(CFG, train=dataclasses.replace(CFG.train, state_dropout=1.0))
+    res = train.train(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS,
+                      interface=2, cfg=hide_all, steps=2, seed=101, sample_fn=sample_uniform)
+    assert res.log["state_dropout"] == 1.0
+    for layer in ("l1", "l2"):
+        np.testing.assert_array_equal(res.params["state_encoder"][layer]["b"],
+                                      params["state_encoder"][layer]["b"])
+    assert np.any(np.asarray(res.params["action_encoder"]["w1"]["b"])
+                  != np.asarray(params["action_encoder"]["w1"]["b"]))
+    assert train._state_dropout(hide_all, 0.0, "flow") == 0.0  # the pretraining's explicit 0
+    assert train._state_dropout(hide_all, None, "progress") == 0.0
+    with pytest.raises(InputError):
+        train._state_dropout(CFG, 1.5, "flow")

@@ -188,6 +188,8 @@ def step_key(cfg: StudyConfig, step: str, *, arrangement: str | None = None,
         members = groups.train_group(cfg, step, seed, interface)
         if len(members) > 1:  # a vmapped program: its members are part of what made it
             more["group"] = [list(m) for m in members]
+        if cfg.train.state_dropout:  # only when set: keys made before the field stay valid
+            more["state_dropout"] = cfg.train.state_dropout
         # the checkpoint format: folders written by older code are rebuilt, not reused
         return artifact_key(cfg, SPECS[step], up, seed=seed, interface=interface,
                             format=fmt["checkpoint"], **more)

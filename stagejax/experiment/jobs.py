@@ -242,7 +242,9 @@ def train_pretrain(cfg: StudyConfig, corpus_dir: Path, dest: Path, *, snapshot,
     result = train.train(params, mask, loss_name="flow", dataset=corpus.dataset, prompts=prompts,
                          interface="original", cfg=cfg, steps=cfg.train.pretrain_steps,
                          seed=cfg.train.pretrain_seed, lr=cfg.train.pretrain_lr, name="pretrain",
-                         snapshot=snapshot, **logs)
+                         snapshot=snapshot, state_dropout=0.0, **logs)
+    # (state_dropout 0: it is a fine-tuning recipe item, and the source checkpoint's key
+    # does not hold it)
     # Its interface: the LIBERO-10 prompts it is evaluated with (the selected set's phrases;
     # the pretraining corpus prompts are never LIBERO's).
     return save_checkpoint(dest, result, cfg, tok, {"phase": "pretrain"}, src=None,

@@ -7,9 +7,11 @@
                          std, ddof 1) of the success rate in percent, 2 decimals. The episode
                          count of each cell is the number of CSV rows, as in the study.
   report.md              that table, the study's published table, the paired differences
-                         per run with a paired bootstrap 95% interval, which orderings agree
-                         with the study's (sign of each difference, and whether our interval
-                         excludes zero), k/n with Wilson 95%
+                         per run with a paired bootstrap and a paired t 95% interval, how
+                         many runs have A > B beside the study's own count (from its
+                         published per-run values), which orderings agree
+                         with the study's (sign of each difference, and whether each of our
+                         intervals excludes zero), k/n with Wilson 95%
                          intervals per cell, and the per-task success table
   per_task.csv, cells.csv, differences.csv   the same numbers as CSV
   (report.md's header and table.md's note name the stage annotation the run used, from
@@ -32,7 +34,8 @@
                          bootstrap 95% interval and half-width, the sample std (SD) of the
                          per-run differences, and the paired seeds a ±3-point 95% interval
                          needs, n = ceil((1.96 SD / 3)^2) (normal approximation, at least 2;
-                         report.md's "Precision of the paired differences")
+                         report.md's "Precision of the paired differences"), then the paired
+                         t interval and its half-width (t_low, t_high, t_half_width)
   matched_vs_continuation.csv   (continuation/ and matched/, when both CSVs exist) each
                          continuation interface minus the matched arrangement's Original
                          (Original trained directly for the same steps), paired by (train
@@ -49,6 +52,9 @@ replacement *within each task* (keeping the 10-task mix); the statistic is the m
 drawn runs of the difference in success rate (percentage points). 10,000 resamples from
 `numpy.random.default_rng(seed)` (seed 0); the interval is the 2.5 / 97.5 percentiles.
 Only (task, episode) pairs present for both interfaces in every run enter the bootstrap.
+With R = 3 runs the run level of that resampling has 10 distinct draws, so the report also
+gives the paired t interval over the R per-run differences (df = R - 1; `stats.paired_t_interval`),
+which assumes they are normal but does not pretend three runs say more than they do.
 """
 
 from __future__ import annotations
@@ -67,7 +73,8 @@ from stagejax.config import INTERFACE_LABELS, PRESET_ABOUT  # labels: the regist
 from stagejax.errors import InputError
 from stagejax.experiment import plots as plots_mod  # matplotlib loads only when a figure is drawn
 from stagejax.experiment import source_quality
-from stagejax.experiment.stats import Z95, wilson_interval  # noqa: F401 (report.wilson_interval)
+from stagejax.experiment.stats import (  # noqa: F401 (report.wilson_interval)
+    Z95, paired_t_interval, student_t_quantile, wilson_interval)
 
 ARRANGEMENTS = ("direct", "continuation")
 BOOTSTRAP_RESAMPLES = 10_000
@@ -324,10 +331,23 @@ def published_table(arrangement: str) -> str:
     return _md_table(["Method", "Run 1", "Run 2", "Run 3", "Mean ± std"], rows)
 
 
+def study_wins(arrangement: str) -> dict:
+    """{(a, b): (runs with A > B, runs)} of the study, from its published per-run values
+    (paired by run number, as its tables are); {} for an arrangement it did not have."""
+    pub = PUBLISHED.get(arrangement, {})
+    out = {}
+    for a, b in registry.pairs():
+        if a in pub and b in pub:
+            runs = list(zip(pub[a][0], pub[b][0]))
+            out[(a, b)] = (sum(1 for x, y in runs if x > y), len(runs))
+    return out
+
+
 def difference_rows(res: Results, *, resamples=BOOTSTRAP_RESAMPLES, seed=BOOTSTRAP_SEED,
                     pairs=None):
     """Paired differences A - B for `pairs` (default: `interface_registry.pairs()`) whose
-    interfaces both have rows."""
+    interfaces both have rows: per run, their mean, the paired bootstrap interval, the paired
+    t interval over runs (t_low, t_high; df = runs - 1) and the runs with A > B."""
     out = []
     for a, b in registry.pairs() if pairs is None else pairs:
         if a not in res.interfaces or b not in res.interfaces:
@@ -335,19 +355,45 @@ def difference_rows(res: Results, *, resamples=BOOTSTRAP_RESAMPLES, seed=BOOTSTR
         per_run = [res.rate(a, s) - res.rate(b, s) for s in res.seeds]
         boot = paired_bootstrap(res, a, b, resamples=resamples, seed=seed)
         wins = sum(1 for d in per_run if d > 0)
+        t_low, t_high = paired_t_interval(per_run)
         out.append({"a": a, "b": b, "per_run": per_run, "mean": float(np.mean(per_run)),
-                    "wins": wins, "runs": len(per_run), **{f"boot_{k}": v for k, v in boot.items()}})
+                    "wins": wins, "runs": len(per_run), "t_low": t_low, "t_high": t_high,
+                    **{f"boot_{k}": v for k, v in boot.items()}})
     return out
 
 
-def differences_md(diffs, n_runs: int, labels=INTERFACE_LABELS) -> str:
+def _interval(low, high) -> str:
+    return f"[{fmt_signed(low)}, {fmt_signed(high)}]"
+
+
+def t_label(n_runs: int) -> str:
+    return f"Paired t 95% CI (df {n_runs - 1})"
+
+
+def differences_md(diffs, n_runs: int, labels=INTERFACE_LABELS, study: dict | None = None) -> str:
+    """The differences table; `study` (`study_wins`) adds the study's own runs with A > B."""
     header = ["Difference (points)", *[f"Run {j + 1}" for j in range(n_runs)], "Mean",
-              "Paired bootstrap 95% CI", "Runs A > B"]
-    rows = [[f"{labels[d['a']]} − {labels[d['b']]}",
-             *[fmt_signed(x) for x in d["per_run"]], fmt_signed(d["mean"]),
-             f"[{fmt_signed(d['boot_low'])}, {fmt_signed(d['boot_high'])}]",
-             f"{d['wins']}/{d['runs']}"] for d in diffs]
+              "Paired bootstrap 95% CI", t_label(n_runs), "Runs A > B",
+              *(["Study: runs A > B"] if study else [])]
+    rows = []
+    for d in diffs:
+        row = [f"{labels[d['a']]} − {labels[d['b']]}",
+               *[fmt_signed(x) for x in d["per_run"]], fmt_signed(d["mean"]),
+               _interval(d["boot_low"], d["boot_high"]), _interval(d["t_low"], d["t_high"]),
+               f"{d['wins']}/{d['runs']}"]
+        if study:
+            won = study.get((d["a"], d["b"]))
+            row.append("n/a" if won is None else f"{won[0]}/{won[1]}")
+        rows.append(row)
     return _md_table(header, rows)
+
+
+DIFFERENCES_NOTE = (
+    "Paired bootstrap: runs resampled with replacement, then episodes within each task "
+    "(pairs = same run, task and episode); with 3 runs its run level has little support. "
+    "Paired t: mean ± t(0.975, R − 1) · SD / √R over the R per-run differences (t = "
+    f"{student_t_quantile(0.975, 2):.2f} for R = 3), assuming they are normal. Study: its "
+    "runs with A > B, from its published per-run values.")
 
 
 def published_means(arrangement: str) -> dict:
@@ -363,6 +409,10 @@ def _ranking(means: dict) -> str:
     for prev, cur in zip(order, order[1:]):
         text += (" = " if fmt(means[prev]) == fmt(means[cur]) else " > ") + INTERFACE_LABELS[cur]
     return text
+
+
+def _excludes_zero(lo, hi) -> bool:
+    return math.isfinite(lo) and math.isfinite(hi) and (lo > 0 or hi < 0)
 
 
 def agreement_rows(arrangement: str, diffs) -> list[dict]:
@@ -385,10 +435,10 @@ def agreement_rows(arrangement: str, diffs) -> list[dict]:
             verdict = "agrees"
         else:
             verdict = "disagrees"
-        lo, hi = d["boot_low"], d["boot_high"]
-        resolved = math.isfinite(lo) and math.isfinite(hi) and (lo > 0 or hi < 0)
         out.append({"a": d["a"], "b": d["b"], "study": study, "ours": ours, "verdict": verdict,
-                    "ci_excludes_zero": resolved})
+                    "ci_excludes_zero": _excludes_zero(d["boot_low"], d["boot_high"]),
+                    "t_excludes_zero": _excludes_zero(d.get("t_low", math.nan),
+                                                      d.get("t_high", math.nan))})
     return out
 
 
@@ -401,14 +451,16 @@ def agreement_md(arrangement: str, res: Results, diffs) -> str:
     rows = agreement_rows(arrangement, diffs)
     lines = [f"Ranking by mean: the study {_ranking(pub)}; ours {_ranking(ours)}.\n\n",
              _md_table(["Difference (points)", "Study", "Ours", "Sign vs the study",
-                        "Our 95% CI excludes 0"],
+                        "Our bootstrap 95% CI excludes 0", "Our t 95% CI excludes 0"],
                        [[f"{INTERFACE_LABELS[r['a']]} − {INTERFACE_LABELS[r['b']]}",
                          fmt_signed(r["study"]), fmt_signed(r["ours"]), r["verdict"],
-                         "yes" if r["ci_excludes_zero"] else "no"] for r in rows])]
+                         "yes" if r["ci_excludes_zero"] else "no",
+                         "yes" if r["t_excludes_zero"] else "no"] for r in rows])]
     agree = [r for r in rows if r["verdict"] == "agrees"]
     lines.append(f"\n{len(agree)} of {len(rows)} orderings have the study's sign; "
                  f"{sum(r['ci_excludes_zero'] for r in agree)} of those are resolved by our "
-                 "bootstrap interval.\n")
+                 f"bootstrap interval, {sum(r['t_excludes_zero'] for r in agree)} by our paired "
+                 "t interval.\n")
     return "".join(lines)
 
 
@@ -528,29 +580,35 @@ def precision_rows(diffs) -> list[dict]:
                     "boot_low": d["boot_low"], "boot_high": d["boot_high"],
                     "boot_half_width": (d["boot_high"] - d["boot_low"]) / 2, "sd": sd,
                     "normal_half_width": Z95 * sd / math.sqrt(n) if n else math.nan,
-                    "seeds_needed": seeds_needed(sd)})
+                    "seeds_needed": seeds_needed(sd), "t_low": d["t_low"], "t_high": d["t_high"],
+                    "t_half_width": (d["t_high"] - d["t_low"]) / 2})
     return out
 
 
 PRECISION_HEADER = ["a", "b", "runs", "mean", "boot_low", "boot_high", "boot_half_width",
-                    "sd_runs", "normal_half_width", f"seeds_for_pm{HALF_WIDTH_GOAL:g}"]
+                    "sd_runs", "normal_half_width", f"seeds_for_pm{HALF_WIDTH_GOAL:g}",
+                    "t_low", "t_high", "t_half_width"]
 
 
 def precision_csv_rows(rows) -> list[list]:
     return [[r["a"], r["b"], r["runs"], fmt(r["mean"]), fmt(r["boot_low"]), fmt(r["boot_high"]),
              fmt(r["boot_half_width"]), fmt(r["sd"]), fmt(r["normal_half_width"]),
-             "" if r["seeds_needed"] is None else r["seeds_needed"]] for r in rows]
+             "" if r["seeds_needed"] is None else r["seeds_needed"], fmt(r["t_low"]),
+             fmt(r["t_high"]), fmt(r["t_half_width"])] for r in rows]
 
 
 def precision_md(rows, labels=INTERFACE_LABELS) -> str:
     goal = f"{HALF_WIDTH_GOAL:g}"
+    n_runs = {r["runs"] for r in rows}
+    t_head = t_label(n_runs.pop()) if len(n_runs) == 1 else "Paired t 95% CI (df R − 1)"
     header = ["Difference (points)", "Runs", "Mean", "Paired bootstrap 95% CI", "Half-width",
-              "SD over runs", f"Runs for ±{goal}"]
+              t_head, "Half-width (t)", "SD over runs", f"Runs for ±{goal}"]
     body = [[f"{labels[r['a']]} − {labels[r['b']]}", r["runs"], fmt_signed(r["mean"]),
-             f"[{fmt_signed(r['boot_low'])}, {fmt_signed(r['boot_high'])}]",
-             fmt(r["boot_half_width"]), fmt(r["sd"]),
+             _interval(r["boot_low"], r["boot_high"]), fmt(r["boot_half_width"]),
+             _interval(r["t_low"], r["t_high"]), fmt(r["t_half_width"]), fmt(r["sd"]),
              "n/a" if r["seeds_needed"] is None else r["seeds_needed"]] for r in rows]
-    return (f"Half-width: half the paired bootstrap 95% interval. Runs for ±{goal}: paired "
+    return (f"Half-width: half the paired bootstrap 95% interval; (t): half the paired t "
+            f"interval, t(0.975, R − 1) · SD / √R. Runs for ±{goal}: paired "
             f"seeds whose spread (the sample std of the per-run differences, SD) gives a "
             f"95% interval of ±{goal} points, n = ceil((1.96 · SD / {goal})²) (normal "
             "approximation, at least 2).\n\n" + _md_table(header, body))
@@ -855,11 +913,15 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
     written["table.md"] = _write(d / "table.md", table_markdown(res, table_note))
     written["table.csv"] = _write(d / "table.csv", _csv_text(csv_rows[0], csv_rows[1:]))
     diffs = difference_rows(res, resamples=resamples, seed=seed)
+    study = study_wins(arrangement)
     diff_header = ["a", "b", *[f"run_{j + 1}" for j in range(len(res.seeds))], "mean",
-                   "boot_low", "boot_high", "boot_pairs", "boot_resamples", "boot_seed", "wins"]
+                   "boot_low", "boot_high", "boot_pairs", "boot_resamples", "boot_seed",
+                   "t_low", "t_high", "study_wins", "wins"]
     written["differences.csv"] = _write(d / "differences.csv", _csv_text(diff_header, [
         [x["a"], x["b"], *[fmt(v) for v in x["per_run"]], fmt(x["mean"]), fmt(x["boot_low"]),
-         fmt(x["boot_high"]), x["boot_n_pairs"], x["boot_resamples"], x["boot_seed"], x["wins"]]
+         fmt(x["boot_high"]), x["boot_n_pairs"], x["boot_resamples"], x["boot_seed"],
+         fmt(x["t_low"]), fmt(x["t_high"]),
+         study[(x["a"], x["b"])][0] if (x["a"], x["b"]) in study else "", x["wins"]]
         for x in diffs]))
     cells = cells_rows(res)
     written["cells.csv"] = _write(d / "cells.csv", _csv_text(
@@ -885,9 +947,8 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
     if diffs:  # (none with one interface, e.g. the matched arrangement's Original)
         parts += ["\n## Paired differences per run\n\n",
                   f"A − B in percentage points. Paired bootstrap: {resamples} resamples, seed "
-                  f"{seed}; runs resampled with replacement, then episodes within each task "
-                  f"(pairs = same run, task and episode).\n\n",
-                  differences_md(diffs, len(res.seeds))]
+                  f"{seed}. {DIFFERENCES_NOTE}\n\n",
+                  differences_md(diffs, len(res.seeds), study=study)]
     if arrangement in PUBLISHED:
         parts += ["\n## Orderings against the study\n\n", agreement_md(arrangement, res, diffs)]
     if diffs:
@@ -1047,8 +1108,10 @@ def readme_block(out_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = B
                                                            annotation_note(out / arrangement))
                                                if x)),
                   "\nThe study's published table:\n\n", published_table(arrangement),
-                  "\nPaired differences (points) with paired bootstrap 95% intervals:\n\n",
-                  differences_md(diffs, len(res.seeds)), "\n",
+                  "\nPaired differences (points) with paired bootstrap and paired t 95% "
+                  "intervals, and the runs with A > B in ours and in the study's table. ",
+                  DIFFERENCES_NOTE, "\n\n",
+                  differences_md(diffs, len(res.seeds), study=study_wins(arrangement)), "\n",
                   "Orderings against the study:\n\n", agreement_md(arrangement, res, diffs),
                   "\n"]
         if len(res.seeds) > 1 and diffs:

@@ -9,6 +9,13 @@ Param tree (nested dicts):
   dit            32-layer DiT (model.dit)
   action_decoder MLP D -> D -> max_action_dim, masked to the `action_dim` real dims
   progress_head  linear D -> 1 (used only by the progress model)
+
+State dropout (`flow_loss(state_dropout=p)`, `train.state_dropout`): GR00T N1.6's, which in
+training replaces the whole state token, per example with probability p, so that z (slot 9
+of state64) is hidden with the eight state values. GR00T puts a learned mask token in its
+place (a parameter of 0.02-scale noise, made only when p > 0); here the token becomes the
+zero vector, so the param tree, the checkpoints and the source checkpoint stay as they are
+(a learned token would be a new parameter the source never had). Sampling never hides it.
 """
 
 from __future__ import annotations
@@ -137,8 +144,25 @@ def _normal(key, batch: int, shape):
     return jax.random.normal(key, (batch,) + shape)
 
 
-def flow_loss(params, cfg, images, tokens, state64, actions, action_mask, key):
-    """GR00T's masked flow-matching loss. actions (B, H, action_dim) normalised."""
+# fold_in tag of the state-dropout key. split(key, n)[i] equals fold_in(key, i) under JAX's
+# partitionable threefry, so the tag is far above any split count: the dropout draw is
+# independent of the noise and flow-time keys, which stay what they were without dropout
+STATE_DROPOUT_TAG = 0x5D0
+
+
+def hide_state(state_tok, key, rate: float):
+    """GR00T's state dropout: (state_tok with each hidden example's row set to zeros, hidden
+    bool (B,)), one Bernoulli(rate) draw per example (module docstring)."""
+    hidden = jax.random.bernoulli(key, rate, state_tok.shape[:1])
+    return jnp.where(hidden[:, None], jnp.zeros_like(state_tok), state_tok), hidden
+
+
+def flow_loss(params, cfg, images, tokens, state64, actions, action_mask, key,
+              state_dropout: float = 0.0):
+    """GR00T's masked flow-matching loss. actions (B, H, action_dim) normalised.
+
+    state_dropout: a Python float, the chance that an example's state token is hidden
+    (`hide_state`, key `fold_in(key, STATE_DROPOUT_TAG)`); 0 compiles today's program."""
     b = actions.shape[0]
     kn, kt = jax.random.split(key)
     dim_mask = action_dim_mask(cfg)
@@ -147,6 +171,9 @@ def flow_loss(params, cfg, images, tokens, state64, actions, action_mask, key):
     t = flow.sample_time(kt, (b,))
     vl = encoder.apply(params["encoder"], cfg, images, tokens)
     state_tok = encode_state(params, cfg, state64)
+    if state_dropout > 0:  # static: with 0 nothing is drawn and the program is unchanged
+        state_tok, _ = hide_state(state_tok, jax.random.fold_in(key, STATE_DROPOUT_TAG),
+                                  state_dropout)
     v_hat = velocity(params, cfg, vl, state_tok, flow.noised(a, noise, t), t)
     mask = action_mask[:, :, None] * dim_mask[None, None, :]
     return flow.masked_mse(v_hat, flow.velocity_target(a, noise), mask)
@@ -156,6 +183,7 @@ def sample_actions(params, cfg, images, tokens, state64, key):
     """Action chunk f32 (B, H, action_dim) by `num_inference_steps` Euler steps from noise.
 
     key: one key, or one key per example (B,) for results independent of batch size.
+    Never hides the state token (state dropout is for training only, as in GR00T).
     """
     b = images.shape[0]
     vl = encoder.apply(params["encoder"], cfg, images, tokens)

@@ -162,15 +162,17 @@ def stop_frozen(params, mask):
 
 
 # ---------------------------------------------------------------- losses
-def batch_loss(params, model_cfg, loss_name: str, batch, prompts, interface, key):
-    """Scalar loss of one Batch. interface: i32 scalar or (B,) codes (policy loss only)."""
+def batch_loss(params, model_cfg, loss_name: str, batch, prompts, interface, key,
+               state_dropout: float = 0.0):
+    """Scalar loss of one Batch. interface: i32 scalar or (B,) codes (policy loss only).
+    state_dropout: the flow loss's (`policy.flow_loss`); the progress loss has none."""
     phrase_k = getattr(batch, "phrase_stage", batch.stage)
     if loss_name == "flow":
         tokens, state64 = interfaces.policy_inputs(
             interface, prompts, batch.prompt_id, batch.stage, batch.state, K_MAX,
             model_cfg.max_state_dim, phrase_k=phrase_k)
         return policy.flow_loss(params, model_cfg, batch.images, tokens, state64, batch.actions,
-                                batch.action_mask, key)
+                                batch.action_mask, key, state_dropout=state_dropout)
     if loss_name == "progress":
         tokens, state64 = interfaces.progress_inputs(prompts, batch.prompt_id, phrase_k,
                                                      batch.state, model_cfg.max_state_dim)
@@ -184,10 +186,12 @@ def _default_sampler():
     return sample_batch
 
 
-def make_step(model_cfg, tx, mask, loss_name, batch_size, sample_fn):
+def make_step(model_cfg, tx, mask, loss_name, batch_size, sample_fn, state_dropout: float = 0.0):
     """One train step (un-jitted): (TrainState, dataset, prompts, codes, base_key) -> (state, metrics).
 
     codes: i32 (M,) interface codes; each example draws one uniformly (M = 1: a fixed interface).
+    state_dropout: a Python float (`policy.flow_loss`); its draw comes from the loss key, so
+    the batches, interfaces and flow noise are the same whatever its value.
     """
 
     def step(state: TrainState, dataset, prompts, codes, base_key):
@@ -198,7 +202,7 @@ def make_step(model_cfg, tx, mask, loss_name, batch_size, sample_fn):
 
         def loss_fn(p):
             return batch_loss(stop_frozen(p, mask), model_cfg, loss_name, batch, prompts, iface,
-                              k_loss)
+                              k_loss, state_dropout)
 
         loss, grads = jax.value_and_grad(loss_fn)(state.params)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
@@ -370,7 +374,19 @@ def _train_chunks(name, state, chunk_fns, dataset, prompts, codes, base_key, ste
     return state, log
 
 
-def _prep(params, mask, loss_name, cfg, steps, lr, opt_state, batch_size, sample_fn):
+def _state_dropout(cfg, value, loss_name: str) -> float:
+    """The flow loss's state dropout: `value`, or cfg.train.state_dropout when None (0 for
+    the progress loss, which has no state token to hide)."""
+    if value is None:
+        value = cfg.train.state_dropout if loss_name == "flow" else 0.0
+    rate = float(value)
+    if not 0.0 <= rate <= 1.0:
+        raise InputError(f"train: state_dropout must be in [0, 1], got {rate}")
+    return rate
+
+
+def _prep(params, mask, loss_name, cfg, steps, lr, opt_state, batch_size, sample_fn,
+          state_dropout=None):
     if loss_name not in LOSSES:
         raise ConfigError(f"unknown loss {loss_name!r}; choose from {list(LOSSES)}")
     if steps < 1:
@@ -379,7 +395,8 @@ def _prep(params, mask, loss_name, cfg, steps, lr, opt_state, batch_size, sample
         raise InputError("train: mask must have the same tree as params (use policy.trainable_mask)")
     batch_size = batch_size or cfg.train.batch_size
     tx, schedule = make_optimizer(cfg.train, mask, steps, lr)
-    step = make_step(cfg.model, tx, mask, loss_name, batch_size, sample_fn or _default_sampler())
+    step = make_step(cfg.model, tx, mask, loss_name, batch_size, sample_fn or _default_sampler(),
+                     _state_dropout(cfg, state_dropout, loss_name))
     return tx, schedule, step, batch_size
 
 
@@ -387,7 +404,8 @@ def train(params, mask, *, loss_name: str, dataset, prompts, interface, cfg, ste
           seed: int, log_path=None, lr: float | None = None, opt_state=None, start_step: int = 0,
           batch_size: int | None = None, sample_fn: Callable | None = None,
           name: str = "train", snapshot: Snapshot | None = None,
-          on_chunk: Callable | None = None, jsonl_path=None, tensorboard=None) -> TrainResult:
+          on_chunk: Callable | None = None, jsonl_path=None, tensorboard=None,
+          state_dropout: float | None = None) -> TrainResult:
     """Train `steps` steps from `params` (AdamW with warmup+cosine over these `steps`).
 
     interface: a name/code, or a list of them (each example draws one uniformly).
@@ -402,9 +420,12 @@ def train(params, mask, *, loss_name: str, dataset, prompts, interface, cfg, ste
     on_chunk: `(steps_done, TrainState)` after every compiled chunk of `cfg.train.log_every`
     steps (host side, between chunks; the state is donated to the next chunk, so copy what
     you keep).
+    state_dropout: the flow loss's chance of hiding an example's state token (GR00T's state
+    dropout, `policy.flow_loss`); None: cfg.train.state_dropout. The pretraining passes 0.
     """
+    rate = _state_dropout(cfg, state_dropout, loss_name)
     tx, schedule, step, batch_size = _prep(params, mask, loss_name, cfg, steps, lr, opt_state,
-                                           batch_size, sample_fn)
+                                           batch_size, sample_fn, rate)
     params = jax.tree_util.tree_map(jnp.array, params)  # own copy: the chunk donates its state
     opt_state = tx.init(params) if opt_state is None else opt_state
     state = TrainState(params, opt_state, jnp.zeros((), jnp.int32))
@@ -414,7 +435,8 @@ def train(params, mask, *, loss_name: str, dataset, prompts, interface, cfg, ste
     state, log = _run_loop(name, state, fns, dataset, prompts, codes, base_key, steps,
                            cfg.train.log_every, schedule, start_step, log_path, cfg,
                            {"loss_name": loss_name, "seed": seed,
-                            "interface": codes.tolist(), "batch_size": batch_size},
+                            "interface": codes.tolist(), "batch_size": batch_size,
+                            "state_dropout": rate},
                            snapshot=snapshot, on_chunk=on_chunk, jsonl_path=jsonl_path,
                            tensorboard=tensorboard)
     return TrainResult(state.params, state.opt_state, start_step + steps, log)
@@ -425,7 +447,7 @@ def train_many(params, mask, *, loss_name: str, dataset, prompts, interfaces_: S
                batch_size: int | None = None, sample_fn: Callable | None = None,
                name: str = "train_many", devices=None,
                snapshot: Snapshot | None = None, jsonl_path=None,
-               tensorboard=None) -> TrainResult:
+               tensorboard=None, state_dropout: float | None = None) -> TrainResult:
     """Train N members as one vmapped program. Member i uses seeds[i] and interfaces_[i].
 
     params: one tree (every member starts from it) or a tree stacked on a leading N axis.
@@ -435,13 +457,15 @@ def train_many(params, mask, *, loss_name: str, dataset, prompts, interfaces_: S
     N is padded to a multiple of the device count with copies of the last member, which are
     dropped again. The parameters equal the one-device run's up to float rounding only (XLA's
     kernels round differently for another per-device member count or thread split).
-    jsonl_path / tensorboard: as `train` (per-member values in each line).
+    jsonl_path / tensorboard, state_dropout: as `train` (per-member values in each line;
+    each member draws its own dropout from its own seed).
     """
     n = len(seeds)
     if len(interfaces_) != n:
         raise InputError(f"train_many: {n} seeds but {len(interfaces_)} interfaces")
+    rate = _state_dropout(cfg, state_dropout, loss_name)
     tx, schedule, step, batch_size = _prep(params, mask, loss_name, cfg, steps, lr, None,
-                                           batch_size, sample_fn)
+                                           batch_size, sample_fn, rate)
     lead = {np.shape(x)[0] if np.ndim(x) else None for x in jax.tree_util.tree_leaves(params)}
     ref_shapes = jax.eval_shape(lambda: policy.init(jax.random.PRNGKey(0), cfg.model))
     stacked = (jax.tree_util.tree_leaves(ref_shapes)[0].ndim
@@ -472,8 +496,9 @@ def train_many(params, mask, *, loss_name: str, dataset, prompts, interfaces_: S
                            cfg.train.log_every, schedule, 0, log_path, cfg,
                            {"loss_name": loss_name, "seeds": list(seeds),
                             "interfaces": codes[:n, 0].tolist(), "batch_size": batch_size,
-                            "devices": max(1, len(devices))}, snapshot=snapshot,
-                           jsonl_path=jsonl_path, tensorboard=tensorboard, members=n)
+                            "state_dropout": rate, "devices": max(1, len(devices))},
+                           snapshot=snapshot, jsonl_path=jsonl_path, tensorboard=tensorboard,
+                           members=n)
     if pad:
         state = jax.tree_util.tree_map(lambda x: x[:n], state)
         for name_ in ("loss", "grad_norm"):
