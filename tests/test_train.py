@@ -203,3 +203,25 @@ def test_state_dropout_reaches_the_fine_tune_from_the_config():
     assert train._state_dropout(hide_all, None, "progress") == 0.0
     with pytest.raises(InputError):
         train._state_dropout(CFG, 1.5, "flow")
+
+
+def test_a_nan_loss_stops_training_before_anything_is_saved(tmp_path):
+    """A fine-tune whose loss turns NaN stops with an error naming the step; the last good
+    snapshot stays as it was, and the NaN state is neither snapshotted nor returned."""
+    import dataclasses
+    cfg = dataclasses.replace(CFG, train=dataclasses.replace(CFG.train, log_every=2))
+    params = policy.init(jax.random.PRNGKey(0), cfg.model)
+    mask = policy.trainable_mask(params, "finetune")
+    snap = train.Snapshot(str(tmp_path / "s.snapshot"), "run-a", every_s=0.0)
+    kw = dict(loss_name="flow", prompts=PROMPTS, interface=2, cfg=cfg, steps=6, seed=101,
+              sample_fn=sample_uniform, snapshot=snap)
+    train.train(params, mask, dataset=DATA, **kw)  # leaves the snapshot of step 4 (see above)
+    good = (tmp_path / "s.snapshot").read_bytes()
+    nan_data = dict(DATA, actions=DATA["actions"] * jnp.nan)  # the data go bad after step 4
+    with pytest.raises(train.TrainingDiverged,
+                       match=r"not finite at step 5: .*no checkpoint .*snapshot .* is kept"):
+        train.train(params, mask, dataset=nan_data, **kw)  # resumes at 4, fails in 5-6
+    assert (tmp_path / "s.snapshot").read_bytes() == good
+    with pytest.raises(train.TrainingDiverged, match=r"at step 1: .*no snapshot had been"):
+        train.train(params, mask, dataset=nan_data,
+                    **dict(kw, snapshot=snap._replace(path=str(tmp_path / "other"))))

@@ -30,7 +30,7 @@ import optax
 from stagejax._host import atomic_write_text, atomic_writer, fmt_seconds
 from stagejax.config import config_hash, to_dict
 from stagejax.data.stages import K_MAX
-from stagejax.errors import ConfigError, InputError
+from stagejax.errors import ConfigError, InputError, StagejaxError
 from stagejax.model import interfaces, policy, progress
 
 LOSSES = ("flow", "progress")
@@ -327,6 +327,30 @@ def _chunk_record(log: dict, n: int, rate: float, t_run: float, members: int | N
             "lr": log["lr"][-1], "steps_per_s": rate, "train_s": t_run}
 
 
+class TrainingDiverged(StagejaxError):
+    """The loss or gradient became NaN or infinite: the run stops before anything of it is
+    published or snapshotted, so the last snapshot on disk is still a good state."""
+
+
+def _check_finite(name: str, loss_t, gn_t, first_step: int, snapshot) -> None:
+    """Stop at the first non-finite step of a chunk (loss_t, gn_t: (members, n) host arrays
+    of the steps first_step + 1 ... first_step + n). Checked on the values the chunk already
+    brought to the host, so it costs no extra sync."""
+    bad = ~(np.isfinite(loss_t) & np.isfinite(gn_t))
+    if not bad.any():
+        return
+    member, i = (int(x[0]) for x in np.nonzero(bad))
+    who = f" (member {member})" if loss_t.shape[0] > 1 else ""
+    kept = ""
+    if snapshot is not None:
+        kept = (f"; the last good snapshot {snapshot.path} is kept" if os.path.exists(snapshot.path)
+                else "; no snapshot had been written yet")
+    raise TrainingDiverged(
+        f"[{name}] loss {float(loss_t[member, i])} / grad norm {float(gn_t[member, i])} is not "
+        f"finite at step {first_step + i + 1}{who}: training stopped and no checkpoint was "
+        f"published{kept}. Check the data (NaN in actions or state?) or lower train.lr")
+
+
 def _train_chunks(name, state, chunk_fns, dataset, prompts, codes, base_key, steps, chunk,
                   schedule, start_step, log, done, t_start, out, snapshot, on_chunk, watch,
                   members):
@@ -345,9 +369,10 @@ def _train_chunks(name, state, chunk_fns, dataset, prompts, codes, base_key, ste
         gnorm = np.asarray(metrics["grad_norm"])
         t_chunk = time.perf_counter() - t0
         t_run += t_chunk
-        done += n
         loss_t = loss.reshape(-1, n) if loss.ndim > 1 else loss[None]
         gn_t = gnorm.reshape(-1, n) if gnorm.ndim > 1 else gnorm[None]
+        _check_finite(name, loss_t, gn_t, start_step + done, snapshot)
+        done += n
         for i in range(n):
             g = start_step + done - n + i + 1
             log["step"].append(g)
