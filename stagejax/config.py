@@ -90,10 +90,12 @@ class DataConfig:
     # walks, so 0 by default; a swapped demo would teach the policy to act on object B while
     # the progress model is asked about object A.
     swap_prob: float = 0.0
-    # Stage annotation set (`data.stages.ANNOTATION_SETS`): "study" (one stage per subgoal
-    # plus "Retract arms", the study's Table 1 granularity) or "fine" (the experts' split,
-    # every pick apart from its place). The demos record the fine stages; the set only
-    # decides annotations.json. z keeps k_max = 6 whatever the set.
+    # Stage annotation set (`data.stages.ANNOTATION_SETS`): "study" (default: one stage per
+    # subgoal plus "Retract arms", task 2 as the paper's Table 1, task 9 in its six expert
+    # phases so that K_max = 6 as the paper says; a reconstruction), "subgoal" (one stage per
+    # subgoal in every task, K_tau <= 3) or "fine" (the experts' split, every pick apart
+    # from its place). The demos record the fine stages; the set only decides
+    # annotations.json. z keeps k_max = 6 whatever the set.
     annotations: str = "study"
 
 

@@ -28,10 +28,12 @@ from stagejax.errors import ConfigError, StagejaxError, UnknownTaskError
 COMMANDS = ("scenes", "demos", "pretrain", "progress", "direct", "continuation", "matched", "eval",
             "report", "export")
 EXIT_USER_ERROR = 2
-ANNOTATIONS_HELP = ("stage annotations: a set name, study (default: one stage per subgoal + "
-                    "Retract arms, as the study's Table 1) or fine (every pick apart from its "
-                    "place), or an annotation file to use instead of the generated one. A "
-                    "non-default set's default --out is runs/<preset>-<set>")
+_SETS_HELP = ("study (default: one stage per subgoal + Retract arms, task 2 as the paper's "
+              "Table 1, task 9 in six stages for K_max = 6), subgoal (one stage per subgoal + "
+              "Retract arms in every task) or fine (every pick apart from its place)")
+ANNOTATIONS_HELP = (f"stage annotations: a set name, {_SETS_HELP}, or an annotation file to "
+                    "use instead of the generated one. A non-default set's default --out is "
+                    "runs/<preset>-<set>")
 
 
 # ---------------------------------------------------------------------------------------
@@ -267,9 +269,7 @@ def build_parser() -> argparse.ArgumentParser:
                             help=ANNOTATIONS_HELP)
         if name == "demos":
             sp.add_argument("--annotations", default=None, metavar="SET",
-                            help="annotation set written to annotations.json: study (default: "
-                                 "one stage per subgoal + Retract arms) or fine (every pick "
-                                 "apart from its place)")
+                            help=f"annotation set written to annotations.json: {_SETS_HELP}")
             sp.add_argument("--tasks", dest="demo_tasks", default=None,
                             help="generate only these tasks now (a resumable piece)")
             sp.add_argument("--from-lerobot", type=Path, default=None, metavar="DIR",
@@ -475,9 +475,11 @@ def _dispatch(args, start_log=lambda out: None) -> int:
         _, annotation_file = parse_annotations(args.annotations)
     if annotation_file is not None:
         if args.command == "demos":
+            from stagejax.data.stages import ANNOTATION_SETS
+
             raise ConfigError(f"demos --annotations {args.annotations}: the demos step writes "
-                              "a set's annotations.json; name a set (study, fine), or pass the "
-                              "file to progress / direct / continuation / eval")
+                              f"a set's annotations.json; name a set ({', '.join(ANNOTATION_SETS)}"
+                              "), or pass the file to progress / direct / continuation / eval")
         _validate_annotations(annotation_file, cfg.data.k_max)
     out = args.out or default_out(cfg)
     enable_compilation_cache(out)

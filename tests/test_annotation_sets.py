@@ -1,5 +1,6 @@
-"""Contract: named annotation sets (data.stages.ANNOTATION_SETS) — the study's granularity by
-default, the experts' fine split by name; what each set writes and what the dataset reads."""
+"""Contract: named annotation sets (data.stages.ANNOTATION_SETS) — by default a set that meets
+both of the paper's granularity facts (Table 1's task 2, K_max = 6), the all-subgoal grouping
+and the experts' fine split by name; what each set writes and what the dataset reads."""
 
 import json
 import re
@@ -29,26 +30,56 @@ def _table1_from_paper():
     return [(p.strip(), int(i), (int(b), int(e))) for p, i, b, e in rows]
 
 
-def test_task2_study_phrases_are_the_papers_table1():
-    assert S.STUDY.phrases[2] == TABLE1_PHRASES
+PAPER_K_MAX = 6  # "for LIBERO-10, K_max = 6" (paper, Sec. Stage-State)
+
+
+def _k_max_from_paper() -> int:
+    found = re.findall(r"for LIBERO-10, \$K_\{\\max\}=(\d+)\$", PAPER.read_text())
+    assert len(found) == 1, found
+    return int(found[0])
+
+
+@pytest.mark.parametrize("name", ["study", "subgoal"])
+def test_task2_phrases_are_the_papers_table1(name):
+    phrases = S.annotation_set(name).phrases[2]
+    assert phrases == TABLE1_PHRASES
     if PAPER is not None:  # the paper's own text, where the shared folder has it
         rows = _table1_from_paper()
-        assert [r[0] for r in rows] == list(S.STUDY.phrases[2])
+        assert [r[0] for r in rows] == list(phrases)
         assert [r[1] for r in rows] == [1, 2, 3]
         assert tuple(r[2] for r in rows) == TABLE1_FRAMES
+
+
+def test_default_set_meets_both_of_the_papers_granularity_facts():
+    """Table 1 (task 2 in three stages) and K_max = max_tau K_tau = 6: the default set meets
+    both; each alternative breaks one (which is why neither is the default)."""
+    k_max = _k_max_from_paper() if PAPER is not None else PAPER_K_MAX
+    assert k_max == PAPER_K_MAX
+    default = S.annotation_set(C.DataConfig().annotations)
+
+    def meets(s):
+        return (s.phrases[2] == TABLE1_PHRASES, max(s.stages_per_task) == k_max)
+
+    assert meets(default) == (True, True)
+    assert meets(S.annotation_set("subgoal")) == (True, False)
+    assert meets(S.annotation_set("fine")) == (False, True)
+    # K_max is the stage count of the longest task, so a six-stage task exists; none has more
+    assert all(1 <= k <= k_max for k in default.stages_per_task)
 
 
 def test_the_default_set_is_the_studys_and_fine_is_the_experts_split():
     assert C.DataConfig().annotations == S.DEFAULT_ANNOTATION_SET == "study"
     for preset in ("smoke", "cpu", "paper"):
         assert C.get_preset(preset).data.annotations == "study"
-    assert set(S.ANNOTATION_SETS) == {"study", "fine"}
+    assert set(S.ANNOTATION_SETS) == {"study", "subgoal", "fine"}
     assert S.annotation_set("fine").phrases == S.STAGE_PHRASES
     # today's fine split: task 2 has four stages, the two-object tasks five
     assert S.annotation_set("fine").stages_per_task == (5, 5, 4, 4, 5, 3, 5, 5, 5, 6)
     # one stage per subgoal plus the retract
-    assert S.STUDY.stages_per_task == (3, 3, 3, 3, 3, 2, 3, 3, 3, 3)
-    with pytest.raises(ConfigError, match="study, fine"):
+    assert S.annotation_set("subgoal").stages_per_task == (3, 3, 3, 3, 3, 2, 3, 3, 3, 3)
+    # ... but task 9 in its experts' six phases (README: the rule, a reconstruction)
+    assert S.STUDY.stages_per_task == (3, 3, 3, 3, 3, 2, 3, 3, 3, 6)
+    with pytest.raises(ConfigError, match="study, subgoal, fine"):
         S.annotation_set("coarse")
 
 
@@ -67,18 +98,32 @@ def test_every_set_obeys_k_tau_at_most_k_max_for_every_task(name):
         assert np.all(np.diff(table) >= 0) and np.all(np.diff(table) <= 1)
 
 
-def test_study_phrases_follow_each_tasks_subgoals():
+def test_subgoal_phrases_follow_each_tasks_subgoals():
+    sub = S.annotation_set("subgoal")
     # two objects: one "Place" stage each, named as in the instruction
-    assert S.STUDY.phrases[0] == ("Place the alphabet soup in the basket",
-                                  "Place the tomato sauce in the basket", "Retract arms")
-    assert S.STUDY.phrases[9] == ("Place the yellow and white mug in the microwave",
-                                  "Close the microwave door", "Retract arms")
-    # fine stages each study stage covers (by hand, from the experts' phase plans)
-    assert [S.STUDY.fine_to_stage(0)[f] for f in range(1, 6)] == [1, 1, 2, 2, 3]
-    assert [S.STUDY.fine_to_stage(2)[f] for f in range(1, 5)] == [1, 2, 2, 3]
-    assert [S.STUDY.fine_to_stage(3)[f] for f in range(1, 5)] == [1, 1, 2, 3]
-    assert [S.STUDY.fine_to_stage(5)[f] for f in range(1, 4)] == [1, 1, 2]
-    assert [S.STUDY.fine_to_stage(9)[f] for f in range(1, 7)] == [1, 1, 1, 2, 2, 3]
+    assert sub.phrases[0] == ("Place the alphabet soup in the basket",
+                              "Place the tomato sauce in the basket", "Retract arms")
+    assert sub.phrases[9] == ("Place the yellow and white mug in the microwave",
+                              "Close the microwave door", "Retract arms")
+    # fine stages each subgoal stage covers (by hand, from the experts' phase plans)
+    assert [sub.fine_to_stage(0)[f] for f in range(1, 6)] == [1, 1, 2, 2, 3]
+    assert [sub.fine_to_stage(2)[f] for f in range(1, 5)] == [1, 2, 2, 3]
+    assert [sub.fine_to_stage(3)[f] for f in range(1, 5)] == [1, 1, 2, 3]
+    assert [sub.fine_to_stage(5)[f] for f in range(1, 4)] == [1, 1, 2]
+    assert [sub.fine_to_stage(9)[f] for f in range(1, 7)] == [1, 1, 1, 2, 2, 3]
+
+
+def test_study_is_subgoal_but_for_the_six_phase_microwave_task():
+    sub = S.annotation_set("subgoal")
+    for t in range(9):
+        assert S.STUDY.phrases[t] == sub.phrases[t] and S.STUDY.groups[t] == sub.groups[t], t
+    # task 9: the mug's pick, its place, the withdrawal, behind the door, the push, the retract
+    assert S.STUDY.phrases[9] == ("Pick up the yellow and white mug",
+                                  "Place the mug in the microwave",
+                                  "Withdraw the gripper from the microwave",
+                                  "Move behind the microwave door",
+                                  "Push the microwave door closed", "Retract arms")
+    assert [S.STUDY.fine_to_stage(9)[f] for f in range(1, 7)] == [1, 2, 3, 4, 5, 6]
 
 
 def _reference_progress(spans, length):
@@ -115,6 +160,7 @@ def test_table1_demo_under_both_sets():
 
 @pytest.mark.parametrize("name,spans,canonical", [
     ("study", [(0, 10), (10, 15), (15, 20)], [1, 2, 3]),
+    ("subgoal", [(0, 10), (10, 15), (15, 20)], [1, 2, 3]),
     ("fine", [(0, 4), (4, 10), (10, 12), (12, 15), (15, 20)], [1, 2, 3, 4, 5]),
 ])
 def test_hand_made_fine_sequence_gives_each_sets_spans_and_targets(name, spans, canonical):
@@ -170,8 +216,9 @@ def test_dataset_progress_and_stage_follow_the_selected_set(tmp_path):
              state=rng.normal(size=(n, 8)).astype(np.float32),
              action=rng.uniform(-1, 1, (n, 7)).astype(np.float32), stage=fine.astype(np.int32),
              episode_start=np.array([0]), episode_length=np.array([n]))
-    expected = {  # by hand: study {1,2,3} {4,5} {6}; fine one stage each
-        "study": [(0, 9), (9, 14), (14, 16)],
+    expected = {  # by hand: subgoal {1,2,3} {4,5} {6}; study and fine one stage each
+        "subgoal": [(0, 9), (9, 14), (14, 16)],
+        "study": [(0, 3), (3, 7), (7, 9), (9, 11), (11, 14), (14, 16)],
         "fine": [(0, 3), (3, 7), (7, 9), (9, 11), (11, 14), (14, 16)],
     }
     for name, spans in expected.items():
@@ -215,7 +262,7 @@ def test_cli_accepts_a_set_name_a_file_and_names_the_choices(tmp_path):
     f.write_text("{}")
     assert run.parse_annotations(str(f)) == (None, f)
     assert run.parse_annotations("fine") == ("fine", None)
-    with pytest.raises(ConfigError, match=r"'fien'.*study, fine.*Did you mean 'fine'"):
+    with pytest.raises(ConfigError, match=r"'fien'.*study, subgoal, fine.*Did you mean 'fine'"):
         run.parse_annotations("fien")
     with pytest.raises(ConfigError, match="unknown annotation set 'coarse'"):
         run.resolve_config(parse(["direct", "--preset", "smoke", "--set",

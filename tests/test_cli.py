@@ -77,7 +77,7 @@ def test_annotation_with_more_than_k_max_stages(tmp_path):
 def test_unknown_annotation_set_names_the_choices(tmp_path):
     proc = _cli("direct", "--preset", "smoke", "--annotations", "coarse", "--out", "o",
                 tmp_path=tmp_path)
-    _assert_user_error(proc, "--annotations 'coarse'", "study, fine", "annotation file")
+    _assert_user_error(proc, "--annotations 'coarse'", "study, subgoal, fine", "annotation file")
     assert not (tmp_path / "o").exists()  # nothing was started
 
 

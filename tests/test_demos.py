@@ -187,9 +187,9 @@ def test_failures_are_discarded_and_counted(generated):
     assert summary[1]["expert_success_sampled"] == pytest.approx(1 - np.mean(stuck[:n_ev]))
 
 
-# The study set's stage of each fine stage (1..6) of task 9, by hand: mug in the microwave
-# (pick, place, withdraw), close the door (move behind, push), retract.
-STUDY_OF_FINE_9 = {1: 1, 2: 1, 3: 1, 4: 2, 5: 2, 6: 3}
+# The study set's stage of each fine stage (1..6) of task 9, by hand: its six expert phases
+# are six stages (pick, place, withdraw, move behind the door, push it, retract).
+STUDY_OF_FINE_9 = {1: 1, 2: 2, 3: 3, 4: 4, 5: 5, 6: 6}
 
 
 def test_annotations_and_dataset_from_generated_demos(generated):
@@ -198,8 +198,10 @@ def test_annotations_and_dataset_from_generated_demos(generated):
     ann = A.load(out / "annotations.json")
     assert ann.fps == cfg.sim.control_hz and ann.task_ids == (5, 9) and ann.set_name == "study"
     t9 = ann.task(9)
-    assert t9.phrases == ("Place the yellow and white mug in the microwave",
-                          "Close the microwave door", "Retract arms") and t9.task == LIBERO10[9]
+    assert t9.phrases == ("Pick up the yellow and white mug", "Place the mug in the microwave",
+                          "Withdraw the gripper from the microwave",
+                          "Move behind the microwave door", "Push the microwave door closed",
+                          "Retract arms") and t9.task == LIBERO10[9]
     with np.load(out / "task9.npz") as f:
         for d in t9.demos:
             s, n = f["episode_start"][d.demo], f["episode_length"][d.demo]
@@ -208,8 +210,9 @@ def test_annotations_and_dataset_from_generated_demos(generated):
             np.testing.assert_array_equal(c, [STUDY_OF_FINE_9[int(x)] for x in f["stage"][s:s + n]])
             np.testing.assert_array_equal(k, c)
             fine = f["stage"][s:s + n]
-            b2 = int(np.argmax(fine == 4))  # the door stage begins with fine stage 4
-            assert (d.stages[1].begin, d.stages[1].end) == (b2, int(np.argmax(fine == 6)))
+            # the push-the-door stage spans fine stage 5
+            assert (d.stages[4].begin, d.stages[4].end) == (int(np.argmax(fine == 5)),
+                                                            int(np.argmax(fine == 6)))
     ds, ns = D.load_dataset(out, demos_per_task=cfg.data.demos_per_task)
     assert ds.num_frames == sum(sum(t.demo(i).length for i in range(2)) for t in ann.tasks)
     # norm stats are over the first demos_per_task demos only
@@ -238,13 +241,16 @@ def test_the_fine_set_annotates_the_same_demo_files(generated, tmp_path):
         s, n = int(f["episode_start"][0]), int(f["episode_length"][0])
         _, c = A.frame_stages(fine.task(9).demo(0).stages, n)
         np.testing.assert_array_equal(c, f["stage"][s:s + n])
+    with np.load(out / "task5.npz") as f:
+        s, n = int(f["episode_start"][0]), int(f["episode_length"][0])
         fine_stage = f["stage"][s:s + n]
     # progress targets: the fine set restarts at every fine boundary, the study set only at
-    # its own (the first frame of fine stage 2 is mid-way through the study's stage 1)
-    ds_f, _ = D.load_dataset(tmp_path, demos_per_task=cfg.data.demos_per_task, tasks=[9])
-    ds_s, _ = D.load_dataset(out, demos_per_task=cfg.data.demos_per_task, tasks=[9])
+    # its own (task 5: the first frame of fine stage 2, the book's place, is mid-way through
+    # the study's stage 1, pick + place; task 9 is split alike in both sets)
+    ds_f, _ = D.load_dataset(tmp_path, demos_per_task=cfg.data.demos_per_task, tasks=[5])
+    ds_s, _ = D.load_dataset(out, demos_per_task=cfg.data.demos_per_task, tasks=[5])
     t = int(np.argmax(fine_stage == 2))
-    b, e = 0, int(np.argmax(fine_stage == 4))
+    b, e = 0, int(np.argmax(fine_stage == 3))
     assert float(ds_f.progress[t]) == 0.0
     assert float(ds_s.progress[t]) == pytest.approx((t - b) / (e - b))
     assert int(ds_f.stage[t]) == 2 and int(ds_s.stage[t]) == 1

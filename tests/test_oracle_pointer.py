@@ -271,7 +271,7 @@ def _oracle_walk(holds_k, k_tau, length, stride=8, min_frames=15):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("set_name", ["study", "fine"])
+@pytest.mark.parametrize("set_name", ["study", "subgoal", "fine"])
 def test_oracle_walks_the_experts_stages_in_order(expert_walk, set_name):
     names, holds, fine_k, success = expert_walk
     aset = ANNOTATION_SETS[set_name]

@@ -8,7 +8,7 @@ import pytest
 from hypothesis import given, settings, strategies as st
 
 from stagejax.data.dataset import z_value
-from stagejax.data.stages import ANNOTATION_SETS, K_MAX, NUM_STAGES, STUDY
+from stagejax.data.stages import ANNOTATION_SETS, K_MAX, NUM_STAGES
 
 k_maxes = st.integers(2, 12)
 
@@ -84,17 +84,18 @@ def test_same_value_for_k_tau_3_and_6_through_the_interface():
         assert float(s64[0, 8]) == pytest.approx(2 * (k - 1) / 5 - 1)
 
 
-def test_study_set_keeps_k_max_6_through_the_interface():
-    """The study's annotation has at most 3 stages per task, yet z still divides by K_max - 1
+def test_subgoal_set_keeps_k_max_6_through_the_interface():
+    """The subgoal annotation has at most 3 stages per task, yet z still divides by K_max - 1
     = 5 (the paper's constant for LIBERO-10), not by K_tau - 1: stage 2 of task 2 is -0.6,
     not 0, and stage 3 (the retract) is -0.2, not 1."""
     interfaces = pytest.importorskip("stagejax.model.interfaces")
-    assert STUDY.stages_per_task[2] == 3 and max(STUDY.stages_per_task) == 3
+    SUBGOAL = ANNOTATION_SETS["subgoal"]
+    assert SUBGOAL.stages_per_task[2] == 3 and max(SUBGOAL.stages_per_task) == 3
     n, length = 10, 4
     prompts = interfaces.PromptTable(
         task_tokens=jnp.zeros((n, length), jnp.int32),
         task_stage_tokens=jnp.zeros((n, K_MAX, length), jnp.int32),
-        num_stages=jnp.asarray(STUDY.stages_per_task, jnp.int32))
+        num_stages=jnp.asarray(SUBGOAL.stages_per_task, jnp.int32))
     _, s64 = interfaces.policy_inputs(2, prompts, jnp.array([2, 2, 2]), jnp.array([1, 2, 3]),
                                       jnp.zeros((3, 8)), K_MAX)
     np.testing.assert_allclose(np.asarray(s64[:, 8]), [-1.0, -0.6, -0.2], atol=1e-6)

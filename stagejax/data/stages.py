@@ -10,12 +10,26 @@ recorded demos (`AnnotationSet.stage_sequence`).
 
 Sets (`DataConfig.annotations`, the CLI's `--annotations NAME`):
 
-* "study" (default): the study's granularity. "Adjacent low-level motions are grouped into
-  semantic stages, so one stage can include approach, grasp, transport, and placement motions
-  when they serve the same subgoal" (paper, Sec. Action Segmentation): one stage per subgoal
-  of the instruction, plus the final "Retract arms". Task 2's three phrases are the paper's
-  Table 1, verbatim (its spelling "PressButton" included); the other tasks' phrases are
-  written in the same style ("Place the <object> <relation> <target>"). Per task:
+* "study" (default): meets the paper's two facts about granularity. (1) Table 1: task 2's
+  stages are "PressButton the stove", "Place the moka pot on the stove", "Retract arms",
+  verbatim (its spelling "PressButton" included). (2) K_max = max_tau K_tau = 6 for
+  LIBERO-10 (Sec. Stage-State), so some task has six stages. The paper gives no other task's
+  stages, so the set is a *reconstruction*:
+
+  - every task but 9 is "subgoal" below: "Adjacent low-level motions are grouped into
+    semantic stages, so one stage can include approach, grasp, transport, and placement
+    motions when they serve the same subgoal" (paper, Sec. Action Segmentation);
+  - task 9 keeps its experts' six phases as six stages ("fine"'s task 9: pick up the mug,
+    place it in the microwave, withdraw, move behind the door, push it shut, retract).
+    Rule: a stage is a run of consecutive expert phases, so K_tau <= the task's phase
+    count, and task 9 is the only task whose experts have six phases (every other task has
+    at most five); K_max = 6 therefore forces task 9 to six stages, and only task 9.
+
+  K_tau per task 0..9: 3 3 3 3 3 2 3 3 3 6.
+
+* "subgoal": the grouping rule applied to every task (the default before issue 24): one
+  stage per subgoal of the instruction, plus the final "Retract arms". Task 2 as Table 1; the
+  other tasks' phrases in the same style ("Place the <object> <relation> <target>"). Per task:
 
   0-1, 4, 6-8  two objects, two subgoals: "Place A ...", "Place B ...", "Retract arms".
         Each "Place" stage is the fine pick + place (+ the back-off that releases it):
@@ -34,11 +48,12 @@ Sets (`DataConfig.annotations`, the CLI's `--annotations NAME`):
         so it closes the mug's stage; the door's stage begins when the hand heads for the
         door.
 
-  Every task has K_tau <= 3.
+  Every task has K_tau <= 3, so this set alone breaks K_max = 6.
 
 * "fine": the experts' own split (`STAGE_PHRASES`): "Pick up X" (approach, grasp, lift) ends
   with X held, "Place X ..." (transport, place, release) ends with X at its goal; task 9 also
-  splits the door into withdraw / move behind / push. K_tau up to 6.
+  splits the door into withdraw / move behind / push. K_tau up to 6; task 2 has four stages,
+  so this set alone breaks Table 1.
 
 Whatever the set, z uses K_MAX = 6: the paper defines K_max = max_tau K_tau = 6 for LIBERO-10
 (Sec. Stage-State), the normalisation constant of the Stage-State interface, which does not
@@ -140,9 +155,9 @@ def _pairs(n_objects: int) -> tuple[tuple[int, ...], ...]:
     return tuple((2 * i + 1, 2 * i + 2) for i in range(n_objects)) + ((2 * n_objects + 1,),)
 
 
-STUDY = AnnotationSet(
-    name="study",
-    description="one stage per subgoal plus Retract arms (the study's Table 1 granularity)",
+SUBGOAL = AnnotationSet(
+    name="subgoal",
+    description="one stage per subgoal plus Retract arms (Table 1's grouping, every task)",
     phrases=(
         ("Place the alphabet soup in the basket", "Place the tomato sauce in the basket",
          "Retract arms"),
@@ -180,7 +195,20 @@ FINE = AnnotationSet(
     groups=tuple(tuple((f,) for f in range(1, n + 1)) for n in NUM_STAGES),
 )
 
-ANNOTATION_SETS: dict[str, AnnotationSet] = {s.name: s for s in (STUDY, FINE)}
+# The default: Table 1's task 2 and K_max = 6 both hold. Only a task with K_MAX expert phases
+# can have K_MAX stages (stages are runs of phases), so those keep their phases (task 9).
+SIX_STAGE_TASKS = tuple(t for t, n in enumerate(NUM_STAGES) if n == K_MAX)
+STUDY = AnnotationSet(
+    name="study",
+    description="subgoal stages, except task 9's six expert phases (Table 1 and K_max = 6; "
+                "a reconstruction)",
+    phrases=tuple(FINE.phrases[t] if t in SIX_STAGE_TASKS else SUBGOAL.phrases[t]
+                  for t in range(len(NUM_STAGES))),
+    groups=tuple(FINE.groups[t] if t in SIX_STAGE_TASKS else SUBGOAL.groups[t]
+                 for t in range(len(NUM_STAGES))),
+)
+
+ANNOTATION_SETS: dict[str, AnnotationSet] = {s.name: s for s in (STUDY, SUBGOAL, FINE)}
 DEFAULT_ANNOTATION_SET = "study"
 
 

@@ -16,11 +16,12 @@ canonical order:
                        point, `data.experts.P_DOOR_APPROACH`)
 
 Why these and not the goal terms alone: a "Place X" stage covers the release and the back-off
-(`data.stages`, the study's granularity), and LIBERO's In/On predicates can already hold while
+(`data.stages`, the "subgoal" grouping), and LIBERO's In/On predicates can already hold while
 X is still in the hand, so a place stage also needs X released; a "Pick up X" stage ("fine"
-set) ends with X held. Task 9's withdrawal and door approach ("fine") have no LIBERO term, so
-they use the grip site's position. The last stage of every set is "Retract arms": its row is
-empty and never consulted, because the pointer never goes past K_tau.
+set, and the default "study" set's task 9) ends with X held. Task 9's withdrawal and door
+approach ("fine" and "study") have no LIBERO term, so they use the grip site's position. The
+last stage of every set is "Retract arms": its row is empty and never consulted, because the
+pointer never goes past K_tau.
 
 In a closed-loop episode the last subgoal's stage never completes: the episode ends at the
 first step where the whole goal holds. (From the scripted experts, which run on, the oracle
@@ -39,7 +40,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from stagejax.config import POINTERS
-from stagejax.data.stages import ANNOTATION_SETS, K_MAX
+from stagejax.data.stages import ANNOTATION_SETS, K_MAX, SIX_STAGE_TASKS
 from stagejax.errors import ConfigError
 
 NEAR_DOOR_M = 0.03
@@ -52,7 +53,7 @@ MAX_CONDITIONS = 3
 #   5 (In book caddy_back)  6 (On mug plate, On pudding right of plate)
 #   7 (In soup, In cheese)  8 (On moka_pot_1 stove, On moka_pot_2 stove, TurnOn knob;
 #   the "left" pot is moka_pot_2, done first by the experts)  9 (In mug microwave, Close door)
-_STUDY = (
+_SUBGOAL = (
     ((("goal", 0), ("released", "alphabet_soup_1")), (("goal", 1), ("released", "tomato_sauce_1"))),
     ((("goal", 0), ("released", "cream_cheese_1")), (("goal", 1), ("released", "butter_1"))),
     ((("goal", 0),), (("goal", 1), ("released", "moka_pot_1"))),
@@ -86,7 +87,10 @@ _FINE = (
                                             (("goal", 1),)),
 )
 
-STAGE_CONDITIONS: dict[str, tuple] = {"study": _STUDY, "fine": _FINE}
+# The default "study" set: "subgoal"'s stages but for its six-stage task(s), which are "fine"'s.
+_STUDY = tuple(_FINE[t] if t in SIX_STAGE_TASKS else _SUBGOAL[t] for t in range(len(_FINE)))
+
+STAGE_CONDITIONS: dict[str, tuple] = {"study": _STUDY, "subgoal": _SUBGOAL, "fine": _FINE}
 
 # condition kind codes of the traced table; ALWAYS pads a stage's row
 ALWAYS, GOAL, HELD, RELEASED, EEF_OUT, NEAR_DOOR, NEVER = range(7)
