@@ -241,6 +241,8 @@ def _cpu() -> StudyConfig:
     4-block DiT (the `paper` preset keeps the design's 32), 5 episodes per task and cell.
     Fewer tasks with more steps each: 10 demos a task, a 3,000-step source checkpoint and
     1,200 fine-tune steps at lr 3e-4 (150 steps over ten tasks learned nothing: every cell 0/10).
+    Its 28-episode pretraining corpus cannot hold every study word and token position in 20
+    episodes, as `paper`'s does (README, "What the source checkpoint's corpus teaches ...").
     """
     return StudyConfig(
         name="cpu",

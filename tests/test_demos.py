@@ -332,7 +332,10 @@ def test_pretrain_corpus_is_single_stage_subtasks(generated, tmp_path):
     for r in meta["episodes"]:
         per[(r["task_id"], r["stage"])] = per.get((r["task_id"], r["stage"]), 0) + 1
         sub = P.SUBTASKS[r["task_id"]][r["stage"] - 1]
-        assert instr[r["instruction_id"]] == P.subtask_prompts(sub)[r["template"]]
+        # the template's sentence, alone or before a context clause
+        sentence = P.subtask_prompts(sub)[r["template"]]
+        assert instr[r["instruction_id"]] in (sentence, *[
+            p for p in P.corpus_prompts([r["task_id"]]) if p.startswith(sentence + ". ")])
         assert instr[r["instruction_id"]] == P.episode_prompts(
             cfg.data.corpus_seed, r["task_id"], [r["source_demo"]], [r["stage"]])[0]
     assert any("book" in i for i in instr) and any("microwave door" in i for i in instr)

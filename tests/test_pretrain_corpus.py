@@ -1,11 +1,15 @@
-"""Contract: data.pretrain_corpus's prompts are its own (issue 14, item 4).
+"""Contract: data.pretrain_corpus's prompts are its own (issue 14, item 4), yet teach the
+frozen stub every word and position the study's prompts use (issue 24, item 1).
 
 The study's source checkpoint (GR00T's pretrained one) never saw the LIBERO-10 instructions
-or the stage phrases as training prompts, so no corpus prompt may equal (as the model reads
-it: the tokenizer's word sequence) a LIBERO-10 instruction, a stage phrase of any annotation
-set that `data.stages` exposes, or a TaskCtx prompt built from them. The corpus's whole
-prompt vocabulary is listed without the sim (`corpus_prompts`); the episode-level labelling
-on recorded demos is `tests/test_demos.py::test_pretrain_corpus_is_single_stage_subtasks`.
+or the stage phrases as training prompts, so no corpus prompt may equal or contain (as the
+model reads it: the tokenizer's word sequence) a LIBERO-10 instruction, a stage phrase of any
+annotation set that `data.stages` exposes, or equal a TaskCtx prompt built from them. But a
+real VLM knows those words, at any position: in the `paper` preset's corpus every word and
+every token position of every study prompt (instructions, TaskCtx / progress prompts of every
+set) occurs in at least 20 episodes. The corpus's whole prompt vocabulary is listed without
+the sim (`corpus_prompts`); the episode-level labelling on recorded demos is
+`tests/test_demos.py::test_pretrain_corpus_is_single_stage_subtasks`.
 """
 
 import json
@@ -80,16 +84,35 @@ def test_corpus_prompts_are_disjoint_from_the_studys_prompts():
     clashes = [p for p in corpus if _words(p) in forbidden]
     assert clashes == []
     # Stronger than equality: no corpus prompt quotes a stage phrase or an instruction.
-    quoted = [(p, f) for p in corpus for f in (*instructions, *phrases)
-              if _contains(_words(p), _words(f))]
-    assert quoted == []
+    assert _quoting(corpus, (*instructions, *phrases)) == []
+
+
+def _quoting(prompts, quotes) -> list[tuple[str, str]]:
+    """(prompt, quote) for every prompt whose word sequence contains a quote's (each prompt's
+    runs of each quote length looked up in a set: the corpus has ~10^4 prompts)."""
+    by_len: dict[int, dict[tuple, str]] = {}
+    for q in quotes:
+        by_len.setdefault(len(_words(q)), {})[_words(q)] = q
+    out = []
+    for p in prompts:
+        w = _words(p)
+        out += [(p, table[w[i:i + n]]) for n, table in by_len.items()
+                for i in range(len(w) - n + 1) if w[i:i + n] in table]
+    return out
 
 
 def test_the_disjointness_check_can_fail():
-    # The same check flags today's old labels (a stage phrase, lowercased).
+    # The same checks flag today's old labels (a stage phrase, lowercased), and a prompt
+    # that quotes a phrase or an instruction inside a longer sentence.
     old = stages.STAGE_PHRASES[5][0].lower()
     forbidden = {_words(p) for task in stages.STAGE_PHRASES for p in task}
     assert _words(old) in forbidden
+    inst = _libero_instructions()
+    quote = f"first {stages.STAGE_PHRASES[3][2].lower()}. the scene has the cabinet"
+    assert _quoting([quote, "grasp the book", f"{inst[8]} now"], [stages.STAGE_PHRASES[3][2],
+                                                                   inst[8]]) == [
+        (quote, stages.STAGE_PHRASES[3][2]), (f"{inst[8]} now", inst[8])]
+    assert _contains(_words(quote), _words(stages.STAGE_PHRASES[3][2]))
 
 
 def test_one_subtask_per_expert_stage_naming_the_tasks_objects():
@@ -155,3 +178,124 @@ def test_tokenizer_covers_the_corpus_within_the_models_vocabulary():
     table = PromptTable.build(tok, ModelConfig(), list(corpus), [()] * len(corpus))
     assert np.asarray(table.task_tokens).shape == (len(corpus), ModelConfig().max_prompt_len)
     assert tok.decode(np.asarray(table.task_tokens)[0]) == " ".join(split_words(corpus[0]))
+
+
+# ----------------------------------------------------------------------------- coverage
+
+MIN_EPISODES = 20  # issue 24: every study word and position in >= 20 corpus episodes
+
+
+def _study_prompts() -> set[str]:
+    """The ten instructions and every TaskCtx / progress prompt of every set."""
+    instructions = _libero_instructions()
+    sets = _annotation_sets()
+    return set(instructions) | {stage_prompt(instructions[t], p) for table in sets.values()
+                                for t, task in enumerate(table) for p in task}
+
+
+def _preset_episode_prompts(preset: str) -> list[str]:
+    """One prompt per episode of the corpus `preset` builds: (task, source demo, stage) for
+    its tasks, pretrain_demos_per_stage demos each, every expert stage (all demos succeed)."""
+    from stagejax.config import get_preset
+
+    cfg = get_preset(preset)
+    n = cfg.data.pretrain_demos_per_stage
+    out = []
+    for t in cfg.data.tasks:
+        demos = np.repeat(np.arange(n), stages.NUM_STAGES[t])
+        stage = np.tile(np.arange(1, stages.NUM_STAGES[t] + 1), n)
+        out += P.episode_prompts(cfg.data.corpus_seed, t, demos, stage)
+    assert len(out) == n * sum(stages.NUM_STAGES[t] for t in cfg.data.tasks)
+    return out
+
+
+def test_paper_corpus_covers_every_study_word_and_position():
+    from stagejax.config import get_preset
+
+    assert get_preset("paper").data.tasks == tuple(range(10))
+    episodes = [_words(p) for p in _preset_episode_prompts("paper")]
+    study = [_words(p) for p in _study_prompts()]
+    assert max(len(p) for p in study) == 30  # task 4 + its longest phrase
+    words = {w for p in study for w in p}
+    per_word = {w: sum(w in e for e in episodes) for w in words}
+    assert {w: c for w, c in per_word.items() if c < MIN_EPISODES} == {}
+    per_pos = {i: sum(len(e) > i for e in episodes) for i in range(max(map(len, study)))}
+    assert {i: c for i, c in per_pos.items() if c < MIN_EPISODES} == {}
+    assert max(map(len, episodes)) <= ModelConfig().max_prompt_len
+    # the figures the pretrain step reports say the same
+    cov = P.coverage([" ".join(e) for e in episodes], sorted(_study_prompts()))
+    assert cov["words"]["covered"] == cov["words"]["needed"] == len(words)
+    assert cov["positions"]["covered"] == cov["positions"]["needed"] == 30
+    assert cov["words"]["min"] == min(per_word.values())
+
+
+def test_coverage_counts_episodes_per_word_and_position_and_names_the_shortfall():
+    # by hand: "a" in 3 episodes, "b" in 1, "c" in none; positions 0, 1, 2 reached by 3, 2, 0
+    cov = P.coverage(["a b", "a", "x a"], ["a b c"], min_count=2)
+    assert cov["episodes"] == 3
+    assert cov["words"] == {"needed": 3, "covered": 1, "min": 0, "below": {"b": 1, "c": 0}}
+    assert cov["positions"] == {"needed": 3, "covered": 2, "min": 0, "below": {"2": 0}}
+    assert "1/3 study words" in P.coverage_line(cov) and "below: b, c" in P.coverage_line(cov)
+
+
+def test_context_clauses_name_only_what_the_tasks_scene_holds():
+    """A clause is a true description: each scene item is one of the task's LIBERO objects
+    or fixtures (sim.tasks), and every object and fixture of the scene can be named."""
+    from stagejax.sim.tasks import TASKS
+
+    function_words = {"the", "with", "its", "and", "of", "on", "two", "back"}
+    for t, items in enumerate(P.SCENE_ITEMS):
+        names = [n.lower() for n in (*TASKS[t].objects, *TASKS[t].fixtures)]
+        for item in items:
+            content = [w for w in split_words(item) if w not in function_words]
+            assert any(w.rstrip("s") in n or w in n for w in content for n in names), (t, item)
+        for n in names:
+            assert any(w.rstrip("s") in n for item in items for w in split_words(item)
+                       if w not in function_words), (t, n)
+    # most prompts of a long enough corpus have a clause, some do not
+    prompts = _preset_episode_prompts("paper")
+    with_clause = sum(". " in p for p in prompts) / len(prompts)
+    assert 0.5 < with_clause < 0.95
+
+
+def test_pretrain_step_logs_and_writes_the_coverage_of_its_actual_corpus(tmp_path, monkeypatch):
+    """train_pretrain reads corpus.json's episodes (not a recomputation) and the run's tasks'
+    study prompts; training and saving are stubbed out (their own tests cover them)."""
+    from types import SimpleNamespace
+
+    from stagejax.config import get_preset
+    from stagejax.experiment import jobs
+    from stagejax.model import policy, train
+
+    cfg = get_preset("smoke")  # tasks 0 and 2
+    instructions = ["grasp the moka pot", "press the pressbutton on the stove. the scene has "
+                    "the frying pan, the moka pot and the stove with its pressbutton"]
+    rows = [{"task_id": 2, "instruction_id": i} for i in (0, 1, 1)]
+    (tmp_path / "corpus").mkdir()
+    (tmp_path / "corpus" / "corpus.json").write_text(json.dumps(
+        {"instructions": instructions, "episodes": rows}))
+    monkeypatch.setattr(P, "load_corpus", lambda *a, **k: SimpleNamespace(
+        instructions=tuple(instructions), phrases=((), ()), dataset=None, norm_stats=None))
+    monkeypatch.setattr(policy, "init", lambda *a, **k: {})
+    monkeypatch.setattr(policy, "trainable_mask", lambda *a, **k: {})
+    monkeypatch.setattr(train, "train", lambda *a, **k: "result")
+    monkeypatch.setattr(jobs, "save_checkpoint", lambda *a, **k: {"train_steps": 6})
+    logs = []
+    (tmp_path / "ckpt").mkdir()
+    info = jobs.train_pretrain(cfg, tmp_path / "corpus", tmp_path / "ckpt", snapshot=None,
+                               logs={}, log=logs.append)
+    assert info == {"train_steps": 6}
+    summary = json.loads((tmp_path / "ckpt" / jobs.PRETRAIN_SUMMARY).read_text())
+    cov = summary["corpus_coverage"]
+    assert summary["train_steps"] == 6 and cov["episodes"] == 3 and cov["tasks"] == [0, 2]
+    assert cov["annotation_sets"] == list(stages.ANNOTATION_SETS)
+    # by hand: "moka" in all three episodes, "pressbutton" in two, "soup" (task 0) in none;
+    # the study's longest prompt of tasks 0 and 2 is task 0's instruction + "Place the
+    # alphabet soup in the basket" (20 words); positions 0-3 are in three episodes, 4-19 in
+    # the two 23-word ones
+    below = cov["words"]["below"]
+    assert below["moka"] == 3 and below["pressbutton"] == 2 and below["soup"] == 0
+    assert cov["positions"]["needed"] == 20
+    assert cov["positions"]["below"] == {str(i): 3 if i < 4 else 2 for i in range(20)}
+    assert cov["min_count"] == 20 and cov["words"]["covered"] == 0
+    assert any(line.startswith("[pretrain] corpus coverage: 0/") for line in logs)

@@ -224,9 +224,34 @@ def train_logs(snapshot, jsonl_dir: Path | None = None, *, out: Path,
     return {"jsonl_path": jsonl, "tensorboard": tb}
 
 
+PRETRAIN_SUMMARY = "summary.json"  # in pretrain/ckpt: training figures, corpus coverage
+
+
+def corpus_coverage(cfg: StudyConfig, corpus_dir: Path) -> dict:
+    """How the corpus in `corpus_dir` (its corpus.json episodes) covers the words and token
+    positions of the run's study prompts (its tasks' instructions and TaskCtx / progress
+    prompts under every annotation set): `pretrain_corpus.coverage`."""
+    import json
+
+    from stagejax.data import pretrain_corpus
+    from stagejax.data.stages import ANNOTATION_SETS
+    from stagejax.errors import InputError
+
+    path = Path(corpus_dir) / "corpus.json"
+    try:
+        meta = json.loads(path.read_text())
+        texts = pretrain_corpus.corpus_json_prompts(meta)
+    except (OSError, ValueError, KeyError, IndexError, TypeError) as e:
+        raise InputError(f"{path}: cannot read the corpus episodes' prompts ({e})") from None
+    cov = pretrain_corpus.coverage(texts, pretrain_corpus.study_prompts(demo_tasks(cfg)))
+    return {**cov, "tasks": list(demo_tasks(cfg)), "annotation_sets": list(ANNOTATION_SETS)}
+
+
 def train_pretrain(cfg: StudyConfig, corpus_dir: Path, dest: Path, *, snapshot,
-                   logs: dict) -> dict:
-    """The source checkpoint: the policy pretrained on the corpus (`logs`: `train_logs`)."""
+                   logs: dict, log: Log = print) -> dict:
+    """The source checkpoint: the policy pretrained on the corpus (`logs`: `train_logs`).
+    Its summary.json holds the training figures and the corpus's coverage of the study's
+    words and positions (`corpus_coverage`), which is also logged before training."""
     import jax
 
     from stagejax.data import pretrain_corpus
@@ -234,6 +259,8 @@ def train_pretrain(cfg: StudyConfig, corpus_dir: Path, dest: Path, *, snapshot,
     from stagejax.model.interfaces import PromptTable
     from stagejax.model.tokenizer import Tokenizer
 
+    coverage = corpus_coverage(cfg, corpus_dir)
+    log(f"[pretrain] corpus coverage: {pretrain_corpus.coverage_line(coverage)}")
     corpus = pretrain_corpus.load_corpus(corpus_dir, horizon=cfg.data.horizon)
     tok = Tokenizer.build(tuple(corpus.instructions))
     prompts = PromptTable.build(tok, cfg.model, list(corpus.instructions), list(corpus.phrases))
@@ -245,8 +272,10 @@ def train_pretrain(cfg: StudyConfig, corpus_dir: Path, dest: Path, *, snapshot,
                          snapshot=snapshot, **logs)
     # Its interface: the LIBERO-10 prompts it is evaluated with (the selected set's phrases;
     # the pretraining corpus prompts are never LIBERO's).
-    return save_checkpoint(dest, result, cfg, tok, {"phase": "pretrain"}, src=None,
+    info = save_checkpoint(dest, result, cfg, tok, {"phase": "pretrain"}, src=None,
                            norm_stats=corpus.norm_stats)
+    art.atomic_write_json(Path(dest) / PRETRAIN_SUMMARY, {**info, "corpus_coverage": coverage})
+    return info
 
 
 def _train_on_demos(src: Sources, init_ckpt: Path, dest: Path, *, part: str, loss_name: str,

@@ -223,7 +223,7 @@ class Runner:
 
         def build(tmp):
             return jobs.train_pretrain(self.cfg, corpus_dir, tmp, snapshot=snap,
-                                       logs=self._logs(snap, tmp))
+                                       logs=self._logs(snap, tmp), log=self.log)
 
         folder, _ = self._step("pretrain", folder, key, build, snapshot=snap)
         return folder
