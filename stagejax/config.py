@@ -90,10 +90,12 @@ class DataConfig:
     # walks, so 0 by default; a swapped demo would teach the policy to act on object B while
     # the progress model is asked about object A.
     swap_prob: float = 0.0
-    # Stage annotation set (`data.stages.ANNOTATION_SETS`): "study" (one stage per subgoal
-    # plus "Retract arms", the study's Table 1 granularity) or "fine" (the experts' split,
-    # every pick apart from its place). The demos record the fine stages; the set only
-    # decides annotations.json. z keeps k_max = 6 whatever the set.
+    # Stage annotation set (`data.stages.ANNOTATION_SETS`): "study" (default: one stage per
+    # subgoal plus "Retract arms", task 2 as the paper's Table 1, task 9 in its six expert
+    # phases so that K_max = 6 as the paper says; a reconstruction), "subgoal" (one stage per
+    # subgoal in every task, K_tau <= 3) or "fine" (the experts' split, every pick apart
+    # from its place). The demos record the fine stages; the set only decides
+    # annotations.json. z keeps k_max = 6 whatever the set.
     annotations: str = "study"
 
 
@@ -248,6 +250,8 @@ def _cpu() -> StudyConfig:
     4-block DiT (the `paper` preset keeps the design's 32), 5 episodes per task and cell.
     Fewer tasks with more steps each: 10 demos a task, a 3,000-step source checkpoint and
     1,200 fine-tune steps at lr 3e-4 (150 steps over ten tasks learned nothing: every cell 0/10).
+    Its 28-episode pretraining corpus cannot hold every study word and token position in 20
+    episodes, as `paper`'s does (README, "What the source checkpoint's corpus teaches ...").
     """
     return StudyConfig(
         name="cpu",
