@@ -16,7 +16,9 @@ evaluation): wall time, compile time (JAX's compile events), peak device memory,
 steps/s; and writes it to benchmarks/results/protocol_<preset>_<device>.json with the card's
 name, and the same JSON to OUT/run.json, beside the CSVs, where `stagejax.run report` reads the
 date, card and wall time that head the README tables. The run's own output folder keeps
-OUT/timings.json and the CSVs and tables.
+OUT/timings.json and the CSVs and tables. The call that completes the run writes
+OUT/protocol_done.json last (its arguments, total wall, calls): `benchmarks/gpu_slot.py`'s
+signal that the run is done.
 """
 
 from __future__ import annotations
@@ -32,6 +34,8 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+DONE_MARKER = "protocol_done.json"  # written last by a call that completes the run
+HARD_EXIT = False  # as a script, SIGTERM ends the process at once (in-process callers: SystemExit)
 sys.path.insert(0, str(ROOT))
 
 
@@ -67,6 +71,7 @@ def main(argv=None) -> int:
                         "continuation always; add matched for the matched budget)")
     p.add_argument("--seeds", default=None,
                    help="the runner's --seeds (a list, or a count N < 101: 101*i, i = 1..N)")
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = p.parse_args(argv)
     arrangements = [a.strip() for a in args.arrangements.split(",") if a.strip()]
     from stagejax.experiment.runner import ARRANGEMENTS
@@ -96,6 +101,8 @@ def main(argv=None) -> int:
     from stagejax.experiment.artifacts import atomic_write_json
 
     ledger = json.loads(ledger_path.read_text()) if ledger_path.is_file() else {"calls": []}
+    done_path = out / DONE_MARKER
+    done_path.unlink(missing_ok=True)  # it speaks for the last call only
     cache = run.compilation_cache_dir()
     cache_files_before = _count_files(cache)
     common = ["--preset", preset, "--out", str(out)]
@@ -116,6 +123,12 @@ def main(argv=None) -> int:
         if _:
             print(f"protocol: stopped; {call['total_wall_s']} s recorded in {ledger_path}",
                   file=sys.stderr)
+            if HARD_EXIT:
+                # SystemExit raised while XLA compiles can be lost (a smoke piece stopped in
+                # the demos' compile ran on until SIGKILL); the ledger is written, so go now.
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os._exit(124)
             sys.exit(124)
 
     signal.signal(signal.SIGTERM, record)
@@ -168,6 +181,9 @@ def main(argv=None) -> int:
     atomic_write_json(dest, result)
     # Beside the CSVs too: `stagejax.run report` heads the README tables with it.
     atomic_write_json(out / "run.json", result)
+    # Last: the completion signal of benchmarks/gpu_slot.py (exit 0 alone could be anything).
+    atomic_write_json(done_path, {"argv": argv, "total_wall_s": result["total_wall_s"],
+                                  "calls": result["calls"], "time": prov["time"]})
 
     head = f"{'step':<34} {'wall s':>8} {'compile s':>9} {'peak GiB':>8} {'env st/s':>9} {'success':>9}"
     print(f"\nprotocol {preset} on {card} x{result['devices_used']}")
@@ -184,4 +200,5 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
+    HARD_EXIT = True
     sys.exit(main())

@@ -346,3 +346,37 @@ def test_pretrain_corpus_is_single_stage_subtasks(generated, tmp_path):
     assert len(starts) == info["episodes"]
     np.testing.assert_array_equal(np.asarray(ds.progress)[starts], 0.0)
     assert np.asarray(ds.prompt_id).max() == len(instr) - 1
+
+
+def test_demos_and_corpus_share_one_compiled_program(tmp_path):
+    """The corpus records in the demos' batch shape, so one recorder compiles its start and
+    chunk programs once for both steps (each used to compile its own)."""
+    from stagejax.data import pretrain_corpus as P
+
+    cfg = _cfg()
+    cfg = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, pretrain_demos_per_stage=1))
+    rec = _recorder(cfg)
+    sizes = []
+    run = rec.run
+    rec.run = lambda task_ids, *a, **kw: sizes.append(len(task_ids)) or run(task_ids, *a, **kw)
+    demos.generate_demos(cfg, tmp_path / "demos", tasks=[5, 9], recorder=rec, log=lambda s: None)
+    P.build_corpus(cfg, tmp_path / "corpus", tasks=[5, 9], recorder=rec, log=lambda s: None)
+    assert len(sizes) >= 4 and set(sizes) == {demos.batch_size(cfg)}
+    assert rec._chunk._cache_size() == 1 and rec._start._cache_size() == 1
+
+
+def test_runner_gives_the_demos_and_the_corpus_one_recorder(tmp_path, monkeypatch):
+    from stagejax.data import pretrain_corpus as P
+    from stagejax.experiment import jobs, runner
+
+    seen, made = [], []
+    monkeypatch.setattr(demos, "Recorder", lambda cfg, scene=None: made.append(1) or object())
+    monkeypatch.setattr(jobs.Sources, "scene", lambda self: None)
+    monkeypatch.setattr(demos, "generate_demos",
+                        lambda cfg, folder, tasks, log, recorder: seen.append(recorder))
+    monkeypatch.setattr(P, "build_corpus",
+                        lambda cfg, tmp, tasks, log, recorder: seen.append(recorder) or {})
+    r = runner.Runner(get_preset("smoke"), runner.RunOptions(out=tmp_path))
+    r.demos()
+    r.corpus()
+    assert len(seen) == 2 and seen[0] is seen[1] and made == [1]

@@ -44,12 +44,15 @@ def test_protocol_in_pieces_sums_every_call(tmp_path, monkeypatch):
     first = ledger["calls"][0]["total_wall_s"]
     assert first > 0 and "direct" in ledger["calls"][0]["wall_s"]
     assert not results.exists()
+    assert not (out / "protocol_done.json").exists()  # gpu_slot.py's signal: not done
 
     assert bench.main(args) == 2  # a non-empty folder needs --resume
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
     assert bench.main(args + ["--resume"]) == 0
     ledger = json.loads((out / "protocol_calls.json").read_text())
     assert [c["completed"] for c in ledger["calls"]] == [False, True]
+    done = json.loads((out / "protocol_done.json").read_text())
+    assert done["argv"] == args + ["--resume"] and done["calls"] == 2
     (result_file,) = results.glob("protocol_smoke_*.json")
     result = json.loads(result_file.read_text())
     assert result["calls"] == 2

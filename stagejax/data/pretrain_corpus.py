@@ -38,7 +38,9 @@ from stagejax.data.dataset import Dataset, Episode, NormStats, atomic_write_json
 from stagejax.data.stages import NUM_STAGES
 from stagejax.errors import InputError
 
-FORMAT = "stagejax-corpus/2"  # /2: templated prompts of its own (/1 used the stage phrases)
+# /2: templated prompts of its own (/1 used the stage phrases); /3: recorded in the demos'
+# batch shape (the same episodes, but XLA rounds the batched physics by batch width)
+FORMAT = "stagejax-corpus/3"
 _STREAM = 0xC0  # folds the corpus key away from the demo stream even if the seeds coincide
 _PROMPT_STREAM = 0xC1  # the template draws: a key stream of their own
 
@@ -177,8 +179,9 @@ def build_corpus(cfg, corpus_dir, tasks=None, log=print, recorder=None) -> dict:
             for r in demos_lib.run_tasks(rec, tasks[g:g + per], per_stage, 0, corpus_key(cfg),
                                          libero_eval=False, max_rounds=cfg.data.max_attempts,
                                          log=log, label="corpus",
-                                         # twice the need: a CPU pays for every env it steps
-                                         slots_per_task=2 * per_stage)]
+                                         # the demos' batch shape: one compiled program for
+                                         # both steps (a compile costs more than the extra envs)
+                                         slots_per_task=demos_lib.batch_size(cfg))]
     for tid, run in zip(tasks, runs):
         if len(SUBTASKS[tid]) != NUM_STAGES[tid]:
             raise InputError(f"task {tid}: pretrain_corpus.SUBTASKS has {len(SUBTASKS[tid])} "

@@ -67,6 +67,13 @@ class Sources:
 
         return self._cached("scene", lambda: sim.build_scene(self.cfg.sim))
 
+    def recorder(self):
+        """The experts' compiled recorder, one per process: the demos and the corpus run the
+        same program (same batch shape), so the second step neither retraces nor compiles."""
+        from stagejax.data import demos
+
+        return self._cached("recorder", lambda: demos.Recorder(self.cfg, scene=self.scene()))
+
     def finetune_data(self):
         """(Dataset, NormStats) of the fine-tuning demos (first data.demos_per_task per task)."""
         from stagejax.data import dataset

@@ -194,13 +194,15 @@ class Runner:
         def build(folder):
             from stagejax.data import demos
 
+            rec = self._sources().recorder()
             if tasks is not None:
-                demos.generate_demos(self.cfg, folder, tasks=list(tasks), log=self.log)
+                demos.generate_demos(self.cfg, folder, tasks=list(tasks), log=self.log,
+                                     recorder=rec)
                 missing = [t for t in every if not (folder / f"task{t}.npz").is_file()]
                 if missing:
                     self.log(f"[demos] tasks {list(tasks)} done; still missing {missing}")
                     return _PARTIAL
-            demos.generate_demos(self.cfg, folder, tasks=list(every), log=self.log)
+            demos.generate_demos(self.cfg, folder, tasks=list(every), log=self.log, recorder=rec)
 
         folder, _ = self._step("demos", self.folder("demos"), self.key("demos"), build,
                                in_place=True)
@@ -211,7 +213,7 @@ class Runner:
             from stagejax.data import pretrain_corpus
 
             return pretrain_corpus.build_corpus(self.cfg, tmp, tasks=list(jobs.demo_tasks(self.cfg)),
-                                                log=self.log)
+                                                log=self.log, recorder=self._sources().recorder())
 
         folder, _ = self._step("corpus", self.folder("corpus"), self.key("corpus"), build)
         return folder
