@@ -18,7 +18,9 @@ DONE markers), the run's wall so far (the ledger's sum) and the pieces.
 Done means: protocol.py exited 0 and wrote RUN_DIR/protocol_done.json for the same
 arguments. `--once` runs one piece (none if the run is already done) and exits 0 when done,
 75 (EX_TEMPFAIL: "call me again") when not; the loop exits 0 when done, 75 when `--budget` ran
-out first. A failing protocol (any other exit status) stops the driver with that status.
+out first. A failing protocol (any other exit status) stops the driver with that status, and
+three pieces in a row that neither finished a step nor wrote a training snapshot (a step
+whose compile and work outlast a piece: it would be redone forever) stop it with 4.
 
 `--wheels DIR`: if `import mujoco, mujoco.mjx, optax, gymnasium` fails, install DIR/*.whl with
 `pip install --no-index --no-deps --target SITE` (SITE: `--site`, default RUN_DIR + "-site")
@@ -48,6 +50,9 @@ EXIT_NOT_DONE = 75  # EX_TEMPFAIL
 DONE_MARKER = "protocol_done.json"  # written last by protocol.py when a call completes
 LEDGER = "protocol_calls.json"
 SLOT_LOG = "gpu_slot.log"
+STATE = "gpu_slot.json"  # pieces in a row without progress, for --once calls
+MAX_STALLED = 3  # then stop: the next piece would redo the same unfinished work
+EXIT_STALLED = 4
 COPIED = ("direct/episodes.csv", "continuation/episodes.csv", "matched/episodes.csv",
           "run.json", "timings.json", LEDGER, DONE_MARKER, SLOT_LOG)
 IMPORT_CHECK = "import mujoco, mujoco.mjx, optax, gymnasium"
@@ -113,6 +118,16 @@ def status(out: Path) -> str:
         csv = " +csv" if (out / arr / "episodes.csv").is_file() else ""
         parts.append(f"{arr} train {train} eval {ev}{csv}")
     return ", ".join(parts) or "nothing yet"
+
+
+def progress_mark(out: Path) -> tuple[int, float]:
+    """(complete step folders and demo task files, newest training snapshot's mtime): what
+    a piece that got somewhere changes (a training step keeps a snapshot about once a minute;
+    a piece that only compiled, or ran an evaluation it could not finish, changes neither)."""
+    done = len(glob.glob(str(out / "**" / "DONE.json"), recursive=True))
+    done += len(glob.glob(str(out / "demos" / "task*.npz")))
+    snaps = glob.glob(str(out / "**" / ".*.snapshot"), recursive=True)
+    return done, max((os.path.getmtime(p) for p in snaps), default=0.0)
 
 
 def ledger_wall(out: Path) -> tuple[float, int]:
@@ -251,7 +266,7 @@ def main(argv=None) -> int:
     log(f"run folder {out}, compilation cache {env['STAGEJAX_JAX_CACHE']}, pieces of "
         f"{_fmt(args.piece)}{'' if args.budget is None else f', budget {_fmt(args.budget)}'}")
 
-    pieces = 0
+    pieces, stalled = 0, 0
     while True:
         if is_done(out, protocol_args):  # e.g. a call after the one that finished
             report(out, dest, "already complete", 0, t_start)
@@ -261,16 +276,40 @@ def main(argv=None) -> int:
             log(f"budget: {_fmt(left)} left, less than a piece ({_fmt(args.piece)}); stopping")
             return EXIT_NOT_DONE
         pieces += 1
+        before = progress_mark(out)
         rc, wall = run_piece(base + protocol_args, env, args.piece, out, dest)
         if rc == 0 and not is_done(out, protocol_args):
             rc = 1  # exit 0 without the marker: not the protocol.py this driver knows
-        report(out, dest, f"piece {pieces} exit {rc} after {_fmt(wall)}", rc, t_start)
+        stalled = stalled_pieces(out, before, stalled if not args.once else None) if rc == 124 else 0
+        head = f"piece {pieces} exit {rc} after {_fmt(wall)}"
+        report(out, dest, head + (f" (no step finished or snapshot written: {stalled} piece(s) "
+                                  "in a row)" if stalled else ""), rc, t_start)
         if rc == 0:
             return 0
         if rc != 124:
             return rc
+        if stalled >= MAX_STALLED:
+            log(f"error: {stalled} pieces in a row ended without progress: the step in progress "
+                "(its compile and work) outlasts a piece. Use longer pieces, or cut the step: "
+                "e.g. --set train.eval_group_size=3 for the grouped evaluations")
+            return EXIT_STALLED
         if args.once:
             return EXIT_NOT_DONE
+
+
+def stalled_pieces(out: Path, before, count: int | None) -> int:
+    """Pieces in a row without progress (`progress_mark`), this one included; with `--once`
+    (count None) the count lives in RUN_DIR/gpu_slot.json between calls."""
+    state_path = out / STATE
+    if count is None:
+        try:
+            count = int(json.loads(state_path.read_text())["stalled"])
+        except (OSError, ValueError, KeyError):
+            count = 0
+    count = 0 if progress_mark(out) != before else count + 1
+    if (out / LEDGER).is_file():  # (protocol.py's own folder from then on)
+        state_path.write_text(json.dumps({"stalled": count}))
+    return count
 
 
 def report(out: Path, dest: Path, head: str, rc: int, t_start: float) -> None:

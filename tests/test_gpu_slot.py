@@ -9,8 +9,10 @@ import pytest
 
 from bench_loader import load_benchmark
 
-# Finishes on its N-th call (N from the pass-through `--set calls=N`); earlier calls wait for
-# SIGTERM and leave what protocol.py leaves: the ledger, timings.json, a step's DONE marker.
+# Finishes on its N-th call (N from the pass-through `--set calls=N`); earlier calls leave what
+# protocol.py leaves (the ledger, timings.json, a step's DONE marker), then exit 124 at once
+# with `--self-stop` (no race between the fake's start and a short piece on a loaded machine),
+# else wait for the driver's SIGTERM.
 FAKE = textwrap.dedent('''
     import json, os, signal, sys, time
     from pathlib import Path
@@ -32,6 +34,8 @@ FAKE = textwrap.dedent('''
     if n >= 2:
         (out / "demos").mkdir(exist_ok=True)
         (out / "demos" / "DONE.json").write_text("{}")
+    if n < need and "--self-stop" in argv:  # as if `timeout` had stopped it right here
+        sys.exit(124)
     if n < need:
         signal.signal(signal.SIGTERM, signal.SIG_IGN if ignore_term else
                       (lambda *_: sys.exit(124)))
@@ -52,8 +56,8 @@ def slot(tmp_path):
     fake.write_text(FAKE)
     mod = load_benchmark("gpu_slot")
 
-    def run(calls, *extra, dest="dest"):
-        return mod.main([str(tmp_path / dest), "--out", str(tmp_path / "run"), "--piece", "1.5",
+    def run(calls, *extra, dest="dest", piece="60"):
+        return mod.main([str(tmp_path / dest), "--out", str(tmp_path / "run"), "--piece", piece,
                          "--protocol-cmd", f"{sys.executable} {fake}",
                          "--set", f"calls={calls}", *extra])
     return mod, run, tmp_path
@@ -62,7 +66,7 @@ def slot(tmp_path):
 def test_loop_runs_pieces_until_done_and_copies_after_each(slot, capsys, monkeypatch):
     mod, run, tmp = slot
     monkeypatch.delenv("STAGEJAX_JAX_CACHE", raising=False)
-    assert run(3) == 0
+    assert run(3, "--self-stop") == 0
     assert (tmp / "run" / "cache_env").read_text() == str(tmp / "run-jaxcache")
     lines = [l for l in capsys.readouterr().out.splitlines() if l.startswith("[gpu_slot] piece")]
     assert len(lines) == 3
@@ -83,14 +87,14 @@ def test_loop_runs_pieces_until_done_and_copies_after_each(slot, capsys, monkeyp
         ["fake call 1", "fake call 2", "fake call 3"]
     assert not [p for p in dest.rglob(".*")]  # no temp file left behind
     # The run is done: another call runs no piece and says so.
-    assert run(3) == 0
+    assert run(3, "--self-stop") == 0
     assert "already complete" in capsys.readouterr().out
     assert len(json.loads((tmp / "run" / "protocol_calls.json").read_text())["calls"]) == 3
 
 
 def test_once_runs_one_piece_per_call(slot, capsys):
     mod, run, tmp = slot
-    codes = [run(2, "--once", dest=f"d{i}") for i in range(3)]
+    codes = [run(2, "--once", "--self-stop", dest=f"d{i}") for i in range(3)]
     assert codes == [mod.EXIT_NOT_DONE, 0, 0]
     out = capsys.readouterr().out
     assert out.count("fake call") == 2 and "already complete" in out
@@ -109,20 +113,39 @@ def test_other_arguments_make_another_run(slot):
     assert not mod.is_done(tmp / "run", marker["argv"][:-1] + ["calls=2"])
 
 
-def test_budget_stops_before_a_piece_that_cannot_fit(slot, capsys):
+def test_a_piece_is_stopped_by_sigterm_and_the_budget_stops_the_next(slot, capsys):
     mod, run, tmp = slot
-    assert run(5, "--budget", "2") == mod.EXIT_NOT_DONE  # 1.5 s fits once, not twice
+    assert run(5, "--budget", "5", piece="4") == mod.EXIT_NOT_DONE  # 4 s fits once, not twice
     out = capsys.readouterr().out
-    assert out.count("fake call") == 1 and "less than a piece" in out
+    pieces = [l for l in out.splitlines() if l.startswith("[gpu_slot] piece")]
+    assert len(pieces) == 1 and "piece 1 exit 124" in pieces[0]
+    assert "less than a piece" in out
 
 
 def test_a_piece_that_ignores_sigterm_is_killed(slot, monkeypatch):
     mod, run, tmp = slot
     monkeypatch.setattr(mod, "KILL_AFTER", 0.5)
-    assert run(2, "--once", "--ignore-term") == mod.EXIT_NOT_DONE
+    assert run(2, "--once", "--ignore-term", piece="2") == mod.EXIT_NOT_DONE
 
 
 def test_piece_longer_than_nine_minutes_is_refused(slot):
     mod, _, tmp = slot
     with pytest.raises(SystemExit):
         mod.main([str(tmp / "dest"), "--piece", "541"])
+
+
+def test_pieces_without_progress_stop_the_driver(slot, capsys):
+    """The fake's only step folder appears in its 2nd call; then nothing changes, so pieces
+    3, 4 and 5 make no progress, and the driver stops rather than redo them forever."""
+    mod, run, tmp = slot
+    assert run(10, "--self-stop") == mod.EXIT_STALLED
+    out = capsys.readouterr().out
+    assert out.count("fake call") == 5 and "3 piece(s) in a row" in out
+    pieces = [l for l in out.splitlines() if l.startswith("[gpu_slot] piece")]
+    assert "(no step finished" in pieces[0] and "(no step finished" not in pieces[1]
+    # The same count carries over between --once calls (RUN_DIR/gpu_slot.json).
+    for f in (tmp / "run").iterdir():
+        if f.is_file():
+            f.unlink()
+    codes = [run(10, "--once", "--self-stop", dest=f"d{i}") for i in range(3)]
+    assert codes == [mod.EXIT_NOT_DONE, mod.EXIT_NOT_DONE, mod.EXIT_STALLED]
