@@ -48,13 +48,13 @@ from stagejax.data import annotations as ann_lib
 from stagejax.data import demos as demos_lib
 from stagejax.config import ModelConfig
 from stagejax.data.dataset import Dataset, Episode, NormStats, atomic_write_json, from_episodes
-from stagejax.data.stages import ANNOTATION_SETS, NUM_STAGES
+from stagejax.data.stages import ANNOTATION_SETS, NUM_STAGES, split_words
 from stagejax.errors import InputError
-from stagejax.model.tokenizer import split_words
 
-# /3: the study's words in other sentences, and context clauses (/2: templated prompts of
-# its own that avoided the study's words; /1 used the stage phrases)
-FORMAT = "stagejax-corpus/3"
+# /4: recorded in the demos' batch shape (the same episodes, but XLA rounds the batched
+# physics by batch width); /3: the study's words in other sentences, and context clauses;
+# /2: templated prompts of its own that avoided the study's words; /1 used the stage phrases
+FORMAT = "stagejax-corpus/4"
 _STREAM = 0xC0  # folds the corpus key away from the demo stream even if the seeds coincide
 _PROMPT_STREAM = 0xC1  # the template draws: a key stream of their own
 
@@ -375,8 +375,9 @@ def build_corpus(cfg, corpus_dir, tasks=None, log=print, recorder=None) -> dict:
             for r in demos_lib.run_tasks(rec, tasks[g:g + per], per_stage, 0, corpus_key(cfg),
                                          libero_eval=False, max_rounds=cfg.data.max_attempts,
                                          log=log, label="corpus",
-                                         # twice the need: a CPU pays for every env it steps
-                                         slots_per_task=2 * per_stage)]
+                                         # the demos' batch shape: one compiled program for
+                                         # both steps (a compile costs more than the extra envs)
+                                         slots_per_task=demos_lib.batch_size(cfg))]
     for tid, run in zip(tasks, runs):
         if len(SUBTASKS[tid]) != NUM_STAGES[tid]:
             raise InputError(f"task {tid}: pretrain_corpus.SUBTASKS has {len(SUBTASKS[tid])} "

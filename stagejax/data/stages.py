@@ -62,6 +62,7 @@ change with the annotation.
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 
 import numpy as np
@@ -69,6 +70,15 @@ import numpy as np
 from stagejax.errors import AnnotationError, ConfigError
 
 K_MAX = 6
+
+
+_WORD = re.compile(r"[a-z0-9]+|[^\sa-z0-9]")  # words, and each punctuation mark on its own
+
+
+def split_words(text: str) -> list[str]:
+    """Lowercase, then split into words and single punctuation marks: the tokenizer's words
+    (`model.tokenizer` encodes them); here so that the data layer can count words too."""
+    return _WORD.findall(text.lower())
 
 # The experts' fine stages (also the "fine" annotation set). `stage_k` of `data.experts` is
 # a one-based index into these; a demo may do two independent subgoals in the other order

@@ -13,24 +13,17 @@ from __future__ import annotations
 import hashlib
 import json
 import pathlib
-import re
 from dataclasses import dataclass
 
 import numpy as np
 
-from stagejax.data.stages import all_phrases
+from stagejax.data.stages import all_phrases, split_words  # split_words: re-exported
 from stagejax.errors import InputError
 
 PAD_ID = 0
 UNK_ID = 1
 _SPECIALS = ("<pad>", "<unk>")
-_WORD = re.compile(r"[a-z0-9]+|[^\sa-z0-9]")  # words, and each punctuation mark on its own
 _REFERENCE = pathlib.Path("/work/shared/libero10/reference.json")
-
-
-def split_words(text: str) -> list[str]:
-    """Lowercase, then split into words and single punctuation marks."""
-    return _WORD.findall(text.lower())
 
 
 def task_languages() -> tuple[str, ...]:
