@@ -39,6 +39,18 @@ def test_check_config_uses_the_fine_oracle_and_its_own_budget():
     assert ccfg.rollout.pointer == "learned"
 
 
+def test_step0_is_the_runs_own_evaluation_at_the_checks_episodes():
+    # the direct fine-tune's start, judged as its cells are: the run's tasks, LIBERO's
+    # 520-step horizon and goal, not the sub-task check's budget or oracle
+    from stagejax import config as C
+
+    cfg = C.get_preset("paper")
+    scfg = source_quality.step0_config(cfg)
+    assert scfg.rollout.max_steps == 520 and scfg.rollout.tasks == cfg.rollout.tasks
+    assert scfg.data.annotations == cfg.data.annotations
+    assert scfg.rollout.episodes_per_task == cfg.rollout.source_check_episodes
+
+
 def _original_rates(per_task_successes, per_task=10):
     """successes[iface][run]: Original gets per_task_successes[t] of task t in every run."""
     flat = set()
@@ -78,12 +90,17 @@ def test_report_shows_the_source_check_and_target(tmp_path):
     result = {"format": source_quality.FORMAT, "mean_success": 0.25, "episodes_per_task": 4,
               "max_steps": 160, "per_task": {"0": {"prompt": "reach for the soup",
                                                    "episodes": 4, "successes": 1,
-                                                   "success_rate": 0.25}}}
+                                                   "success_rate": 0.25}},
+              "step0": {"max_steps": 520, "episodes_per_task": 4, "mean_success": 0.25,
+                        "per_task": {"0": {"episodes": 4, "successes": 1},
+                                     "2": {"episodes": 4, "successes": 1}}}}
     (q / source_quality.FILE).write_text(json.dumps(result))
     report.build(run / "direct", plots=False)
     text = (run / "direct" / "report.md").read_text()
     assert "Learning target met" in text
     assert "## Source checkpoint" in text and "reach for the soup" in text and "1/4" in text
+    assert "Step 0 of the direct fine-tune" in text and "within 520 steps" in text
+    assert "25% (task 0 1/4, task 2 1/4)" in text
     (q / source_quality.FILE).write_text(json.dumps({"format": source_quality.FORMAT}))
     with pytest.raises(InputError, match="source_quality.json.*per_task"):
         report.build(run / "direct", plots=False)

@@ -134,7 +134,7 @@ SPECS = {
                        "data": ["tasks", "horizon"],
                        "rollout": ["action_stride", "progress_stride", "min_stage_frames",
                                    "rollout_seed", "lanes", "source_check_episodes",
-                                   "source_check_steps"]},
+                                   "source_check_steps", "tasks", "max_steps"]},
 }
 
 
@@ -168,7 +168,9 @@ def step_key(cfg: StudyConfig, step: str, *, arrangement: str | None = None,
         # code (another keep rule, other prompts) is rebuilt, not silently reused.
         return artifact_key(cfg, SPECS[step], format=fmt[step])
     if step == "source_quality":
-        return artifact_key(cfg, SPECS[step], {"pretrain": hash_key(key("pretrain"))},
+        # step 0 reads the demos' norm stats too
+        return artifact_key(cfg, SPECS[step], {"pretrain": hash_key(key("pretrain")),
+                                               "demos": hash_key(key("demos"))},
                             format=fmt["source_quality"])
     if step == "pretrain":
         return artifact_key(cfg, SPECS[step], {"corpus": hash_key(key("corpus"))},

@@ -363,13 +363,16 @@ def check_source(src: Sources, source: Path, corpus_dir: Path, dest: Path, *, lo
     """OUT/pretrain/quality's files: the source checkpoint on its own first sub-tasks."""
     from stagejax.model import checkpoint
 
-    res = source_quality.measure(src.scene(), checkpoint.load_pretrained(source), corpus_dir,
-                                 src.cfg, log=log)
+    ckpt = checkpoint.load_pretrained(source)
+    res = source_quality.measure(src.scene(), ckpt, corpus_dir, src.cfg, log=log)
+    res["step0"] = source_quality.measure_step0(src.scene(), ckpt, src.task_prompts(ckpt.tokenizer),
+                                                src.norm_stats(), src.cfg, log=log)
     art.atomic_write_json(Path(dest) / source_quality.FILE, res)
     art.atomic_write_text(Path(dest) / "source_quality.md", source_quality.markdown(res))
     log(f"[source check] first sub-task done in {res['mean_success']:.0%} of "
-        f"{sum(v['episodes'] for v in res['per_task'].values())} episodes")
-    return {"mean_success": res["mean_success"]}
+        f"{sum(v['episodes'] for v in res['per_task'].values())} episodes; the whole task at "
+        f"step 0 (Original) in {res['step0']['mean_success']:.0%}")
+    return {"mean_success": res["mean_success"], "step0_success": res["step0"]["mean_success"]}
 
 
 # ---------------------------------------------------------------------------------------

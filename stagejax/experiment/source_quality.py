@@ -11,6 +11,12 @@ when the oracle's "fine" stage predicate of stage 1 holds at a progress request
 
 Only the first sub-task is measured: the later ones start from mid-task states that LIBERO's
 fixed states do not provide.
+
+Step 0 (`measure_step0`): the same weights as the direct fine-tune's first step sees them,
+Original on the study's own instructions with the demos' norm stats, the whole task within
+LIBERO's horizon from the same states, judged by LIBERO's goal. It says how far from the
+study's starting point the direct arrangement begins (issue 24 item 2): GR00T's source has
+never done a LIBERO-10 task, this one has done their sub-tasks in the same scenes.
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ from pathlib import Path
 
 import numpy as np
 
-FORMAT = "stagejax-source-quality/1"
+FORMAT = "stagejax-source-quality/2"  # /2: + step 0 (Original, full task)
 FILE = "source_quality.json"
 ORACLE_SET = "fine"  # its stage 1 is each task's first expert sub-task, as in the corpus
 
@@ -94,6 +100,35 @@ def measure(scene, source, corpus_dir, cfg, *, log=None) -> dict:
             "mean_success": round(float(reached.mean()), 4), "per_task": per_task}
 
 
+def step0_config(cfg):
+    """The run's own evaluation (tasks, horizon, pointer, seed), at the check's episodes."""
+    return dataclasses.replace(cfg, rollout=dataclasses.replace(
+        cfg.rollout, episodes_per_task=cfg.rollout.source_check_episodes))
+
+
+def measure_step0(scene, source, prompts, norm_stats, cfg, *, log=None) -> dict:
+    """Original's full-task success of the source's weights (see module doc).
+
+    prompts: the run's PromptTable under the source's tokenizer (the study's instructions);
+    norm_stats: the demos' (the fine-tune's) normalisation."""
+    from stagejax.rollout import evaluation
+
+    ccfg = step0_config(cfg)
+    agent = evaluation.Agent(policy_params=source.params, progress_params=source.params,
+                             interface="original", prompts=prompts, norm_stats=norm_stats)
+    records = evaluation.evaluate(scene, agent, ccfg, log=log, label="source step 0")
+    ok = np.asarray(records.success, bool)
+    tid = np.asarray(records.task_id)
+    return {"what": "source checkpoint's weights as the direct fine-tune's step 0: Original on "
+                    "the study's instructions, the whole task, LIBERO's goal and horizon",
+            "max_steps": ccfg.rollout.max_steps,
+            "episodes_per_task": ccfg.rollout.episodes_per_task,
+            "mean_success": round(float(ok.mean()), 4),
+            "per_task": {str(t): {"episodes": int((tid == t).sum()),
+                                  "successes": int(ok[tid == t].sum())}
+                         for t in sorted(set(tid.tolist()))}}
+
+
 def markdown(result: dict) -> str:
     """A table of the check for the report."""
     from stagejax.sim.tasks import TASKS
@@ -106,6 +141,13 @@ def markdown(result: dict) -> str:
     for t, row in result["per_task"].items():
         lines.append(f"| {t} | {TASKS[int(t)].language} | {row['prompt']} | "
                      f"{row['successes']}/{row['episodes']} |")
+    step0 = result.get("step0")
+    if step0:
+        per = ", ".join(f"task {t} {v['successes']}/{v['episodes']}"
+                        for t, v in step0["per_task"].items())
+        lines += ["", f"Step 0 of the direct fine-tune (the source's weights, Original on the "
+                      f"study's instructions, the whole task within {step0['max_steps']} steps, "
+                      f"LIBERO's goal): {step0['mean_success']:.0%} ({per})."]
     return "\n".join(lines) + "\n"
 
 
