@@ -1,10 +1,13 @@
 """Scripted-expert success per task on sampled training states and LIBERO's fixed states.
 
-    python benchmarks/experts.py [--n 50] [--tasks 0,1,...] [--preset paper] [--trace] [--set sim.physics_dt=0.01]
+    python benchmarks/experts.py [--n 50] [--tasks 0,1,...] [--preset paper] [--trace] [--phases] [--set sim.physics_dt=0.01]
 
-Runs every requested task through one compiled, batched rollout (task id traced), prints a
-table and writes benchmarks/results/experts.json. `--trace` also prints, for failed episodes,
-the phase sequence and the goal terms, which is how the plans were tuned.
+Runs every requested task through one compiled, batched rollout (task id traced) at the
+preset's expert pace (`data.expert_*`), prints a table and writes
+benchmarks/results/experts.json: per task and set the success, the mean and longest demo
+length (steps until the expert is done) and the longest first stage (what
+`rollout.source_check_steps` must cover). `--trace` also prints, for failed episodes, the phase
+sequence, which is how the plans were tuned.
 """
 
 from __future__ import annotations
@@ -29,6 +32,8 @@ def main(argv=None):
     ap.add_argument("--preset", default="auto")
     ap.add_argument("--steps", type=int, default=0)
     ap.add_argument("--trace", action="store_true")
+    ap.add_argument("--phases", action="store_true",
+                    help="also print each task's mean steps per phase (where a demo's time goes)")
     ap.add_argument("--batch", type=int, default=0,
                     help="episodes per call (0: all at once). On a 2-core CPU use <= 4: jaxlib's "
                          "batched LAPACK Cholesky (MJX implicitfast) can deadlock XLA's CPU pool")
@@ -67,7 +72,10 @@ def main(argv=None):
     inits = jax.tree.map(lambda *x: jnp.concatenate(x), *inits)
     keys = jnp.concatenate(keys)
     tids = jnp.asarray(tids, jnp.int32)
-    run = jax.jit(X.rollout_fn(scene, plans, steps))
+    params = X.expert_params(cfg.data)
+    print(f"expert pace: speed {params.speed_range}, rotation {params.rot_speed}, dwell x{params.dwell_scale}, "
+          f"timeouts x{params.timeout_scale:.2f}", flush=True)
+    run = jax.jit(X.rollout_fn(scene, plans, steps, params))
     t1 = time.perf_counter()
     B = len(sets)
     bs = args.batch or B
@@ -85,24 +93,44 @@ def main(argv=None):
     tids_np = np.asarray(tids)
     ok = np.asarray(r.ever_success)
     final_ok = np.asarray(r.success)[np.arange(B), np.minimum(np.asarray(r.length), steps) - 1]
+    length = np.asarray(r.length)
+    # steps of the first (fine) stage: the expert's first sub-task, the source check's unit
+    stage1 = (np.asarray(r.stage) == 1).sum(1)
     rows = []
     print(f"{'task':>4} {'sampled':>8} {'libero':>7} {'final_s':>8} {'final_l':>8} {'len_s':>6} {'len_l':>6} "
-          f"{'swap%':>6}")
+          f"{'max_len':>7} {'max_st1':>7} {'swap%':>6}")
     for t in tasks:
         row = {"task_id": t, "task": sim.TASKS[t].language}
         for name in ("sampled", "libero"):
             m = (tids_np == t) & (sets == name)
             row[f"success_{name}"] = float(ok[m].mean())
             row[f"final_success_{name}"] = float(final_ok[m].mean())
-            row[f"mean_length_{name}"] = float(np.asarray(r.length)[m].mean())
-            row[f"done_{name}"] = float((np.asarray(r.length)[m] < steps).mean())
+            row[f"mean_length_{name}"] = float(length[m].mean())
+            row[f"max_length_{name}"] = int(length[m].max())
+            row[f"max_stage1_length_{name}"] = int(stage1[m].max())
+            row[f"done_{name}"] = float((length[m] < steps).mean())
             row[f"n_{name}"] = int(m.sum())
         row["swapped_fraction"] = float(np.asarray(r.variant)[tids_np == t].mean())
         rows.append(row)
         print(f"{t:>4} {row['success_sampled']:>8.2f} {row['success_libero']:>7.2f} "
               f"{row['final_success_sampled']:>8.2f} {row['final_success_libero']:>8.2f} "
               f"{row['mean_length_sampled']:>6.0f} {row['mean_length_libero']:>6.0f} "
+              f"{max(row['max_length_sampled'], row['max_length_libero']):>7} "
+              f"{max(row['max_stage1_length_sampled'], row['max_stage1_length_libero']):>7} "
               f"{100 * row['swapped_fraction']:>5.0f}%", flush=True)
+    # the tasks' mean length, each task weighted alike (LIBERO-10: 50 demos a task)
+    mean_length = {name: float(np.mean([row[f"mean_length_{name}"] for row in rows]))
+                   for name in ("sampled", "libero")}
+    print(f"mean length over tasks {','.join(map(str, tasks))}: sampled {mean_length['sampled']:.1f}, "
+          f"libero {mean_length['libero']:.1f}; longest {int(length.max())}", flush=True)
+    if args.phases:
+        ph = np.asarray(r.phase)
+        for t in tasks:
+            m = tids_np == t
+            within = np.arange(steps)[None, :] < length[m][:, None]
+            counts = [((ph[m] == p) & within).sum(1).mean() for p in range(len(names[t]))]
+            print(f"task {t} steps per phase: " + " ".join(
+                f"{p}:{names[t][p]}={c:.1f}" for p, c in enumerate(counts) if c > 0), flush=True)
     if args.trace:
         ph, stg = np.asarray(r.phase), np.asarray(r.stage)
         for b in range(B):
@@ -120,6 +148,9 @@ def main(argv=None):
     with open(tmp, "w") as f:
         json.dump({"preset": cfg.name, "n": args.n, "steps": steps, "device": str(jax.devices()[0]),
                    "seconds": t2 - t0, "set": args.set,
+                   "expert": {"speed_range": list(params.speed_range), "rot_speed": params.rot_speed,
+                              "dwell_scale": params.dwell_scale, "timeout_scale": params.timeout_scale},
+                   "mean_length": mean_length, "max_length": int(length.max()),
                    "sim": to_dict(cfg.sim), "tasks": rows}, f, indent=1)
     os.replace(tmp, args.out)
     return rows

@@ -95,6 +95,20 @@ class DataConfig:
     # every pick apart from its place). The demos record the fine stages; the set only
     # decides annotations.json. z keeps k_max = 6 whatever the set.
     annotations: str = "study"
+    # The scripted experts' pace (data.experts.machine.ExpertParams). LIBERO-10's 500 human
+    # demos average 276 steps; the plans' tuned pace gives about 130, which makes the 520-step
+    # horizon and the pointer's 15-frame minimum and 8-step stride a larger share of each
+    # stage than in LIBERO. The study's pace is a teleoperator's: slower moves and rotation,
+    # and longer dwells at grasps and releases (phase timeouts stretch with it).
+    expert_speed_range: tuple[float, ...] = (0.22, 0.37)  # per-demo scale of the phase speeds
+    expert_rot_speed: float = 0.3  # max |rotation action|
+    expert_dwell_scale: float = 3.0  # x the grasp and release phases' waits
+
+
+# The plans' own fast pace (= ExpertParams' defaults; ~130-step demos, half LIBERO's): the CPU
+# presets keep it, since a CPU pays for every control step of the demos and the corpus.
+FAST_EXPERT_PACE = {"expert_speed_range": (0.5, 0.85), "expert_rot_speed": 0.6,
+                    "expert_dwell_scale": 1.0}
 
 
 @dataclass(frozen=True)
@@ -236,7 +250,8 @@ def _cpu() -> StudyConfig:
     that a 2-core CPU runs `direct` in about 45 minutes and Original learns something.
 
     Not the study's scale (see PRESET_ABOUT): tasks 2 and 5 only, 32x32 cameras, width 64, a
-    4-block DiT (the `paper` preset keeps the design's 32), 5 episodes per task and cell.
+    4-block DiT (the `paper` preset keeps the design's 32), 5 episodes per task and cell, and
+    the experts' fast pace (FAST_EXPERT_PACE: demos about half as long as `paper`'s).
     Fewer tasks with more steps each: 10 demos a task, a 3,000-step source checkpoint and
     1,200 fine-tune steps at lr 3e-4 (150 steps over ten tasks learned nothing: every cell 0/10).
     """
@@ -244,7 +259,7 @@ def _cpu() -> StudyConfig:
         name="cpu",
         camera=CameraConfig(resolution=32),
         data=DataConfig(demos_generated=12, demos_per_task=10, pretrain_demos_per_stage=4,
-                        tasks=(2, 5), tasks_per_batch=1, expert_eval_episodes=12),
+                        tasks=(2, 5), tasks_per_batch=1, expert_eval_episodes=12, **FAST_EXPERT_PACE),
         model=ModelConfig(width=64, heads=4, encoder_layers=1, dit_layers=4, patch=8),
         train=TrainConfig(
             batch_size=32, lr=3e-4, pretrain_steps=3000, progress_steps=200, direct_steps=1200,
@@ -258,14 +273,13 @@ def _cpu() -> StudyConfig:
 
 
 def _smoke() -> StudyConfig:
-    """CI-sized: every stage of the pipeline, tiny everything."""
+    """CI-sized: every stage of the pipeline, tiny everything (the experts' fast pace)."""
     return StudyConfig(
         name="smoke",
         sim=SimConfig(max_episode_steps=48),
         camera=CameraConfig(resolution=16),
         data=DataConfig(demos_generated=2, demos_per_task=2, pretrain_demos_per_stage=1, tasks=(0, 2),
-                        tasks_per_batch=1,
-                        expert_eval_episodes=2),
+                        tasks_per_batch=1, expert_eval_episodes=2, **FAST_EXPERT_PACE),
         model=ModelConfig(width=32, heads=2, encoder_layers=1, top_layers=4, dit_layers=4,
                           patch=8, max_prompt_len=32),
         train=TrainConfig(batch_size=8, pretrain_steps=6, progress_steps=4, direct_steps=4,
@@ -278,11 +292,12 @@ def _smoke() -> StudyConfig:
 PRESETS = {"smoke": _smoke, "cpu": _cpu, "paper": _paper}
 # What each preset is, for the tables' headers: only `paper` is the study's protocol.
 PRESET_ABOUT = {
-    "smoke": "a CI-sized pass through every step (2 tasks, tiny model, a few training steps); "
-             "its numbers mean nothing",
+    "smoke": "a CI-sized pass through every step (2 tasks, tiny model, a few training steps, "
+             "the experts' fast pace); its numbers mean nothing",
     "cpu": "a 2-core-CPU check of the whole protocol on tasks 2 and 5 only, with 32x32 "
-           "cameras, width 64 and a 4-block DiT; not the study's scale (the `paper` preset "
-           "is: 10 tasks, 64x64, the 32-block DiT, 500 episodes per cell)",
+           "cameras, width 64, a 4-block DiT and the experts' fast pace (demos about half "
+           "LIBERO's length); not the study's scale (the `paper` preset is: 10 tasks, 64x64, "
+           "the 32-block DiT, teleoperator-paced demos, 500 episodes per cell)",
     "paper": "the study's protocol: 10 tasks, 50 episodes per task, 3 seeds",
 }
 

@@ -92,7 +92,7 @@ class FakeExpert(NamedTuple):
 
 def _make_fake_experts():
     ex = types.SimpleNamespace()
-    ex.init = lambda plans, task_id, key, priv, swap_prob=0.0: FakeExpert(
+    ex.init = lambda plans, task_id, key, priv, params=None: FakeExpert(
         jnp.int32(1), jax.random.uniform(key, (), minval=0.2, maxval=0.4), jnp.bool_(False))
 
     def act(plans, task_id, st, priv, rs):

@@ -8,6 +8,8 @@ for the subgoal orders that may be swapped, "Pick up X" (2j-1) is directly follo
 "Place X" (2j). The canonical variant is exactly 1, 2, ..., K_tau (non-decreasing).
 """
 
+import dataclasses
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -173,7 +175,7 @@ def test_act_is_pure_vmappable_and_batch_invariant(plans):
 def test_variety_across_keys(plans):
     p = _fake_priv(0)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(1), i))(jnp.arange(64))
-    init = jax.jit(jax.vmap(lambda t, k: X.init(plans, t, k, p, swap_prob=0.5), in_axes=(None, 0)))
+    init = jax.jit(jax.vmap(lambda t, k: X.init(plans, t, k, p, dataclasses.replace(X.EXPERT, swap_prob=0.5)), in_axes=(None, 0)))
     s0 = init(jnp.int32(0), keys)
     s2 = init(jnp.int32(2), keys)
     var0 = np.asarray(s0.variant)
@@ -197,6 +199,68 @@ def test_build_plans_rejects_a_plan_that_skips_a_stage(scene, monkeypatch):
     monkeypatch.setattr(X, "task_plans", broken)
     with pytest.raises(ValueError, match="task 5"):
         X.build_plans(scene)
+
+
+def _kinematic_episode(plans, task_id, params, steps=505):
+    """One expert episode in a kinematic world (no physics): the hand moves exactly as
+    commanded, a closed hand near a box takes it along, an open hand lets go. Returns per
+    step (phase, steps in the phase after it, the phase's timeout, the next phase, done) and
+    the final state."""
+    from stagejax.data.experts.view import N_POINTS, N_SLOT, P_BOX, P_ROOT
+
+    p0 = _fake_priv(task_id)
+    rest = X.make_view(p0).points[2 * N_SLOT:]
+
+    def view(eef, quat, boxes, attached):
+        held = jnp.arange(N_SLOT) == attached
+        return X.View(eef_pos=eef, eef_quat=quat, points=jnp.concatenate([boxes, boxes, rest]),
+                      yaws=jnp.zeros((N_POINTS, 3)), held=jnp.concatenate([held, held, jnp.zeros(N_POINTS - 2 * N_SLOT, bool)]),
+                      fixture_q=jnp.zeros(5))
+
+    @jax.jit
+    def run(key):
+        w0 = (p0.eef_pos, p0.eef_quat, p0.slot_center, jnp.int32(-1))
+        st0 = X.init_state(plans, task_id, key, view(*w0), params)
+
+        def body(c, _):
+            (eef, quat, boxes, att), st = c
+            a, st1, _, _ = X.step_expert(plans, task_id, st, view(eef, quat, boxes, att))
+            d = a[:3] * params.pos_scale
+            quat = X.quat_mul(X.axis_angle_to_quat(a[3:6] * params.rot_scale), quat)
+            near = jnp.linalg.norm(boxes - eef, axis=1) < 0.05
+            att = jnp.where(a[6] > 0, jnp.where(att >= 0, att, jnp.where(near.any(), jnp.argmax(near), -1)), -1)
+            boxes = jnp.where((jnp.arange(N_SLOT) == att)[:, None], boxes + d, boxes)
+            return ((eef + d, quat, boxes, att), st1), (st.phase, st.t_phase + 1, st.limit[st.phase], st1.phase, st1.done)
+
+        (_, st), rec = jax.lax.scan(body, (w0, st0), None, length=steps)
+        return st, rec
+
+    return run(jax.random.PRNGKey(3))
+
+
+@pytest.mark.parametrize("task_id", [0, 5])
+def test_paper_pace_is_slower_and_no_phase_runs_out_of_time(plans, task_id):
+    """The `paper` pace (teleoperator-like) makes a demo about twice as long as the plans'
+    tuned pace (`cpu`), and its longer moves and dwells still end on their targets, not on
+    the phases' timeouts (which stretch with the pace)."""
+    from stagejax.config import get_preset
+
+    out = {}
+    for name in ("cpu", "paper"):
+        prm = X.expert_params(get_preset(name).data)
+        st, rec = _kinematic_episode(plans, task_id, prm)
+        phase, t_phase, limit, nxt, done = map(np.asarray, rec)
+        assert done.any(), name
+        assert int(st.retries) == 0, name  # every grasp took the object
+        exits = nxt != phase
+        assert not (exits & (t_phase >= limit)).any(), (name, phase[exits & (t_phase >= limit)])
+        out[name] = int(done.argmax()) + 1, phase, t_phase, prm
+    (n_cpu, *_), (n_paper, phase, t_phase, prm) = out["cpu"], out["paper"]
+    assert 1.8 * n_cpu < n_paper <= 505, (n_cpu, n_paper)
+    # the grasp and release phases (the only ones with waits) dwell dwell_scale times longer
+    waits = np.asarray(plans.min_steps[task_id, 0])
+    for p in np.flatnonzero(waits):
+        assert t_phase[phase == p].max() >= prm.dwell_scale * waits[p], p
 
 
 @pytest.mark.slow

@@ -238,7 +238,7 @@ def expert_walk():
 
     def one(task_id, init, key):
         s0 = sim.reset(scene, task_id, init)
-        e0 = X.init(plans, task_id, key, sim.privileged(scene, s0), swap_prob=0.0)
+        e0 = X.init(plans, task_id, key, sim.privileged(scene, s0), X.expert_params(cfg.data))
 
         def body(c, _):
             s, e = c

@@ -109,10 +109,11 @@ class Recorder:
         if experts is None:
             from stagejax.data import experts
         # the experts' one control-step body, shared with `experts.rollout_fn` (heavy import)
-        from stagejax.data.experts.rollout import expert_start, expert_step
+        from stagejax.data.experts.rollout import expert_params, expert_start, expert_step
 
         self.cfg, self.sim, self.experts = cfg, sim, experts
         self._expert_start, self._expert_step = expert_start, expert_step
+        self._expert_params = expert_params(cfg.data)  # pace and swap_prob
         self.scene = scene if scene is not None else sim.build_scene(cfg.sim)
         self.plans = plans if plans is not None else experts.build_plans(self.scene)
         self.render = render
@@ -122,7 +123,7 @@ class Recorder:
     # per env ------------------------------------------------------------------------
     def _start_one(self, task_id, init, key):
         return self._expert_start(self.sim, self.scene, self.plans, task_id, init, key,
-                                  swap_prob=self.cfg.data.swap_prob, init_fn=self.experts.init)
+                                  params=self._expert_params, init_fn=self.experts.init)
 
     def _step_one(self, task_id, carry):
         sim = self.sim

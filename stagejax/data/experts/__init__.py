@@ -2,11 +2,11 @@
 
 Public API:
     plans = build_plans(scene)                       # host, once per scene
-    st = init(plans, task_id, key, priv)             # pure, jit/vmap-able
+    st = init(plans, task_id, key, priv, expert_params(cfg.data))   # pure, jit/vmap-able
     action, st, stage_k, done = act(plans, task_id, st, priv, robot_state)
     carry = expert_start(sim, scene, plans, task_id, init_state, key)
     carry, step = expert_step(sim, scene, plans, task_id, carry)   # one control step in the sim
-    rollout_fn(scene, plans, steps) -> f(task_ids, init_states, keys) -> ExpertRollout  (to jit)
+    rollout_fn(scene, plans, steps, params) -> f(task_ids, init_states, keys) -> ExpertRollout  (to jit)
     evaluate_experts(scene, cfg, task_ids, n, key) -> dict  (prints a table)
     stage_order(plans, task_id, variant) -> list[int]       # canonical stage ids, executed order
 
@@ -20,11 +20,13 @@ One program serves all ten tasks: each task is a table of phases (a target refer
 an offset, a gripper command, speed, tolerance, timeouts, a canonical stage id), gathered with
 a traced `task_id`, so demos of every task come out of one compile.
 
-Variety per demonstration (keyed at `init`): overall speed, per-phase speed jitter, offsets of
-approach/grasp/place points and yaw, random pauses, and, where the instruction allows it
+Variety per demonstration (keyed at `init`): overall speed, per-phase speed jitter, offsets
+of approach/grasp/place points and yaw, random pauses, and, where the instruction allows it
 (tasks 0, 1, 4, 6, 7, 8), which object goes first. The recorded stage id is always the
 *canonical* index of the active phrase in `stages.STAGE_PHRASES`; `ExpertState.variant`
-(0 canonical order, 1 swapped) gives the per-demo order via `stage_order`.
+(0 canonical order, 1 swapped) gives the per-demo order via `stage_order`. The pace (speed
+range, rotation speed, grasp/release dwell) is the config's `data.expert_*`: teleoperator-like
+in `paper`, the plans' fast tuned pace in `cpu` and `smoke`.
 """
 
 from __future__ import annotations
@@ -41,8 +43,8 @@ from stagejax.data.experts.primitives import (HALF_PI, TOP_TOUCH_WIDTH, Geometry
                                               door_close, drawer_close, grasp_dz, knob_on, pick,
                                               place, retract)
 from stagejax.data.experts.rollout import (ExpertCarry, ExpertRollout, ExpertStep, act,
-                                           evaluate_experts, expert_start, expert_step, init,
-                                           rollout_fn)
+                                           evaluate_experts, expert_params, expert_start,
+                                           expert_step, init, rollout_fn)
 from stagejax.data.experts.view import (DOOR_FACE, DOOR_HINGE, DOOR_LEAD, DOOR_R, DOOR_Z,
                                         DRAWER_HANDLE, DRAWER_PUSH_Q, DRAWER_PUSH_SPEED,
                                         DRAWER_TILT, F_CABINET, F_MICROWAVE, F_STOVE,

@@ -164,7 +164,9 @@ class ExpertState(NamedTuple):
     speed: jax.Array  # f32: per-demo speed scale
     noise: jax.Array  # f32[P_MAX, 4]: per-phase uniform(-1, 1) draws
     jitter: jax.Array  # f32[P_MAX]: per-phase speed factor
-    pause: jax.Array  # i32[P_MAX]: per-phase extra wait
+    pause: jax.Array  # i32[P_MAX]: per-phase extra wait (on top of min_steps)
+    limit: jax.Array  # i32[P_MAX]: per-phase timeout (max_steps at this demo's pace)
+    rot_speed: jax.Array  # f32: max |a| of the rotation part
     latch_pos: jax.Array  # f32[3]: eef at phase start
     latch_yaw: jax.Array  # f32: eef yaw (relative to home) at phase start
     carry_off: jax.Array  # f32[3]: eef - held object at phase start
@@ -174,21 +176,37 @@ class ExpertState(NamedTuple):
     done: jax.Array  # bool
 
 
+# The pace the plans' timeouts (Phase.max_steps) and waits were tuned at: a slower pace
+# stretches them (ExpertParams.timeout_scale), or phases would end before their target.
+TUNED_SPEED_MIN = 0.5
+TUNED_ROT_SPEED = 0.6
+
+
 @dataclasses.dataclass(frozen=True)
 class ExpertParams:
-    """Gains and variety ranges (fixed numbers, not part of the protocol config)."""
+    """Gains and variety ranges. The defaults are the fast pace the plans were tuned at
+    (~130-step demos); the config's `data.expert_*` fields set the pace of a preset
+    (`experts.rollout.expert_params`)."""
 
     pos_scale: float = 0.05  # m per step at |a| = 1 (LIBERO OSC_POSE)
     rot_scale: float = 0.5  # rad per step at |a| = 1
     pos_gain: float = 1.0
     rot_gain: float = 0.8
-    rot_speed: float = 0.6  # max |a| of the rotation part
-    speed_range: tuple = (0.5, 0.85)  # of 5 cm/step: demos of LIBERO-like length
+    rot_speed: float = TUNED_ROT_SPEED  # max |a| of the rotation part
+    speed_range: tuple = (TUNED_SPEED_MIN, 0.85)  # per-demo scale of the phases' speeds
     jitter_range: tuple = (0.85, 1.15)
+    # Stretches the waits of the grasp and release phases (their min_steps and pause_max, the
+    # only phases with waits): a teleoperator dwells there to see the grip take or let go.
+    dwell_scale: float = 1.0
     # The study has one ordered phrase list per task and the rollout pointer walks it, so
     # every demo follows that order by default; `data.swap_prob` turns the variety back on.
     swap_prob: float = 0.0
     max_retries: int = 2
+
+    @property
+    def timeout_scale(self) -> float:
+        """How much longer than at the tuned pace the slowest demo's moves may take."""
+        return max(1.0, TUNED_SPEED_MIN / self.speed_range[0], TUNED_ROT_SPEED / self.rot_speed)
 
 
 EXPERT = ExpertParams()
@@ -208,15 +226,21 @@ def init_state(plans: PlanTable, task_id, key, view: View, prm: ExpertParams = E
     k_sw, k_sp, k_n, k_j, k_p = jax.random.split(key, 5)
     swap = jax.random.bernoulli(k_sw, prm.swap_prob) & plans.swappable[task_id]
     variant = swap.astype(jnp.int32)
-    pause_max = plans.pause_max[task_id, variant]
-    pause = jnp.floor(jax.random.uniform(k_p, (P_MAX,)) * (pause_max + 1)).astype(jnp.int32)
+    # waits and timeouts at this pace: dwell_scale stretches min_steps and pause_max, and the
+    # timeout keeps the tuned margin over the slower moves and the longer wait
+    min_steps, pause_max = plans.min_steps[task_id, variant], plans.pause_max[task_id, variant]
+    extra = jnp.round(min_steps * (prm.dwell_scale - 1.0)).astype(jnp.int32)
+    pause_max_s = jnp.round(pause_max * prm.dwell_scale).astype(jnp.int32)
+    pause = extra + jnp.floor(jax.random.uniform(k_p, (P_MAX,)) * (pause_max_s + 1)).astype(jnp.int32)
+    limit = (jnp.ceil(plans.max_steps[task_id, variant] * prm.timeout_scale).astype(jnp.int32)
+             + extra + pause_max_s - pause_max)
     st = ExpertState(
         phase=jnp.int32(0), t_phase=jnp.int32(0), t=jnp.int32(0), variant=variant,
         speed=jax.random.uniform(k_sp, (), minval=prm.speed_range[0], maxval=prm.speed_range[1]),
         noise=jax.random.uniform(k_n, (P_MAX, 4), minval=-1.0, maxval=1.0),
         jitter=jax.random.uniform(k_j, (P_MAX,), minval=prm.jitter_range[0],
                                   maxval=prm.jitter_range[1]),
-        pause=pause,
+        pause=pause, limit=limit, rot_speed=jnp.float32(prm.rot_speed),
         latch_pos=view.eef_pos, latch_yaw=jnp.float32(0.0), carry_off=jnp.zeros(3),
         home_pos=view.eef_pos, home_quat=view.eef_quat,
         retries=jnp.int32(0), done=jnp.bool_(False),
@@ -274,7 +298,7 @@ def step_expert(plans: PlanTable, task_id, st: ExpertState, view: View,
     tilt = jnp.stack([jnp.cos(ph["tilt"] / 2), jnp.sin(ph["tilt"] / 2), 0.0, 0.0])
     q_t = quat_mul(tilt, quat_mul(yaw_quat(yaw), st.home_quat))
     rot_err = quat_to_rotvec(quat_mul(q_t, quat_conj(view.eef_quat)))
-    a_rot = jnp.clip(rot_err / prm.rot_scale * prm.rot_gain, -prm.rot_speed, prm.rot_speed)
+    a_rot = jnp.clip(rot_err / prm.rot_scale * prm.rot_gain, -st.rot_speed, st.rot_speed)
     action = jnp.concatenate([a_pos, a_rot, ph["grip"][None]]).astype(jnp.float32)
     hold = jnp.concatenate([jnp.zeros(6), -jnp.ones(1)]).astype(jnp.float32)
     action = jnp.where(st.done, hold, action)
@@ -284,7 +308,7 @@ def step_expert(plans: PlanTable, task_id, st: ExpertState, view: View,
     q_ok = view.fixture_q[jnp.maximum(ph["q_idx"], 0)] >= ph["q_thr"]
     reached = jnp.where(ph["q_idx"] >= 0, q_ok, jnp.linalg.norm(err) < ph["tol"])
     waited = t_phase >= ph["min_steps"] + st.pause[st.phase]
-    advance = ((reached & waited) | (t_phase >= ph["max_steps"])) & ~ph["terminal"] & ~st.done
+    advance = ((reached & waited) | (t_phase >= st.limit[st.phase])) & ~ph["terminal"] & ~st.done
     failed_check = (ph["check"] >= 0) & ~view.held[jnp.maximum(ph["check"], 0)] & (
         st.retries < prm.max_retries) & (ph["retry"] >= 0)
     nxt = jnp.where(failed_check, ph["retry"], st.phase + 1)

@@ -12,18 +12,28 @@ import jax.numpy as jnp
 import numpy as np
 
 from stagejax._host import NUM_INIT_STATES, NUM_TASKS
-from stagejax.data.experts.machine import EXPERT, ExpertState, PlanTable, init_state, step_expert
+from stagejax.data.experts.machine import (EXPERT, ExpertParams, ExpertState, PlanTable, init_state,
+                                           step_expert)
 from stagejax.data.experts.plans import pack_checked, task_plans
 from stagejax.data.experts.view import make_view
 
 
-def init(plans: PlanTable, task_id, key, priv, swap_prob: float = EXPERT.swap_prob) -> ExpertState:
+def expert_params(data_cfg) -> ExpertParams:
+    """The experts' pace and variety from a config's `data` section: `swap_prob` and the
+    `expert_*` fields (speed range, rotation speed, grasp/release dwell)."""
+    return dataclasses.replace(EXPERT, swap_prob=float(data_cfg.swap_prob),
+                               speed_range=tuple(float(v) for v in data_cfg.expert_speed_range),
+                               rot_speed=float(data_cfg.expert_rot_speed),
+                               dwell_scale=float(data_cfg.expert_dwell_scale))
+
+
+def init(plans: PlanTable, task_id, key, priv, params: ExpertParams = EXPERT) -> ExpertState:
     """Expert state for one episode (pure; vmap over envs). `priv` = sim.privileged(...).
 
-    swap_prob: chance that a task with two independent subgoals does them in the other
-    order (static; the config's `data.swap_prob`)."""
-    return init_state(plans, task_id, key, make_view(priv),
-                      dataclasses.replace(EXPERT, swap_prob=swap_prob))
+    params: pace and variety (static; `expert_params(cfg.data)`), e.g. `swap_prob`, the
+    chance that a task with two independent subgoals does them in the other order. The
+    state carries what `act` needs of them."""
+    return init_state(plans, task_id, key, make_view(priv), params)
 
 
 def act(plans: PlanTable, task_id, state: ExpertState, priv, robot_state=None):
@@ -54,7 +64,7 @@ class ExpertStep(NamedTuple):
     success: jax.Array  # bool, env success after this step
 
 
-def expert_start(sim, scene, plans, task_id, init_state_, key, swap_prob: float = EXPERT.swap_prob,
+def expert_start(sim, scene, plans, task_id, init_state_, key, params: ExpertParams = EXPERT,
                  init_fn: Callable = init) -> ExpertCarry:
     """Reset the env from `init_state_` and start the expert on it (one env; vmap over envs).
 
@@ -62,7 +72,7 @@ def expert_start(sim, scene, plans, task_id, init_state_, key, swap_prob: float 
     an expert's `init` (the scripted one by default)."""
     env = sim.reset(scene, task_id, init_state_)
     return ExpertCarry(env=env, expert=init_fn(plans, task_id, key, sim.privileged(scene, env),
-                                               swap_prob=swap_prob))
+                                               params=params))
 
 
 def expert_step(sim, scene, plans, task_id, carry: ExpertCarry, robot_state=None,
@@ -96,12 +106,14 @@ class ExpertRollout(NamedTuple):
     ever_success: jax.Array  # bool[B]
 
 
-def rollout_fn(scene, plans: PlanTable, steps: int):
-    """A function (task_ids i32[B], init InitState[B], keys[B]) -> ExpertRollout, to be jit'd."""
+def rollout_fn(scene, plans: PlanTable, steps: int, params: ExpertParams = EXPERT):
+    """A function (task_ids i32[B], init InitState[B], keys[B]) -> ExpertRollout, to be jit'd.
+
+    params: the experts' pace (`expert_params(cfg.data)`; default the fast tuned pace)."""
     from stagejax import sim
 
     def one(task_id, init_state_, key):
-        c0 = expert_start(sim, scene, plans, task_id, init_state_, key)
+        c0 = expert_start(sim, scene, plans, task_id, init_state_, key, params)
 
         def body(carry: ExpertCarry, _):
             rs = sim.robot_state(scene, carry.env)
@@ -125,7 +137,7 @@ def evaluate_experts(scene, cfg, task_ids=range(NUM_TASKS), n: int = NUM_INIT_ST
     key = jax.random.PRNGKey(cfg.data.demo_seed) if key is None else key
     steps = steps or cfg.data.max_demo_steps
     plans = pack_checked(*task_plans(scene))
-    run = jax.jit(rollout_fn(scene, plans, steps))
+    run = jax.jit(rollout_fn(scene, plans, steps, expert_params(cfg.data)))
     out = {}
     for t in task_ids:
         row = {}
