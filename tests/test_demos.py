@@ -18,7 +18,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from stagejax.config import get_preset
+from stagejax.config import get_preset, override
 from stagejax.data import annotations as A
 from stagejax.data import dataset as D
 from stagejax.data import demos
@@ -261,6 +261,11 @@ def test_resume_skips_complete_tasks(generated):
     other = dataclasses.replace(cfg, data=dataclasses.replace(cfg.data, demo_seed=5))
     with pytest.raises(Exception, match="another config"):
         demos.generate_demos(other, out, tasks=[5], recorder=_recorder(other), log=logs.append)
+    # the experts' pace is part of the demos' config: another pace rebuilds them
+    paced = override(cfg, ["data.expert_speed_range=0.3,0.4"])
+    assert paced.data.expert_speed_range == (0.3, 0.4)
+    with pytest.raises(Exception, match="another config"):
+        demos.generate_demos(paced, out, tasks=[5], recorder=_recorder(paced), log=logs.append)
 
 
 def test_demos_do_not_depend_on_the_batch_size(generated, tmp_path):

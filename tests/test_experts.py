@@ -238,6 +238,15 @@ def _kinematic_episode(plans, task_id, params, steps=505):
     return run(jax.random.PRNGKey(3))
 
 
+def test_fast_presets_keep_the_pace_the_plans_were_tuned_at():
+    from stagejax.config import get_preset
+
+    for name in ("cpu", "smoke"):
+        assert X.expert_params(get_preset(name).data) == X.EXPERT, name
+    paper = X.expert_params(get_preset("paper").data)
+    assert paper.timeout_scale > 1.0 and paper.dwell_scale > 1.0
+
+
 @pytest.mark.parametrize("task_id", [0, 5])
 def test_paper_pace_is_slower_and_no_phase_runs_out_of_time(plans, task_id):
     """The `paper` pace (teleoperator-like) makes a demo about twice as long as the plans'
