@@ -175,7 +175,8 @@ def test_act_is_pure_vmappable_and_batch_invariant(plans):
 def test_variety_across_keys(plans):
     p = _fake_priv(0)
     keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.PRNGKey(1), i))(jnp.arange(64))
-    init = jax.jit(jax.vmap(lambda t, k: X.init(plans, t, k, p, dataclasses.replace(X.EXPERT, swap_prob=0.5)), in_axes=(None, 0)))
+    half = dataclasses.replace(X.EXPERT, swap_prob=0.5)
+    init = jax.jit(jax.vmap(lambda t, k: X.init(plans, t, k, p, half), in_axes=(None, 0)))
     s0 = init(jnp.int32(0), keys)
     s2 = init(jnp.int32(2), keys)
     var0 = np.asarray(s0.variant)
@@ -206,16 +207,16 @@ def _kinematic_episode(plans, task_id, params, steps=505):
     commanded, a closed hand near a box takes it along, an open hand lets go. Returns per
     step (phase, steps in the phase after it, the phase's timeout, the next phase, done) and
     the final state."""
-    from stagejax.data.experts.view import N_POINTS, N_SLOT, P_BOX, P_ROOT
+    from stagejax.data.experts.view import N_POINTS, N_SLOT
 
     p0 = _fake_priv(task_id)
     rest = X.make_view(p0).points[2 * N_SLOT:]
 
     def view(eef, quat, boxes, attached):
         held = jnp.arange(N_SLOT) == attached
+        held = jnp.concatenate([held, held, jnp.zeros(N_POINTS - 2 * N_SLOT, bool)])
         return X.View(eef_pos=eef, eef_quat=quat, points=jnp.concatenate([boxes, boxes, rest]),
-                      yaws=jnp.zeros((N_POINTS, 3)), held=jnp.concatenate([held, held, jnp.zeros(N_POINTS - 2 * N_SLOT, bool)]),
-                      fixture_q=jnp.zeros(5))
+                      yaws=jnp.zeros((N_POINTS, 3)), held=held, fixture_q=jnp.zeros(5))
 
     @jax.jit
     def run(key):
@@ -228,9 +229,11 @@ def _kinematic_episode(plans, task_id, params, steps=505):
             d = a[:3] * params.pos_scale
             quat = X.quat_mul(X.axis_angle_to_quat(a[3:6] * params.rot_scale), quat)
             near = jnp.linalg.norm(boxes - eef, axis=1) < 0.05
-            att = jnp.where(a[6] > 0, jnp.where(att >= 0, att, jnp.where(near.any(), jnp.argmax(near), -1)), -1)
+            take = jnp.where(near.any(), jnp.argmax(near), -1)
+            att = jnp.where(a[6] > 0, jnp.where(att >= 0, att, take), -1)
             boxes = jnp.where((jnp.arange(N_SLOT) == att)[:, None], boxes + d, boxes)
-            return ((eef + d, quat, boxes, att), st1), (st.phase, st.t_phase + 1, st.limit[st.phase], st1.phase, st1.done)
+            rec = (st.phase, st.t_phase + 1, st.limit[st.phase], st1.phase, st1.done)
+            return ((eef + d, quat, boxes, att), st1), rec
 
         (_, st), rec = jax.lax.scan(body, (w0, st0), None, length=steps)
         return st, rec
