@@ -104,6 +104,14 @@ class DataConfig:
     expert_rot_speed: float = 0.3  # max |rotation action|
     expert_dwell_scale: float = 3.0  # x the grasp and release phases' waits
 
+    def __post_init__(self):
+        lo_hi = self.expert_speed_range
+        if len(lo_hi) != 2 or not 0.0 < lo_hi[0] <= lo_hi[1]:
+            raise ConfigError(f"data.expert_speed_range {lo_hi!r}: expected two values lo,hi "
+                              "with 0 < lo <= hi")
+        if self.expert_rot_speed <= 0.0 or self.expert_dwell_scale <= 0.0:
+            raise ConfigError("data.expert_rot_speed and data.expert_dwell_scale must be > 0")
+
 
 # The plans' own fast pace (= ExpertParams' defaults; ~130-step demos, half LIBERO's): the CPU
 # presets keep it, since a CPU pays for every control step of the demos and the corpus.

@@ -120,3 +120,16 @@ def test_set_overrides_one_field_by_type_and_names_bad_ones():
                        ("train.direct_steps=five", "int"), ("direct_steps", "section.field=value")):
         with pytest.raises(ConfigError, match=re.escape(named)):
             C.override(base, [bad])
+
+
+def test_expert_pace_is_checked_when_set():
+    from stagejax import config as C
+
+    base = C.get_preset("paper")
+    cfg = C.override(base, ["data.expert_speed_range=0.3,0.4", "data.expert_dwell_scale=2"])
+    assert cfg.data.expert_speed_range == (0.3, 0.4) and cfg.data.expert_dwell_scale == 2.0
+    for bad, named in (("data.expert_speed_range=0.3", "two values"),
+                       ("data.expert_speed_range=0.4,0.3", "lo <= hi"),
+                       ("data.expert_rot_speed=0", "> 0")):
+        with pytest.raises(ConfigError, match=re.escape(named)):
+            C.override(base, [bad])
