@@ -144,3 +144,16 @@ def test_state_dropout_is_checked_and_enters_only_the_fine_tune_keys():
                 != key(base, "eval", arrangement=arrangement, **cell))
     # at the default the keys hold no trace of the field: checkpoints made before it stay valid
     assert "state_dropout" not in json.dumps(art.step_key(base, "direct", **cell))
+
+
+def test_expert_pace_is_checked_when_set():
+    from stagejax import config as C
+
+    base = C.get_preset("paper")
+    cfg = C.override(base, ["data.expert_speed_range=0.3,0.4", "data.expert_dwell_scale=2"])
+    assert cfg.data.expert_speed_range == (0.3, 0.4) and cfg.data.expert_dwell_scale == 2.0
+    for bad, named in (("data.expert_speed_range=0.3", "two values"),
+                       ("data.expert_speed_range=0.4,0.3", "lo <= hi"),
+                       ("data.expert_rot_speed=0", "> 0")):
+        with pytest.raises(ConfigError, match=re.escape(named)):
+            C.override(base, [bad])
