@@ -48,7 +48,7 @@ from stagejax.data import annotations as ann_lib
 from stagejax.data import demos as demos_lib
 from stagejax.config import ModelConfig
 from stagejax.data.dataset import Dataset, Episode, NormStats, atomic_write_json, from_episodes
-from stagejax.data.stages import ANNOTATION_SETS, NUM_STAGES, split_words
+from stagejax.data.stages import ANNOTATION_SETS, NUM_STAGES, split_words, stage_prompt
 from stagejax.errors import InputError
 
 # /4: recorded in the demos' batch shape (the same episodes, but XLA rounds the batched
@@ -297,12 +297,11 @@ def study_prompts(tasks=None, sets=None) -> tuple[str, ...]:
     """The prompts the study's models read for `tasks` (default all ten), under the annotation
     sets named in `sets` (default every set): the instructions, and the TaskCtx / progress
     prompts (instruction + stage phrase)."""
-    from stagejax.model.interfaces import stage_prompt
-    from stagejax.model.tokenizer import task_languages
+    from stagejax.sim.tasks import TASKS  # noqa: PLC0415  (sim: JAX-heavy, a lower layer)
 
     tasks = range(len(SUBTASKS)) if tasks is None else tasks
     sets = list(ANNOTATION_SETS) if sets is None else sets
-    languages = task_languages()
+    languages = [t.language for t in TASKS]
     out = {languages[int(t)] for t in tasks}
     for name in sets:
         out |= {stage_prompt(languages[int(t)], p) for t in tasks

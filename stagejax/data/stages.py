@@ -75,6 +75,11 @@ K_MAX = 6
 _WORD = re.compile(r"[a-z0-9]+|[^\sa-z0-9]")  # words, and each punctuation mark on its own
 
 
+def stage_prompt(task: str, phrase: str) -> str:
+    """TaskCtx / progress text: the task instruction followed by the active phrase."""
+    return f"{task}. {phrase}"
+
+
 def split_words(text: str) -> list[str]:
     """Lowercase, then split into words and single punctuation marks: the tokenizer's words
     (`model.tokenizer` encodes them); here so that the data layer can count words too."""

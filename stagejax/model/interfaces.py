@@ -21,7 +21,7 @@ import numpy as np
 
 from stagejax import interface_registry as registry
 from stagejax.data import dataset
-from stagejax.data.stages import K_MAX
+from stagejax.data.stages import K_MAX, stage_prompt  # stage_prompt: re-exported
 from stagejax.errors import InputError
 
 # The kinds of prompt and state this module builds; a record with another kind needs a branch
@@ -53,11 +53,6 @@ def z_value(k, k_max: int = K_MAX):
     """Ordinal stage value of the one-based pointer k: 2 (k-1)/(K_max-1) - 1, clipped to [-1, 1]
     (`data.dataset.z_value`, always as an array so it can be traced)."""
     return dataset.z_value(jnp.asarray(k), k_max)
-
-
-def stage_prompt(task: str, phrase: str) -> str:
-    """TaskCtx / progress text: the task instruction followed by the active phrase."""
-    return f"{task}. {phrase}"
 
 
 class PromptTable(NamedTuple):
