@@ -185,3 +185,45 @@ def test_stale_temps_of_dead_processes_are_cleaned(tmp_path):
     (tmp_path / "ckpt").mkdir()
     art.clean_stale_temps(tmp_path)
     assert _listing(tmp_path) == sorted([mine.name, "ckpt"])
+
+
+@pytest.mark.parametrize("damage", ["truncate", "flip", "delete"])
+def test_a_file_damaged_after_publication_makes_the_step_incomplete(tmp_path, capsys, damage):
+    """DONE.json records each file's size and sha256: a truncated, altered or deleted file
+    is named in one warning and the step is rebuilt, not reused."""
+    cfg = C.get_preset("smoke")
+    key = art.artifact_key(cfg, {"data": None})
+    with art.publish_step(tmp_path / "step", cfg, key, "demos") as tmp:
+        (tmp / "sub").mkdir()
+        (tmp / "sub" / "a.bin").write_bytes(bytes(range(200)))
+    folder = tmp_path / "step"
+    assert art.check_complete(folder, key)
+    victim = folder / "sub" / "a.bin"
+    if damage == "truncate":
+        victim.write_bytes(victim.read_bytes()[:100])
+    elif damage == "flip":  # same size, one byte other
+        data = bytearray(victim.read_bytes())
+        data[50] ^= 0xFF
+        victim.write_bytes(bytes(data))
+    else:
+        victim.unlink()
+    assert not art.check_complete(folder, key)
+    assert not art.is_complete(folder, art.hash_key(key))
+    assert [p for p, _ in art.damaged_files(folder)] == [victim]
+    err = capsys.readouterr().err
+    assert err.count("warning:") == 1 and str(victim) in err and "rebuilding" in err
+    (folder / "videos").mkdir()  # files added later (videos) are not part of the record
+    (folder / "videos" / "x.mp4").write_bytes(b"v")
+    assert [p for p, _ in art.damaged_files(folder)] == [victim]
+
+
+def test_an_altered_marker_reads_as_no_marker(tmp_path):
+    cfg = C.get_preset("smoke")
+    key = art.artifact_key(cfg, {"data": None})
+    folder = tmp_path / "step"
+    folder.mkdir()
+    art.mark_done(folder, key, step="demos")
+    assert art.check_complete(folder, key)
+    text = (folder / art.DONE).read_text()
+    (folder / art.DONE).write_text(text.replace('"step": "demos"', '"step": "demoz"'))
+    assert art.read_marker(folder) is None and not art.check_complete(folder, key)

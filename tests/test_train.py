@@ -225,3 +225,22 @@ def test_a_nan_loss_stops_training_before_anything_is_saved(tmp_path):
     with pytest.raises(train.TrainingDiverged, match=r"at step 1: .*no snapshot had been"):
         train.train(params, mask, dataset=nan_data,
                     **dict(kw, snapshot=snap._replace(path=str(tmp_path / "other"))))
+
+
+def test_a_snapshot_altered_on_disk_is_ignored(tmp_path, capsys):
+    """The snapshot carries a sha256 of its tensors: one flipped byte makes the run start over
+    (and say so) rather than train on from a broken state."""
+    import dataclasses
+    cfg = dataclasses.replace(CFG, train=dataclasses.replace(CFG.train, log_every=2))
+    params = policy.init(jax.random.PRNGKey(0), cfg.model)
+    mask = policy.trainable_mask(params, "finetune")
+    snap = train.Snapshot(str(tmp_path / "s.snapshot"), "run-a", every_s=0.0)
+    kw = dict(loss_name="flow", dataset=DATA, prompts=PROMPTS, interface=2, cfg=cfg, steps=6,
+              seed=101, sample_fn=sample_uniform, snapshot=snap)
+    train.train(params, mask, **kw)  # leaves the snapshot of step 4
+    data = bytearray((tmp_path / "s.snapshot").read_bytes())
+    data[-10] ^= 0x40  # inside the last tensor
+    (tmp_path / "s.snapshot").write_bytes(bytes(data))
+    res = train.train(params, mask, **kw)
+    assert res.log["resumed_at_step"] == 0
+    assert "changed since it was written" in capsys.readouterr().out

@@ -218,8 +218,10 @@ def load(path: str | os.PathLike, k_max: int = K_MAX) -> Annotations:
             raw = json.load(f)
     except FileNotFoundError:
         raise AnnotationError(f"{path}: annotation file not found") from None
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise AnnotationError(f"{path}: malformed JSON ({e})") from None
+    except OSError as e:  # a folder, an unreadable file
+        raise AnnotationError(f"{path}: cannot read the annotation file ({e.strerror})") from None
     return validate_dict(raw, path, k_max=k_max)
 
 

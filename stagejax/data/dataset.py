@@ -75,11 +75,17 @@ class NormStats:
     def from_dict(d: dict, where: str = "<dict>") -> "NormStats":
         dims = {"state_min": STATE_DIM, "state_max": STATE_DIM,
                 "action_min": ACTION_DIM, "action_max": ACTION_DIM}
+        if not isinstance(d, dict):
+            raise InputError(f"{where}: norm stats must be a JSON object, got {type(d).__name__}")
         vals = {}
         for name, n in dims.items():
             if name not in d:
                 raise InputError(f"{where}: norm stats field {name!r} missing")
-            v = np.asarray(d[name], np.float32)
+            try:
+                with np.errstate(over="ignore"):  # a huge number is caught as not finite
+                    v = np.asarray(d[name], np.float32)
+            except (TypeError, ValueError):
+                v = np.zeros(0, np.float32)  # not numbers: reported below
             if v.shape != (n,) or not np.all(np.isfinite(v)):
                 raise InputError(f"{where}: norm stats field {name!r} must be {n} finite numbers, got {d[name]!r}")
             vals[name] = v
@@ -97,7 +103,7 @@ class NormStats:
         try:
             with open(path) as f:
                 d = json.load(f)
-        except (OSError, json.JSONDecodeError) as e:
+        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
             raise InputError(f"{path}: cannot read norm stats ({e})") from None
         return NormStats.from_dict(d, path)
 

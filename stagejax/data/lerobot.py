@@ -37,6 +37,7 @@ Needs pyarrow and PyAV: `pip install 'stagejax[lerobot]'`.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 from dataclasses import dataclass
@@ -51,7 +52,7 @@ from stagejax.data import annotations as ann_lib
 from stagejax.data.dataset import (ACTION_DIM, STATE_DIM, NormStats, atomic_write_json,
                                    demo_path, read_task_file, z_value)
 from stagejax.data.stages import K_MAX
-from stagejax.errors import InputError, UnknownTaskError
+from stagejax.errors import InputError, StagejaxError, UnknownTaskError
 
 FORMATS = ("lerobot-v2.1", "lerobot-v3")
 CODEBASE_VERSION = {"lerobot-v2.1": "v2.1", "lerobot-v3": "v3.0"}
@@ -227,10 +228,15 @@ def decode_video(path) -> tuple[np.ndarray, np.ndarray]:
         raise InputError(f"{path}: cannot open video ({e})") from None
     frames, times = [], []
     with container:
+        if not container.streams.video:
+            raise InputError(f"{path}: holds no video stream")
         stream = container.streams.video[0]
-        for fr in container.decode(stream):
-            frames.append(fr.to_ndarray(format="rgb24"))
-            times.append(float(fr.pts * stream.time_base) if fr.pts is not None else np.nan)
+        try:
+            for fr in container.decode(stream):
+                frames.append(fr.to_ndarray(format="rgb24"))
+                times.append(float(fr.pts * stream.time_base) if fr.pts is not None else np.nan)
+        except av.error.FFmpegError as e:  # a damaged stream
+            raise InputError(f"{path}: cannot decode the video ({e})") from None
     if not frames:
         raise InputError(f"{path}: no video frames")
     return np.stack(frames), np.asarray(times)
@@ -552,21 +558,70 @@ class _Source:
 def _read_json(path) -> dict:
     try:
         with open(path) as f:
-            return json.load(f)
+            d = json.load(f)
     except FileNotFoundError:
         raise InputError(f"{path}: missing (not a LeRobot dataset?)") from None
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise InputError(f"{path}: malformed JSON ({e})") from None
+    if not isinstance(d, dict):
+        raise InputError(f"{path}: expected a JSON object, got {type(d).__name__}")
+    return d
 
 
-def _read_jsonl(path) -> list[dict]:
+def _read_jsonl(path, need: dict) -> list[dict]:
+    """The rows of a .jsonl file; `need`: field -> type every row must have."""
     try:
         with open(path) as f:
-            return [json.loads(line) for line in f if line.strip()]
+            rows = [json.loads(line) for line in f if line.strip()]
     except FileNotFoundError:
         raise InputError(f"{path}: missing (not a LeRobot v2.1 dataset?)") from None
-    except json.JSONDecodeError as e:
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise InputError(f"{path}: malformed JSON line ({e})") from None
+    for i, row in enumerate(rows):
+        for name, typ in need.items():
+            if not isinstance(row, dict) or not _is(row.get(name), typ):
+                raise InputError(f"{path}: line {i + 1}: field {name!r} missing or not "
+                                 f"{typ.__name__}")
+    return rows
+
+
+def _is(value, typ) -> bool:
+    if typ is int:  # (JSON has no int / bool distinction we could rely on otherwise)
+        return isinstance(value, int) and not isinstance(value, bool) and value >= 0
+    return isinstance(value, typ)
+
+
+# The fields of meta/info.json the reader uses, and their types (optional ones may be absent).
+_INFO_FIELDS = {"codebase_version": (str, True), "fps": ((int, float), True),
+                "features": (dict, True), "data_path": (str, False), "video_path": (str, False),
+                "chunks_size": (int, False)}
+
+
+def _check_info(info: dict, path) -> None:
+    for name, (typ, required) in _INFO_FIELDS.items():
+        if name not in info:
+            if required:
+                raise InputError(f"{path}: field {name!r} missing")
+            continue
+        value = info[name]
+        if isinstance(value, bool) or not isinstance(value, typ) or \
+                (name == "chunks_size" and value < 1):
+            raise InputError(f"{path}: field {name!r} is {value!r}, not a valid "
+                             f"{getattr(typ, '__name__', 'number')}")
+    for key, ft in info["features"].items():
+        if not isinstance(ft, dict) or not isinstance(ft.get("dtype"), str):
+            raise InputError(f"{path}: features.{key} must be an object with a 'dtype' string")
+        shape = ft.get("shape")
+        if shape is not None and not (isinstance(shape, list) and all(_is(s, int) for s in shape)):
+            raise InputError(f"{path}: features.{key}.shape {shape!r} is not a list of sizes")
+    for name in ("data_path", "video_path"):  # the placeholders the reader fills in
+        if name in info:
+            try:
+                info[name].format(episode_chunk=0, episode_index=0, video_key="k",
+                                  chunk_index=0, file_index=0)
+            except (KeyError, IndexError, ValueError) as e:
+                raise InputError(f"{path}: field {name!r} {info[name]!r} is not a path "
+                                 f"template ({e})") from None
 
 
 def _read_index_table(path, index_col: str, value_col: str) -> list[str]:
@@ -593,13 +648,14 @@ def _open_source(src) -> _Source:
     if not root.is_dir():
         raise InputError(f"--from-lerobot {root}: no such folder")
     info = _read_json(root / "meta/info.json")
+    _check_info(info, root / "meta/info.json")
     version = str(info.get("codebase_version", ""))
     if version.startswith("v2"):
-        tasks_rows = _read_jsonl(root / "meta/tasks.jsonl")
+        tasks_rows = _read_jsonl(root / "meta/tasks.jsonl", {"task_index": int, "task": str})
         tasks = [None] * (max((int(r["task_index"]) for r in tasks_rows), default=-1) + 1)
         for r in tasks_rows:
             tasks[int(r["task_index"])] = r["task"]
-        episodes = _read_jsonl(root / "meta/episodes.jsonl")
+        episodes = _read_jsonl(root / "meta/episodes.jsonl", {"episode_index": int})
     elif version.startswith("v3"):
         _, pq = _pa()
         tasks = _read_index_table(root / "meta/tasks.parquet", "task", "task_index")
@@ -629,12 +685,19 @@ def _column(table, name, where):
 
 def _vectors(table, name, dim, where) -> np.ndarray:
     v = _column(table, name, where)
-    if v.dtype == object:
-        v = np.stack([np.asarray(x, np.float32) for x in v]) if len(v) else np.zeros((0, dim))
-    v = np.asarray(v, np.float32).reshape(len(v), -1)
+    try:
+        if v.dtype == object:
+            v = np.stack([np.asarray(x, np.float32) for x in v]) if len(v) else np.zeros((0, dim))
+        v = np.asarray(v, np.float32).reshape(len(v), -1)
+    except (TypeError, ValueError) as e:  # ragged rows, nulls, text
+        raise InputError(f"{where}: column {name!r} is not {dim} numbers per frame ({e})") from None
     if v.shape[1] != dim:
         raise InputError(f"{where}: column {name!r} has {v.shape[1]} values per frame, the study "
                          f"needs {dim}")
+    bad = np.flatnonzero(~np.isfinite(v).all(axis=1))
+    if bad.size:  # one NaN would poison the norm stats and every loss
+        raise InputError(f"{where}: column {name!r} is not finite at {bad.size} frame(s), first "
+                         f"frame {int(bad[0])}")
     return v
 
 
@@ -756,6 +819,26 @@ def _norm_text(s: str) -> str:
 
 
 def import_lerobot(src_dir, demos_dir, cfg, *, image_keys=None, log=print) -> dict:
+    """Read a LeRobot dataset (v2.1 or v3) as the fine-tuning demos of `cfg`'s tasks
+    (`_import`). What the checks above do not foresee in a damaged dataset (a field of
+    another type deep in a parquet row, ...) is still an error naming the dataset, not a
+    traceback."""
+    try:
+        return _import(src_dir, demos_dir, cfg, image_keys=image_keys, log=log)
+    except StagejaxError:
+        raise
+    except (KeyError, TypeError, ValueError, IndexError, AttributeError, OSError) as e:
+        if isinstance(e, OSError) and e.errno in (errno.ENOSPC, errno.EDQUOT):
+            raise  # the CLI's disk-full message
+        raise InputError(f"--from-lerobot {src_dir}: malformed dataset ({type(e).__name__}: "
+                         f"{e})") from None
+    except Exception as e:  # noqa: BLE001 - pyarrow's and PyAV's own error classes
+        if type(e).__module__.split(".")[0] not in ("pyarrow", "av"):
+            raise
+        raise InputError(f"--from-lerobot {src_dir}: unreadable dataset ({e})") from None
+
+
+def _import(src_dir, demos_dir, cfg, *, image_keys=None, log=print) -> dict:
     """Read a LeRobot dataset (v2.1 or v3) as the fine-tuning demos of `cfg`'s tasks.
 
     Writes into `demos_dir`: task{N}.npz (the contract's fields; `stage` is the canonical

@@ -22,6 +22,8 @@ import contextlib
 import dataclasses
 import hashlib
 import json
+import os
+import sys
 import time
 from pathlib import Path
 from typing import Iterator, Mapping, Sequence
@@ -240,26 +242,104 @@ def publish_step(folder, cfg: StudyConfig, key: Mapping, step: str) -> Iterator[
 
 
 def mark_done(folder, key: Mapping, step: str, **info) -> Path:
-    """Write DONE.json last: the artifact in `folder` is complete and made by `key`."""
+    """Write DONE.json last: the artifact in `folder` is complete and made by `key`.
+
+    It also records the size and sha256 of every file in the folder (`files`), checked
+    whenever the step is reused, and a sha256 of the marker itself (`marker_sha256`): a
+    file truncated, altered or deleted after publication makes the step incomplete (rebuilt),
+    never silently reused."""
     marker = {"format": MARKER_FORMAT, "step": step, "hash": hash_key(key), "key": key,
-              "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **info}
+              "finished": time.strftime("%Y-%m-%dT%H:%M:%S%z"), **info,
+              "files": content_manifest(folder)}
+    marker["marker_sha256"] = _marker_digest(marker)
     return atomic_write_json(Path(folder) / DONE, marker)
 
 
+def _marker_digest(marker: Mapping) -> str:
+    body = {k: v for k, v in marker.items() if k != "marker_sha256"}
+    return hashlib.sha256(json.dumps(body, sort_keys=True).encode()).hexdigest()
+
+
+_DIGESTS: dict = {}  # (path, size, mtime_ns) -> sha256: each file is hashed once a process
+
+
+def file_digest(path: Path) -> str:
+    st = path.stat()
+    memo = (str(path), st.st_size, st.st_mtime_ns)
+    if memo not in _DIGESTS:
+        with open(path, "rb") as f:
+            _DIGESTS[memo] = hashlib.file_digest(f, "sha256").hexdigest()
+    return _DIGESTS[memo]
+
+
+def content_manifest(folder) -> dict:
+    """{relative path: [size, sha256]} of every file under `folder` but its DONE marker and
+    its videos (views of the results that a later `--video` run adds to or rewrites)."""
+    folder = Path(folder)
+    out = {}
+    for root, dirs, files in os.walk(folder):
+        dirs[:] = sorted(d for d in dirs if d != "videos")
+        for name in sorted(files):
+            p = Path(root) / name
+            rel = p.relative_to(folder).as_posix()
+            if rel != DONE and p.is_file():
+                out[rel] = [p.stat().st_size, file_digest(p)]
+    return out
+
+
+def damaged_files(folder, marker: Mapping | None = None) -> list[tuple[Path, str]]:
+    """(path, what) for each file the marker recorded that is now missing, of another size
+    or another content (files added since, e.g. videos, are not checked). [] for a marker
+    written before the manifest existed."""
+    folder = Path(folder)
+    marker = read_marker(folder) if marker is None else marker
+    out = []
+    for rel, rec in sorted(((marker or {}).get("files") or {}).items()):
+        p = folder / rel
+        try:
+            size, digest = rec
+            if not p.is_file():
+                out.append((p, "missing"))
+            elif p.stat().st_size != size:
+                out.append((p, f"{p.stat().st_size} bytes, {size} when published"))
+            elif file_digest(p) != digest:
+                out.append((p, "content changed since it was published (sha256)"))
+        except (TypeError, ValueError, OSError) as e:
+            out.append((p, f"unreadable ({e})"))
+    return out
+
+
+_WARNED: set = set()
+
+
+def _warn_damaged(folder: Path, damaged: list) -> None:
+    if str(folder) not in _WARNED:  # once a process, however often the step is asked about
+        _WARNED.add(str(folder))
+        (path, what), more = damaged[0], len(damaged) - 1
+        print(f"warning: {path}: {what}{f' (and {more} more)' if more else ''}; rebuilding "
+              f"{folder}", file=sys.stderr, flush=True)
+
+
 def read_marker(folder) -> dict | None:
-    """The DONE.json of `folder`, or None if it is missing or unreadable (= incomplete)."""
+    """The DONE.json of `folder`, or None if it is missing, unreadable or altered
+    (= incomplete)."""
     p = Path(folder) / DONE
     try:
         marker = json.loads(p.read_text())
     except (FileNotFoundError, NotADirectoryError, json.JSONDecodeError, UnicodeDecodeError):
         return None
-    return marker if isinstance(marker, dict) and "hash" in marker else None
+    if not isinstance(marker, dict) or "hash" not in marker:
+        return None
+    if "marker_sha256" in marker and marker["marker_sha256"] != _marker_digest(marker):
+        return None  # (markers written before the digest existed have none)
+    return marker
 
 
 def is_complete(folder, expected_hash: str) -> bool:
-    """True when `folder` has a DONE marker carrying `expected_hash`."""
+    """True when `folder` has a DONE marker carrying `expected_hash` and its files are whole."""
     marker = read_marker(folder)
-    return marker is not None and marker.get("hash") == expected_hash
+    return (marker is not None and marker.get("hash") == expected_hash
+            and not damaged_files(folder, marker))
 
 
 def _flatten(d, prefix=""):
@@ -296,6 +376,10 @@ def check_complete(folder, key: Mapping, *, force: bool = False) -> bool:
         return False
     expected = hash_key(key)
     if marker.get("hash") == expected:
+        damaged = damaged_files(folder, marker)
+        if damaged:
+            _warn_damaged(folder, damaged)
+            return False
         return True
     if force:
         return False

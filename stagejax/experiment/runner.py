@@ -133,6 +133,10 @@ class Runner:
                 if self.opts.force and art.read_marker(folder) is not None:
                     shutil.rmtree(folder)  # made by another config: start it over
                 folder.mkdir(parents=True, exist_ok=True)
+                # The builder resumes from the files it finds: drop those damaged since
+                # publication so that they are made again, not reused.
+                for path, _ in art.damaged_files(folder):
+                    path.unlink(missing_ok=True)
                 (folder / art.DONE).unlink(missing_ok=True)
                 info = build(folder)
                 if info is _PARTIAL:

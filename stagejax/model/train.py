@@ -15,11 +15,12 @@ program over a leading axis.
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import os
 import sys
 import time
-import json
 from typing import Callable, NamedTuple, Sequence
 
 import jax
@@ -245,13 +246,19 @@ def _codes(interface) -> np.ndarray:
 
 def _save_snapshot(snap: Snapshot, state, done: int, steps: int, log: dict) -> None:
     leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(state)]
+    blobs = [x.tobytes() for x in leaves]  # C order, 0-d arrays included
+    digest = hashlib.sha256()
+    for b in blobs:
+        digest.update(b)
+    # The digest of the tensors: a snapshot altered on disk is ignored, never trained on.
     meta = {"tag": snap.tag, "done": done, "steps": steps, "log": log,
-            "leaves": [[list(x.shape), str(x.dtype)] for x in leaves]}
+            "leaves": [[list(x.shape), str(x.dtype)] for x in leaves],
+            "sha256": digest.hexdigest()}
     with atomic_writer(snap.path, "wb") as f:
         blob = json.dumps(meta).encode()
         f.write(len(blob).to_bytes(8, "little") + blob)
-        for x in leaves:
-            f.write(np.ascontiguousarray(x).tobytes())
+        for b in blobs:
+            f.write(b)
 
 
 def _load_snapshot(snap: Snapshot, state, steps: int, out):
@@ -265,6 +272,13 @@ def _load_snapshot(snap: Snapshot, state, steps: int, out):
         return None
     except (OSError, ValueError) as e:
         print(f"[train] ignoring unreadable snapshot {snap.path}: {e}", file=out, flush=True)
+        return None
+    if not isinstance(meta, dict):
+        print(f"[train] ignoring unreadable snapshot {snap.path}", file=out, flush=True)
+        return None
+    if "sha256" in meta and hashlib.sha256(raw).hexdigest() != meta["sha256"]:
+        print(f"[train] ignoring snapshot {snap.path}: its tensors changed since it was written "
+              "(sha256); training from the start", file=out, flush=True)
         return None
     leaves, tree = jax.tree_util.tree_flatten(state)
     want = [[list(np.shape(x)), str(jnp.asarray(x).dtype)] for x in leaves]
