@@ -227,3 +227,24 @@ def test_an_altered_marker_reads_as_no_marker(tmp_path):
     text = (folder / art.DONE).read_text()
     (folder / art.DONE).write_text(text.replace('"step": "demos"', '"step": "demoz"'))
     assert art.read_marker(folder) is None and not art.check_complete(folder, key)
+
+
+def test_an_in_place_step_makes_a_damaged_file_again(tmp_path):
+    """The demos step resumes from the files it finds: a file damaged since publication is
+    removed first, so the builder makes it again instead of keeping it."""
+    cfg = C.get_preset("smoke")
+    r = Runner(cfg, RunOptions(out=tmp_path))
+    key = {"k": 1}
+    made = []
+
+    def build(folder):
+        if not (folder / "task0.npz").exists():  # the resume rule of the demos builder
+            made.append(1)
+            (folder / "task0.npz").write_bytes(b"good data")
+
+    folder = tmp_path / "demos"
+    r._step("demos", folder, key, build, in_place=True)
+    (folder / "task0.npz").write_bytes(b"bad! data")  # same size, other bytes
+    r._step("demos", folder, key, build, in_place=True)
+    assert len(made) == 2 and (folder / "task0.npz").read_bytes() == b"good data"
+    assert art.check_complete(folder, key)
