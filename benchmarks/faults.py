@@ -353,40 +353,53 @@ def main(argv_=None) -> int:
         ref, wall = reference(a.work, a.reference)
         result["reference"] = {"folder": str(ref), "wall_s": wall or a.reference_wall}
     sections = {}
+
+    def write(done: bool) -> None:
+        """The JSON after every section, so that a run cut short leaves its figures so far."""
+        g = sections.get
+        result["summary"] = {
+            "kills_tried": g("kills", {}).get("tried"),
+            "kills_survived": g("kills", {}).get("survived"),
+            "corruptions_tried": g("corruptions", {}).get("tried"),
+            "corruptions_detected": g("corruptions", {}).get("detected"),
+            "disk_full_ok": g("disk", {}).get("ok"),
+            "two_runs_ok": g("two_runs", {}).get("ok"),
+            "nan_ok": g("nan", {}).get("ok"),
+            "fuzz_inputs": g("fuzz", {}).get("inputs"),
+            "fuzz_tracebacks": g("fuzz", {}).get("tracebacks"),
+        }
+        result["partial"] = not done or set(only) != set(SECTIONS)
+        result["sections_done"] = list(sections)
+        result["wall_s"] = round(time.perf_counter() - t0, 1)
+        result["sections_detail"] = sections
+        a.json.parent.mkdir(parents=True, exist_ok=True)
+        a.json.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
+
     for name in only:
         print(f"[faults] {name}", flush=True)
         t = time.perf_counter()
+        # The damage cases need markers written by this code: after the kills, their folder
+        # (a whole run, its CSVs checked against the reference) is the base for the others.
+        k = sections.get("kills", {})
+        base = a.work / "kills" if k.get("final_rc") == 0 and k.get("csv_identical") else ref
+        if name != "kills" and needs_ref:
+            result.setdefault("base", {})[name] = str(base)
         if name == "kills":
             sections[name] = kills(a.work, ref, a.kills, rng,
                                    a.reference_wall or result["reference"]["wall_s"] or 600)
         elif name == "corruptions":
-            sections[name] = corruptions(a.work, ref, a.quick, rng)
+            sections[name] = corruptions(a.work, base, a.quick, rng)
         elif name == "disk":
-            sections[name] = disk_full(a.work, ref)
+            sections[name] = disk_full(a.work, base)
         elif name == "two_runs":
-            sections[name] = two_runs(a.work, ref)
+            sections[name] = two_runs(a.work, base)
         elif name == "nan":
-            sections[name] = nan(a.work, ref)
+            sections[name] = nan(a.work, base)
         else:
             sections[name] = fuzz(a.work)
         sections[name]["section_wall_s"] = round(time.perf_counter() - t, 1)
-    s = sections
-    result["summary"] = {
-        "kills_tried": s.get("kills", {}).get("tried"),
-        "kills_survived": s.get("kills", {}).get("survived"),
-        "corruptions_tried": s.get("corruptions", {}).get("tried"),
-        "corruptions_detected": s.get("corruptions", {}).get("detected"),
-        "disk_full_ok": s.get("disk", {}).get("ok"),
-        "two_runs_ok": s.get("two_runs", {}).get("ok"),
-        "nan_ok": s.get("nan", {}).get("ok"),
-        "fuzz_inputs": s.get("fuzz", {}).get("inputs"),
-        "fuzz_tracebacks": s.get("fuzz", {}).get("tracebacks"),
-    }
-    result["partial"] = set(only) != set(SECTIONS)
-    result["wall_s"] = round(time.perf_counter() - t0, 1)
-    result["sections_detail"] = sections
-    a.json.parent.mkdir(parents=True, exist_ok=True)
-    a.json.write_text(json.dumps(result, indent=2, sort_keys=True) + "\n")
+        write(done=False)
+    write(done=True)
     print("\n| figure | value |\n|---|---|")
     for k, v in result["summary"].items():
         print(f"| {k} | {v} |")
