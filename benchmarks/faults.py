@@ -293,8 +293,10 @@ def nan(work: Path, ref: Path) -> dict:
     out.mkdir(parents=True)
     for part in ("demos", "pretrain", "progress"):
         shutil.copytree(ref / part, out / part)
+    # --only train: the fine-tune alone (an lr of NaN would also make the progress model,
+    # whose key holds train.lr, "another config"); the fine-tune's first step is then NaN
     res = cli(work, "direct", out, "--set", "train.lr=nan", "--seeds", "101,",
-              "--interfaces", "original")
+              "--interfaces", "original", "--only", "train")
     errors = error_lines(res["err"])
     published = [str(p) for p in (out / "direct").rglob(art.DONE)] if (out / "direct").exists() \
         else []

@@ -383,9 +383,12 @@ def main(argv=None) -> int:
     words = sys.argv[1:] if argv is None else [str(a) for a in argv]
     args = build_parser().parse_args(argv)
     with contextlib.ExitStack() as logs:
+        started = {}
+
         def start_log(out: Path, lock: bool = True) -> None:
+            started["out"] = out
             if lock:  # one run per folder: taken before anything is written there
-                logs.enter_context(folder_lock(Path(out), f"{args.command} {' '.join(words)}",
+                logs.enter_context(folder_lock(Path(out), " ".join(words),
                                                wait=getattr(args, "wait", False)))
             logs.enter_context(command_log(Path(out), args.command, words))
 
@@ -402,7 +405,8 @@ def main(argv=None) -> int:
                 raise
             # Every artifact is written under a temp name and renamed when whole, so what
             # was published is complete; the temps of the step in flight are cleaned on rerun.
-            print(f"error: {e.filename or 'the output folder'}: no space left on the device "
+            where = e.filename or started.get("out") or "the output folder"
+            print(f"error: {where}: no space left on the device "
                   f"({e.strerror}); free some space and rerun the same command to resume",
                   file=sys.stderr)
             return EXIT_USER_ERROR

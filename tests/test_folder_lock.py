@@ -114,3 +114,18 @@ def test_a_full_disk_is_one_error_line(tmp_path, monkeypatch, capsys):
     assert rc == 2
     assert err.count("\n") == 1 and err.startswith("error: ")
     assert "demos/x.npz: no space left on the device" in err and "rerun" in err
+
+
+def test_a_full_disk_without_a_file_name_names_the_run_folder(tmp_path, monkeypatch, capsys):
+    import errno
+
+    from stagejax.experiment import runner
+
+    def full(self, *a, **k):  # a write through an open file: OSError carries no file name
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(runner.Runner, "demos", full)
+    assert run.main(["demos", "--preset", "smoke", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert err == f"error: {tmp_path}: no space left on the device (No space left on device); " \
+                  "free some space and rerun the same command to resume\n"
