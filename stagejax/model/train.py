@@ -425,7 +425,8 @@ def _state_dropout(cfg, value, loss_name: str) -> float:
 
 
 def _prep(params, mask, loss_name, cfg, steps, lr, opt_state, batch_size, sample_fn,
-          state_dropout=None):
+          state_dropout: float):
+    """state_dropout: the rate `_state_dropout` resolved."""
     if loss_name not in LOSSES:
         raise ConfigError(f"unknown loss {loss_name!r}; choose from {list(LOSSES)}")
     if steps < 1:
@@ -435,7 +436,7 @@ def _prep(params, mask, loss_name, cfg, steps, lr, opt_state, batch_size, sample
     batch_size = batch_size or cfg.train.batch_size
     tx, schedule = make_optimizer(cfg.train, mask, steps, lr)
     step = make_step(cfg.model, tx, mask, loss_name, batch_size, sample_fn or _default_sampler(),
-                     _state_dropout(cfg, state_dropout, loss_name))
+                     state_dropout)
     return tx, schedule, step, batch_size
 
 
