@@ -11,6 +11,7 @@ them); they are defined here only because the JAX-free modules cannot import `si
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import importlib.metadata
 import json
 import os
@@ -269,19 +270,75 @@ def device_info() -> dict:
     }
 
 
+# The CPU features XLA's CPU code generator picks instructions by: two hosts that differ in
+# any of them (or in the core count, which sets how XLA splits work across threads) can round
+# differently, and over hundreds of closed-loop steps a last-bit difference can flip an episode.
+XLA_CPU_FEATURES = ("sse4_2", "avx", "avx2", "fma", "f16c", "avx512f", "avx512dq", "avx512bw",
+                    "avx512vl", "avx512_bf16", "avx512_fp16", "avx_vnni", "avx512_vnni",
+                    "amx_tile", "amx_bf16", "amx_int8", "asimd", "sve")
+
+
+def cpu_info(cpuinfo: str | None = None) -> dict:
+    """The host CPU as a rerun must match it: model, the XLA-relevant feature flags it has,
+    a digest of its whole flag list, and the cores this process may use."""
+    if cpuinfo is None:
+        try:
+            cpuinfo = Path("/proc/cpuinfo").read_text()
+        except OSError:  # not Linux: the platform module's answer is all there is
+            cpuinfo = ""
+    fields: dict[str, str] = {}
+    for line in cpuinfo.splitlines():
+        key, sep, value = line.partition(":")
+        if sep and key.strip() not in fields:
+            fields[key.strip()] = value.strip()
+    flags = sorted(set((fields.get("flags") or fields.get("Features") or "").split()))
+    try:
+        usable = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        usable = os.cpu_count()
+    return {
+        "cpu_model": fields.get("model name") or platform.processor() or platform.machine(),
+        "cpu_family_model": "/".join(fields[k] for k in ("cpu family", "model", "stepping")
+                                     if k in fields) or None,
+        "cpu_features_xla": [f for f in XLA_CPU_FEATURES if f in flags],
+        "cpu_flags_sha256": hashlib.sha256(" ".join(flags).encode()).hexdigest()[:16],
+        "cpu_count": os.cpu_count(),
+        "cpu_count_usable": usable,
+    }
+
+
+def jax_settings() -> dict:
+    """The JAX settings that change compiled numerics (precision, x64, the PRNG kind) and the
+    backend's own version (the CUDA/driver pair on a GPU)."""
+    import jax  # noqa: PLC0415  # keeps this module JAX-free until a result is recorded
+
+    names = ("jax_default_matmul_precision", "jax_enable_x64", "jax_default_prng_impl",
+             "jax_threefry_partitionable")
+    out = {n: getattr(jax.config, n, None) for n in names}
+    try:
+        out["backend_version"] = jax.devices()[0].client.platform_version
+    except Exception:  # noqa: BLE001  # an optional detail; some backends do not expose it
+        out["backend_version"] = None
+    return out
+
+
 def provenance(config_hash: str | None = None, **extra) -> dict:
-    """A JSON-ready record of the software and hardware that produced a result."""
+    """A JSON-ready record of the software and hardware that produced a result: what a rerun
+    must match to give the same bytes (versions, CPU model and features, core count, XLA
+    flags and JAX settings, the device)."""
     import jax  # noqa: PLC0415
 
     return {
         "config_hash": config_hash,
         "time": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         **library_versions(),
-        "platform": platform.platform(),
+        "os": platform.platform(),  # ("platform" is the JAX backend, from device_info)
         "git_commit": git_commit(),
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "jax_platforms": os.environ.get("JAX_PLATFORMS", ""),
         "jax_compilation_cache_dir": jax.config.jax_compilation_cache_dir,
+        **cpu_info(),
+        **jax_settings(),
         **device_info(),
         **extra,
     }
