@@ -8,6 +8,11 @@ grouping of each task's fine stages into consecutive runs, with one phrase per g
 experts and demos never change with the annotation, and any set can be derived from the
 recorded demos (`AnnotationSet.stage_sequence`).
 
+The phrases and groups are the task records' (`stagejax.task_registry`: each `TaskSpec` has
+its `fine` and `subgoal` stages); this module makes sets of them (`annotation_sets(tasks)`,
+`ANNOTATION_SETS` for the registry's tasks) and checks them. The per-task text below
+describes those records.
+
 Sets (`DataConfig.annotations`, the CLI's `--annotations NAME`):
 
 * "study" (default): meets the paper's two facts about granularity. (1) Table 1: task 2's
@@ -68,6 +73,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from stagejax.errors import AnnotationError, ConfigError
+from stagejax.task_registry import RETRACT, TASKS, Stage, TaskSpec
 
 K_MAX = 6
 
@@ -88,43 +94,9 @@ def split_words(text: str) -> list[str]:
 # The experts' fine stages (also the "fine" annotation set). `stage_k` of `data.experts` is
 # a one-based index into these; a demo may do two independent subgoals in the other order
 # (`data.swap_prob`), each keeping its own fine index.
-STAGE_PHRASES: tuple[tuple[str, ...], ...] = (
-    # 0 put both the alphabet soup and the tomato sauce in the basket
-    ("Pick up the alphabet soup", "Place the alphabet soup in the basket",
-     "Pick up the tomato sauce", "Place the tomato sauce in the basket", "Retract arms"),
-    # 1 put both the cream cheese box and the butter in the basket
-    ("Pick up the cream cheese box", "Place the cream cheese box in the basket",
-     "Pick up the butter", "Place the butter in the basket", "Retract arms"),
-    # 2 turn on the stove and put the moka pot on it
-    ("Press the stove button", "Pick up the moka pot", "Place the moka pot on the stove",
-     "Retract arms"),
-    # 3 put the black bowl in the bottom drawer of the cabinet and close it
-    ("Pick up the black bowl", "Place the black bowl in the bottom drawer",
-     "Close the bottom drawer", "Retract arms"),
-    # 4 put the white mug on the left plate and put the yellow and white mug on the right plate
-    ("Pick up the white mug", "Place the white mug on the left plate",
-     "Pick up the yellow and white mug", "Place the yellow and white mug on the right plate",
-     "Retract arms"),
-    # 5 pick up the book and place it in the back compartment of the caddy
-    ("Pick up the book", "Place the book in the back compartment of the caddy", "Retract arms"),
-    # 6 put the white mug on the plate and put the chocolate pudding to the right of the plate
-    ("Pick up the white mug", "Place the white mug on the plate",
-     "Pick up the chocolate pudding", "Place the chocolate pudding to the right of the plate",
-     "Retract arms"),
-    # 7 put both the alphabet soup and the cream cheese box in the basket
-    ("Pick up the alphabet soup", "Place the alphabet soup in the basket",
-     "Pick up the cream cheese box", "Place the cream cheese box in the basket", "Retract arms"),
-    # 8 put both moka pots on the stove
-    ("Pick up the left moka pot", "Place the left moka pot on the stove",
-     "Pick up the right moka pot", "Place the right moka pot on the stove", "Retract arms"),
-    # 9 put the yellow and white mug in the microwave and close it
-    ("Pick up the yellow and white mug", "Place the mug in the microwave",
-     "Withdraw the gripper from the microwave", "Move behind the microwave door",
-     "Push the microwave door closed", "Retract arms"),
-)
-
+STAGE_PHRASES: tuple[tuple[str, ...], ...] = tuple(tuple(s.phrase for s in t.fine_stages)
+                                                   for t in TASKS)
 NUM_STAGES: tuple[int, ...] = tuple(len(p) for p in STAGE_PHRASES)  # fine stages per task
-FINE_STAGE_PHRASES = STAGE_PHRASES
 
 assert max(NUM_STAGES) == K_MAX and all(1 <= k <= K_MAX for k in NUM_STAGES)
 
@@ -148,9 +120,13 @@ class AnnotationSet:
     def stages_per_task(self) -> tuple[int, ...]:
         return tuple(len(p) for p in self.phrases)
 
+    def num_fine(self, task_id: int) -> int:
+        """The task's fine stage count (the groups cover 1..it, the retract last)."""
+        return self.groups[task_id][-1][-1]
+
     def fine_to_stage(self, task_id: int) -> np.ndarray:
         """int32[NUM_STAGES[t] + 1]: entry f is the set's stage of fine stage f (entry 0 is 0)."""
-        table = np.zeros(NUM_STAGES[task_id] + 1, np.int32)
+        table = np.zeros(self.num_fine(task_id) + 1, np.int32)
         for j, group in enumerate(self.groups[task_id]):
             table[list(group)] = j + 1
         return table
@@ -158,73 +134,76 @@ class AnnotationSet:
     def stage_sequence(self, task_id: int, fine_per_frame) -> np.ndarray:
         """A demo's per-frame stage index in this set from its per-frame fine stage index."""
         fine = np.asarray(fine_per_frame, np.int64)
-        if fine.size and (fine.min() < 1 or fine.max() > NUM_STAGES[task_id]):
+        n = self.num_fine(task_id)
+        if fine.size and (fine.min() < 1 or fine.max() > n):
             raise AnnotationError(f"annotation set {self.name!r}, task {task_id}: fine stage "
-                              f"indices must lie in 1..{NUM_STAGES[task_id]}, got "
+                              f"indices must lie in 1..{n}, got "
                               f"{sorted(set(fine.tolist()))}")
         return self.fine_to_stage(task_id)[fine]
 
 
-def _pairs(n_objects: int) -> tuple[tuple[int, ...], ...]:
-    """Pick + place of object i (fine 2i-1, 2i) as one stage, then the retract."""
-    return tuple((2 * i + 1, 2 * i + 2) for i in range(n_objects)) + ((2 * n_objects + 1,),)
-
-
-SUBGOAL = AnnotationSet(
-    name="subgoal",
-    description="one stage per subgoal plus Retract arms (Table 1's grouping, every task)",
-    phrases=(
-        ("Place the alphabet soup in the basket", "Place the tomato sauce in the basket",
-         "Retract arms"),
-        ("Place the cream cheese box in the basket", "Place the butter in the basket",
-         "Retract arms"),
-        ("PressButton the stove", "Place the moka pot on the stove", "Retract arms"),  # Table 1
-        ("Place the black bowl in the bottom drawer", "Close the bottom drawer", "Retract arms"),
-        ("Place the white mug on the left plate",
-         "Place the yellow and white mug on the right plate", "Retract arms"),
-        ("Place the book in the back compartment of the caddy", "Retract arms"),
-        ("Place the white mug on the plate", "Place the chocolate pudding to the right of the plate",
-         "Retract arms"),
-        ("Place the alphabet soup in the basket", "Place the cream cheese box in the basket",
-         "Retract arms"),
-        ("Place the left moka pot on the stove", "Place the right moka pot on the stove",
-         "Retract arms"),
-        ("Place the yellow and white mug in the microwave", "Close the microwave door",
-         "Retract arms"),
-    ),
-    groups=(
-        _pairs(2), _pairs(2),
-        ((1,), (2, 3), (4,)),
-        ((1, 2), (3,), (4,)),
-        _pairs(2),
-        _pairs(1),
-        _pairs(2), _pairs(2), _pairs(2),
-        ((1, 2, 3), (4, 5), (6,)),
-    ),
-)
-
-FINE = AnnotationSet(
-    name="fine",
-    description="the scripted experts' split: every pick apart from its place",
-    phrases=STAGE_PHRASES,
-    groups=tuple(tuple((f,) for f in range(1, n + 1)) for n in NUM_STAGES),
-)
-
-# The default: Table 1's task 2 and K_max = 6 both hold. Only a task with K_MAX expert phases
-# can have K_MAX stages (stages are runs of phases), so those keep their phases (task 9).
-SIX_STAGE_TASKS = tuple(t for t, n in enumerate(NUM_STAGES) if n == K_MAX)
-STUDY = AnnotationSet(
-    name="study",
-    description="subgoal stages, except task 9's six expert phases (Table 1 and K_max = 6; "
-                "a reconstruction)",
-    phrases=tuple(FINE.phrases[t] if t in SIX_STAGE_TASKS else SUBGOAL.phrases[t]
-                  for t in range(len(NUM_STAGES))),
-    groups=tuple(FINE.groups[t] if t in SIX_STAGE_TASKS else SUBGOAL.groups[t]
-                 for t in range(len(NUM_STAGES))),
-)
-
-ANNOTATION_SETS: dict[str, AnnotationSet] = {s.name: s for s in (STUDY, SUBGOAL, FINE)}
+# The built-in sets: name -> description. Each task record has its "fine" and "subgoal"
+# stages; "study" is a rule over them (the module docstring).
+SET_DESCRIPTIONS = {
+    "study": "subgoal stages, except task 9's six expert phases (Table 1 and K_max = 6; "
+             "a reconstruction)",
+    "subgoal": "one stage per subgoal plus Retract arms (Table 1's grouping, every task)",
+    "fine": "the scripted experts' split: every pick apart from its place",
+}
 DEFAULT_ANNOTATION_SET = "study"
+
+
+def set_stages(task: TaskSpec, set_name: str) -> tuple[Stage, ...]:
+    """A task's stages (phrase, fine stages, oracle conditions) in a built-in set. "study"
+    is "subgoal" but for a task with K_MAX fine stages, which keeps them: stages are runs of
+    fine stages, so only such a task can have K_MAX stages, and K_max = 6 needs one."""
+    if set_name == "fine" or (set_name == "study" and len(task.fine_stages) == K_MAX):
+        return task.fine_stages
+    if set_name in ("study", "subgoal"):
+        return task.subgoal_stages
+    raise ConfigError(f"{set_name!r} is not a built-in annotation set ({', '.join(SET_DESCRIPTIONS)})")
+
+
+def annotation_sets(tasks: tuple[TaskSpec, ...] = TASKS) -> dict[str, AnnotationSet]:
+    """The built-in sets of these task records (`ANNOTATION_SETS` is those of `TASKS`),
+    checked (ValueError naming the set and task)."""
+    out = {}
+    for name, description in SET_DESCRIPTIONS.items():
+        per_task = [set_stages(t, name) for t in tasks]
+        out[name] = AnnotationSet(
+            name=name, description=description,
+            phrases=tuple(tuple(s.phrase for s in stages) for stages in per_task),
+            groups=tuple(tuple(s.fine for s in stages) for stages in per_task))
+        _check(out[name], [len(t.fine_stages) for t in tasks])
+    return out
+
+
+def _check(s: AnnotationSet, num_fine: list[int]) -> None:
+    # Host, at import: a set that breaks these would only fail deep inside the demos step.
+    if len(s.phrases) != len(num_fine) or len(s.groups) != len(num_fine):
+        raise ValueError(f"annotation set {s.name!r}: needs phrases and groups for all "
+                         f"{len(num_fine)} tasks")
+    for t, (phrases, groups) in enumerate(zip(s.phrases, s.groups)):
+        where = f"annotation set {s.name!r}, task {t}"
+        if not 1 <= len(phrases) <= K_MAX or len(phrases) != len(groups):
+            raise ValueError(f"{where}: {len(phrases)} phrases for {len(groups)} groups "
+                             f"(K_tau must be 1..{K_MAX})")
+        if len(set(phrases)) != len(phrases) or not all(p.strip() for p in phrases):
+            raise ValueError(f"{where}: phrases must be non-empty and distinct: {phrases}")
+        flat = [f for g in groups for f in g]
+        # consecutive runs in order: a demo's fine runs then map onto one run per stage
+        if flat != list(range(1, num_fine[t] + 1)) or any(
+                list(g) != list(range(g[0], g[0] + len(g))) for g in groups if g):
+            raise ValueError(f"{where}: groups {groups} must split fine stages "
+                             f"1..{num_fine[t]} into consecutive runs, in order")
+        if groups[-1] != (num_fine[t],) or phrases[-1] != RETRACT:
+            raise ValueError(f"{where}: the last stage must be the fine retract alone, "
+                             f"{RETRACT!r}")
+
+
+ANNOTATION_SETS: dict[str, AnnotationSet] = annotation_sets(TASKS)
+STUDY, SUBGOAL, FINE = (ANNOTATION_SETS[n] for n in ("study", "subgoal", "fine"))
+SIX_STAGE_TASKS = tuple(t for t, n in enumerate(NUM_STAGES) if n == K_MAX)  # study keeps their phases
 
 
 def annotation_set(name: str) -> AnnotationSet:
@@ -239,30 +218,3 @@ def annotation_set(name: str) -> AnnotationSet:
 def all_phrases() -> tuple[str, ...]:
     """Every phrase of every set (the tokenizer's vocabulary covers them all)."""
     return tuple(p for s in ANNOTATION_SETS.values() for phrases in s.phrases for p in phrases)
-
-
-def _check(s: AnnotationSet) -> None:
-    # Host, at import: a set that breaks these would only fail deep inside the demos step.
-    if len(s.phrases) != len(NUM_STAGES) or len(s.groups) != len(NUM_STAGES):
-        raise ValueError(f"annotation set {s.name!r}: needs phrases and groups for all "
-                         f"{len(NUM_STAGES)} tasks")
-    for t, (phrases, groups) in enumerate(zip(s.phrases, s.groups)):
-        where = f"annotation set {s.name!r}, task {t}"
-        if not 1 <= len(phrases) <= K_MAX or len(phrases) != len(groups):
-            raise ValueError(f"{where}: {len(phrases)} phrases for {len(groups)} groups "
-                             f"(K_tau must be 1..{K_MAX})")
-        if len(set(phrases)) != len(phrases) or not all(p.strip() for p in phrases):
-            raise ValueError(f"{where}: phrases must be non-empty and distinct: {phrases}")
-        flat = [f for g in groups for f in g]
-        # consecutive runs in order: a demo's fine runs then map onto one run per stage
-        if flat != list(range(1, NUM_STAGES[t] + 1)) or any(
-                list(g) != list(range(g[0], g[0] + len(g))) for g in groups if g):
-            raise ValueError(f"{where}: groups {groups} must split fine stages "
-                             f"1..{NUM_STAGES[t]} into consecutive runs, in order")
-        if groups[-1] != (NUM_STAGES[t],) or phrases[-1] != "Retract arms":
-            raise ValueError(f"{where}: the last stage must be the fine retract alone, "
-                             f"'Retract arms'")
-
-
-for _s in ANNOTATION_SETS.values():
-    _check(_s)

@@ -1,4 +1,7 @@
-"""The ten LIBERO-10 tasks (benchmark order): instruction, objects -> slots, fixtures, goals.
+"""The tasks in the simulator: each record of `stagejax.task_registry` (benchmark order) placed
+in its LIBERO-10 scene (`Task`: objects -> slots, fixtures, the goal in slot form), and the
+slot layout, fixtures and regions every scene shares. A new task is a record there, set in
+one of the ten scenes (`place_task`); this module only reads its goal and scene.
 
 Slot layout shared by every task (one MJX structure, see scene.py):
   object slots 0..6  one collision box each (the AABB of the LIBERO object's collision boxes)
@@ -6,7 +9,7 @@ Slot layout shared by every task (one MJX structure, see scene.py):
 Fixtures (static bodies, parked far away in tasks that do not use them): cabinet (3 slide
 drawers), stove (knob hinge), microwave (door hinge), caddy, wine rack.
 
-Goal terms are tuples:
+Goal terms of a `Task` are tuples (the record names objects; here they are slots):
   ("In", slot, region)            LIBERO In: root-body position inside the region box
   ("OnObj", slot, plate_slot)     LIBERO On(object, object): plate not above, contact, xy<0.03
   ("OnRegion", slot, region)      LIBERO On(object, region site) incl. touching the site's body
@@ -16,12 +19,15 @@ Goal terms are tuples:
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 from dataclasses import dataclass
 
+from stagejax import task_registry
 from stagejax._host import NUM_INIT_STATES, NUM_TASKS  # noqa: F401 (re-exported for sim and up)
 from stagejax.errors import UnknownTaskError
+from stagejax.task_registry import TaskSpec
 
 _DATA = os.path.join(os.path.dirname(__file__), "data", "libero10.json")
 
@@ -64,6 +70,10 @@ LIBERO_REGIONS = {
 
 @dataclass(frozen=True)
 class Task:
+    """A task record (`task_registry.TaskSpec`) placed in its LIBERO-10 scene: the scene's
+    objects in slot order, its fixtures, and the goal with slot numbers (what `sim.success`
+    evaluates). `spec` is the record itself (stages, plan)."""
+
     index: int
     name: str
     language: str
@@ -73,6 +83,8 @@ class Task:
     fixtures: tuple[str, ...]  # fixtures in use
     goal: tuple[tuple, ...]
     init_fixture_q: dict  # LIBERO-start fixture joint values named in the task text
+    layout: int  # the libero10.json row (and sim scene row) it is set in
+    spec: TaskSpec
 
     def slot_of(self, obj: str) -> int:
         if obj not in self.objects:
@@ -80,50 +92,69 @@ class Task:
         return self.slots[self.objects.index(obj)]
 
 
-def _build_tasks():
-    with open(_DATA) as f:
-        data = json.load(f)
-    out = []
-    for t in data["tasks"]:
-        names, slots = [], []
-        k = 0
-        for j in t["joints"]:
-            if j["type"] != "free":
-                continue
-            obj = j["name"][: -len("_joint0")]
-            names.append(obj)
-            if obj == "basket_1":
-                slots.append(BASKET_SLOT)
-            else:
-                slots.append(k)
-                k += 1
-        fixtures = tuple(sorted({LIBERO_FIXTURE_BODIES[b["body"]] for b in t["bodies"]
-                                 if b["body"] in LIBERO_FIXTURE_BODIES}, key=FIXTURES.index))
-        scene = t["name"].split("_SCENE")[0].lower()
-        s = dict(zip(names, slots))
-        i = t["index"]
-        goal = {
-            0: lambda: (("In", s["alphabet_soup_1"], "basket_contain"), ("In", s["tomato_sauce_1"], "basket_contain")),
-            1: lambda: (("In", s["cream_cheese_1"], "basket_contain"), ("In", s["butter_1"], "basket_contain")),
-            2: lambda: (("TurnOn", "stove_knob"), ("OnRegion", s["moka_pot_1"], "stove_cook")),
-            3: lambda: (("Close", "drawer_bottom"), ("In", s["akita_black_bowl_1"], "cabinet_bottom")),
-            4: lambda: (("OnObj", s["porcelain_mug_1"], s["plate_1"]), ("OnObj", s["white_yellow_mug_1"], s["plate_2"])),
-            5: lambda: (("In", s["black_book_1"], "caddy_back"),),
-            6: lambda: (("OnObj", s["porcelain_mug_1"], s["plate_1"]),
-                ("OnRegion", s["chocolate_pudding_1"], "table_plate_right")),
-            7: lambda: (("In", s["alphabet_soup_1"], "basket_contain"), ("In", s["cream_cheese_1"], "basket_contain")),
-            8: lambda: (("OnRegion", s["moka_pot_1"], "stove_cook"), ("OnRegion", s["moka_pot_2"], "stove_cook"),
-                ("TurnOn", "stove_knob")),
-            9: lambda: (("In", s["white_yellow_mug_1"], "microwave_heating"), ("Close", "microwave_door")),
-        }[i]()
-        init_q = {3: {"drawer_bottom": "open"}, 8: {"stove_knob": "on"}, 9: {"microwave_door": "open"}}.get(i, {})
-        out.append(Task(i, t["name"], t["language"], scene, tuple(names), tuple(slots), fixtures, goal, init_q))
-    return tuple(out)
+def _scene_objects(row: dict) -> tuple[tuple[str, ...], tuple[int, ...]]:
+    """A LIBERO scene's free objects in joint order and their slots (the basket has its own)."""
+    names, slots = [], []
+    k = 0
+    for j in row["joints"]:
+        if j["type"] != "free":
+            continue
+        obj = j["name"][: -len("_joint0")]
+        names.append(obj)
+        if obj == "basket_1":
+            slots.append(BASKET_SLOT)
+        else:
+            slots.append(k)
+            k += 1
+    return tuple(names), tuple(slots)
 
 
+def place_task(spec: TaskSpec, index: int) -> Task:
+    """`spec` in its layout's LIBERO scene as task `index` (UnknownTaskError naming what the
+    record refers to and the scene lacks)."""
+    if not 0 <= spec.layout < len(_LIBERO):
+        raise UnknownTaskError(f"task {index}: layout {spec.layout} is not a LIBERO-10 scene "
+                               f"(0..{len(_LIBERO) - 1})")
+    row = _LIBERO[spec.layout]
+    if spec.name is None and spec.language != row["language"]:
+        raise UnknownTaskError(f"task {index}: the record has no name of its own, so it is "
+                               f"LIBERO's {row['name']!r}, whose instruction is "
+                               f"{row['language']!r}, not {spec.language!r}")
+    names, slots = _scene_objects(row)
+    fixtures = tuple(sorted({LIBERO_FIXTURE_BODIES[b["body"]] for b in row["bodies"]
+                             if b["body"] in LIBERO_FIXTURE_BODIES}, key=FIXTURES.index))
+    task = Task(index, spec.name or row["name"], spec.language, row["name"].split("_SCENE")[0].lower(),
+                names, slots, fixtures, (), dict(spec.init_fixture_q), spec.layout, spec)
+    goal = []
+    for term in spec.goal:
+        kind, args = term[0], term[1:]
+        if kind in ("Open", "Close", "TurnOn"):
+            if args[0] not in FIXTURE_JOINTS:
+                raise UnknownTaskError(f"task {index}: goal {term}: no fixture joint {args[0]!r}; "
+                                       f"joints are {list(FIXTURE_JOINTS)}")
+            goal.append(term)
+        elif kind == "OnObj":
+            goal.append((kind, task.slot_of(args[0]), task.slot_of(args[1])))
+        else:
+            if args[1] not in REGIONS:
+                raise UnknownTaskError(f"task {index}: goal {term}: no region {args[1]!r}; "
+                                       f"regions are {list(REGIONS)}")
+            goal.append((kind, task.slot_of(args[0]), args[1]))
+    return dataclasses.replace(task, goal=tuple(goal))
+
+
+def _build_tasks() -> tuple[Task, ...]:
+    # the sim's scene rows are LIBERO-10's, in benchmark order: record i is set in scene i
+    for i, spec in enumerate(task_registry.TASKS):
+        if spec.layout != i:
+            raise RuntimeError(f"task_registry.TASKS[{i}] is set in layout {spec.layout}; the "
+                               f"registry lists LIBERO-10's tasks in benchmark order")
+    return tuple(place_task(spec, i) for i, spec in enumerate(task_registry.TASKS))
+
+
+with open(_DATA) as _f:
+    _LIBERO = json.load(_f)["tasks"]
 TASKS = _build_tasks()
-if len(TASKS) != NUM_TASKS:  # the packaged table must match the count every layer sizes by
-    raise RuntimeError(f"{_DATA}: {len(TASKS)} tasks, expected LIBERO-10's {NUM_TASKS}")
 
 
 def check_task_id(task_id) -> int:
@@ -136,13 +167,6 @@ def check_task_id(task_id) -> int:
     if not ok:
         raise UnknownTaskError(f"unknown task id {task_id!r}; LIBERO-10 task ids are 0..{len(TASKS) - 1}")
     return i
-
-
-def goal_term_name(term) -> str:
-    kind = term[0]
-    if kind in ("Open", "Close", "TurnOn"):
-        return f"{kind}({term[1]})"
-    return f"{kind}(slot{term[1]},{term[2]})"
 
 
 # Goal predicates and fixture arguments as LIBERO's BDDL `:goal` spells them (its `Turnon`,

@@ -12,7 +12,7 @@ Public API:
 
 Modules: `machine` (the generic phase machine: Phase, PlanTable, ExpertState, step_expert),
 `view` (the sim's reference points, `make_view`), `primitives` (pick, place, retract, fixture
-pushes), `plans` (one plan builder per task in `PLAN_BUILDERS`), `rollout` (the expert in
+pushes), `plans` (each task record's plan steps, `STEPS`, into phases), `rollout` (the expert in
 the sim: init/act, the shared step, rollouts and the report). Quaternion helpers are
 `sim.robot`'s (re-exported here).
 
@@ -36,8 +36,8 @@ from stagejax.data.experts.machine import (ABS, CARRY, EXPERT, HOME, LATCH, P_MA
                                            ExpertState, Phase, PlanTable, View, current_yaw,
                                            init_state, pack_plans, stage_order, step_expert,
                                            wrap_half_pi, wrap_pi)
-from stagejax.data.experts.plans import (BASKET_REGION_Z, PALM_UNDER, PLAN_BUILDERS,
-                                         PUDDING_DY, PUDDING_RELEASE_GRIP, RIM_CLEAR, TaskPlan,
+from stagejax.data.experts.plans import (BASKET_REGION_Z, PALM_UNDER, PUDDING_DY,
+                                         PUDDING_RELEASE_GRIP, RIM_CLEAR, STEPS, TaskPlan,
                                          pack_checked, task_plans)
 from stagejax.data.experts.primitives import (HALF_PI, TOP_TOUCH_WIDTH, Geometry, back_off,
                                               door_close, drawer_close, grasp_dz, knob_on, pick,

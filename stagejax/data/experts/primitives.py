@@ -13,6 +13,7 @@ from stagejax.data.experts.view import (DRAWER_PUSH_SPEED, DRAWER_TILT, P_BOX, P
                                         P_DOOR_PUSH, P_DRAWER_APPROACH, P_DRAWER_PUSH,
                                         P_KNOB_APPROACH, P_KNOB_PUSH, P_REG, P_ROOT, Q_DOOR,
                                         Q_DRAWER_BOTTOM, Q_KNOB)
+from stagejax import sim
 from stagejax.sim.robot import quat_to_mat_np
 from stagejax.sim.tasks import REGIONS
 
@@ -28,8 +29,6 @@ class Geometry:
     are turned into world axes with the initial orientation; objects only yaw afterwards."""
 
     def __init__(self, scene, task_id):
-        from stagejax import sim
-
         tp = scene.task_params
         half = np.asarray(tp.slot_half[task_id], np.float64)
         cen = np.asarray(tp.slot_center[task_id], np.float64)
@@ -108,11 +107,13 @@ def pick(geo: Geometry, slot: int, stage: int) -> list[Phase]:
     ]
 
 
-def place(geo: Geometry, slot: int, goal: int, stage: int, carry_root: bool, release_dz: float,
+def place(geo: Geometry, slot: int, goal: int, stage: int, *, carry_root: bool, release_dz: float,
           clear_dz: float, xy=(0.0, 0.0), xy_noise=0.01, yaw=None, via=None) -> list[Phase]:
-    """Carry the held object over `goal` (+xy), lower it to `release_dz`, release, back off.
+    """Carry the held object over `goal` (+xy), lower it to `release_dz`, release.
 
-    Heights are of the carried point (root or box centre) relative to the goal point."""
+    Heights are of the carried point (the root if `carry_root`, else the box centre) relative
+    to the goal point; `clear_dz` is the transport height, `yaw` an absolute heading to turn
+    to on the way, `via` a waypoint (dx, dy, dz over the release) to pass first."""
     carry = (P_ROOT if carry_root else P_BOX) + slot
     ym, yv = (YAW_KEEP, 0.0) if yaw is None else (YAW_ALIGN, yaw)
     if via is None:
