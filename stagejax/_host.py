@@ -26,7 +26,7 @@ from typing import Iterator
 import stagejax
 from stagejax.errors import ConfigError
 
-NUM_TASKS = 10  # LIBERO-10, benchmark order
+NUM_TASKS = 10  # LIBERO-10, benchmark order: len(task_registry.TASKS), checked at its import
 NUM_INIT_STATES = 50  # LIBERO's fixed evaluation init states per task
 
 

@@ -144,7 +144,8 @@ TASKS: tuple[TaskSpec, ...] = (
     _two_objects(
         "put both the alphabet soup and the tomato sauce in the basket", 0,
         (("In", "alphabet_soup_1", "basket_contain"), ("In", "tomato_sauce_1", "basket_contain")),
-        (*_SOUP, 0), ("Pick up the tomato sauce", "Place the tomato sauce in the basket", "tomato_sauce_1", 1),
+        (*_SOUP, 0),
+        ("Pick up the tomato sauce", "Place the tomato sauce in the basket", "tomato_sauce_1", 1),
         (step("into_basket", "alphabet_soup_1", y=-0.022), step("into_basket", "tomato_sauce_1", y=0.022))),
     _two_objects(
         "put both the cream cheese box and the butter in the basket", 1,
@@ -171,7 +172,8 @@ TASKS: tuple[TaskSpec, ...] = (
         ("Pick up the white mug", "Place the white mug on the left plate", "porcelain_mug_1", 0),
         ("Pick up the yellow and white mug", "Place the yellow and white mug on the right plate",
          "white_yellow_mug_1", 1),
-        (step("onto_plate", "porcelain_mug_1", "plate_1"), step("onto_plate", "white_yellow_mug_1", "plate_2"))),
+        (step("onto_plate", "porcelain_mug_1", "plate_1"),
+         step("onto_plate", "white_yellow_mug_1", "plate_2"))),
     TaskSpec(
         "pick up the book and place it in the back compartment of the caddy", 5,
         (("In", "black_book_1", "caddy_back"),),
@@ -182,7 +184,8 @@ TASKS: tuple[TaskSpec, ...] = (
         ("Pick up the white mug", "Place the white mug on the plate", "porcelain_mug_1", 0),
         ("Pick up the chocolate pudding", "Place the chocolate pudding to the right of the plate",
          "chocolate_pudding_1", 1),
-        (step("onto_plate", "porcelain_mug_1", "plate_1"), step("beside_plate", "chocolate_pudding_1", "plate_1"))),
+        (step("onto_plate", "porcelain_mug_1", "plate_1"),
+         step("beside_plate", "chocolate_pudding_1", "plate_1"))),
     _two_objects(
         "put both the alphabet soup and the cream cheese box in the basket", 7,
         (("In", "alphabet_soup_1", "basket_contain"), ("In", "cream_cheese_1", "basket_contain")),
