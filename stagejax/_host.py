@@ -4,8 +4,8 @@ duration text, library versions and provenance, the `--devices` check, LIBERO-10
 Standard library only (JAX is imported inside the functions that ask it about devices), so
 `config`, the CLI, the report and the CSV reader can import it; it sits below `sim`, and
 everything from `sim` to `experiment` imports it rather than keeping its own copy.
-`sim.tasks` re-exports `NUM_TASKS` / `NUM_INIT_STATES` (and checks its task table against
-them); they are defined here only because the JAX-free modules cannot import `sim`.
+`NUM_TASKS` / `NUM_INIT_STATES` are defined here only because the modules below
+`task_registry` cannot import it; the registry checks `NUM_TASKS == len(TASKS)` when imported.
 """
 
 from __future__ import annotations
