@@ -220,7 +220,7 @@ def test_orderings_are_judged_against_the_published_means(tmp_path):
 
 
 def test_ranking_marks_ties_at_the_tables_precision():
-    assert report._ranking({"original": 50.0, "taskctx": 50.001, "stage_state": 40.0}) == \
+    assert report.ranking({"original": 50.0, "taskctx": 50.001, "stage_state": 40.0}) == \
         "TaskCtx = Original > Ordinal Stage-State"
 
 

@@ -1,0 +1,126 @@
+"""What the report reads from a run folder: the episodes CSVs (`load_rows`, indexed as
+`Results`) and the JSON files beside them (the resolved config's preset, the stage annotation
+the run used), and which arrangements have tables of their own (`ARRANGEMENTS`, from
+`groups.ARRANGEMENT_SPECS`)."""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+from stagejax import interface_registry as registry
+from stagejax.config import POINTERS, PRESET_ABOUT
+from stagejax.errors import InputError
+from stagejax.experiment.groups import ARRANGEMENT_SPECS
+from stagejax.experiment.jobs import ANNOTATION_INFO
+from stagejax.rollout.csv import read_rows  # the CSV module imports no JAX
+
+# The arrangements that train every interface get tables of their own; one that trains a
+# subset (the matched budget: Original alone) is reported beside the one it matches
+# (`report.matched`).
+ARRANGEMENTS = tuple(name for name, a in ARRANGEMENT_SPECS.items() if a.interfaces is None)
+
+
+def load_rows(csv_path, *, all_pointers: bool = False) -> list[dict]:
+    """Rows of an evaluation CSV. A CSV may hold both pointer sources (the runner assembles
+    the oracle's cells beside the learned ones): the study's tables then use the learned
+    pointer's rows (the oracle's alone if there are no others); `all_pointers` keeps all."""
+    rows = read_rows(csv_path)
+    if not rows:
+        raise InputError(f"{csv_path}: no episode rows")
+    known = registry.names()
+    bad = sorted({r["interface"] for r in rows} - set(known))
+    if bad:
+        raise InputError(f"{csv_path}: unknown interface(s) {bad}; expected {list(known)}")
+    if not all_pointers:
+        present = [p for p in POINTERS if any((r.get("pointer") or "learned") == p
+                                              for r in rows)]
+        rows = [r for r in rows if (r.get("pointer") or "learned") == present[0]]
+    return rows
+
+
+class Results:
+    """Success indicators of one arrangement, indexed by (interface, train_seed, task, episode)."""
+
+    def __init__(self, rows: list[dict], source: str = "<rows>", order=None):
+        self.source = source
+        arr = sorted({r["arrangement"] for r in rows})
+        self.arrangement = arr[0] if len(arr) == 1 else "+".join(arr)
+        # `order`: the interfaces kept, in table order (a comparison across arrangements
+        # names its own, e.g. MATCHED_ORIGINAL); default: the registry's
+        order = registry.names() if order is None else order
+        self.interfaces = [i for i in order if any(r["interface"] == i for r in rows)]
+        self.seeds = sorted({r["train_seed"] for r in rows})
+        self.tasks = sorted({r["task_id"] for r in rows})
+        self.task_names = {r["task_id"]: r["task"] for r in rows}
+        self.cells: dict = {}  # (interface, seed) -> {(task, episode): success}
+        for r in rows:
+            cell = self.cells.setdefault((r["interface"], r["train_seed"]), {})
+            key = (r["task_id"], r["episode"])
+            if key in cell:
+                raise InputError(f"{source}: duplicate row for interface {r['interface']}, train "
+                                 f"seed {r['train_seed']}, task {key[0]}, episode {key[1]}")
+            cell[key] = int(r["success"])
+
+    def counts(self, interface, seed, task=None) -> tuple[int, int]:
+        cell = self.cells.get((interface, seed), {})
+        vals = [s for (t, _), s in cell.items() if task is None or t == task]
+        return int(sum(vals)), len(vals)
+
+    def rate(self, interface, seed, task=None) -> float:
+        k, n = self.counts(interface, seed, task)
+        return 100.0 * k / n if n else math.nan
+
+    def run_rates(self, interface) -> list[float]:
+        return [self.rate(interface, s) for s in self.seeds]
+
+    def paired_keys(self, a, b) -> list:
+        """(task, episode) pairs present for both interfaces in every run, sorted."""
+        sets = [set(self.cells.get((i, s), {})) for s in self.seeds for i in (a, b)]
+        return sorted(set.intersection(*sets)) if sets else []
+
+
+def optional_json(path: Path):
+    """The JSON in `path`, None if there is no such file; bad JSON names the file."""
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise InputError(f"{path}: not valid JSON ({e})") from None
+
+
+def preset_name(arrangement_dir) -> str | None:
+    info = optional_json(Path(arrangement_dir) / "config.json")
+    return info.get("name") if isinstance(info, dict) else None
+
+
+def annotation_note(arrangement_dir) -> str:
+    """One sentence naming the stage annotation the run used, from
+    `<dir>/annotation_set.json` ('' when the folder does not record it)."""
+    path = Path(arrangement_dir) / ANNOTATION_INFO
+    info = optional_json(path)
+    if info is None:
+        return ""
+    if not isinstance(info, dict) or not (info.get("set") or info.get("file")):
+        raise InputError(f"{path}: field 'set' or 'file' must name the annotation used")
+    per_task = info.get("stages_per_task") or {}
+    counts = " ".join(f"{t}:{per_task[t]}" for t in sorted(per_task, key=int))  # task:K_tau
+    detail = f"K_tau per task {counts}; K_max {info.get('k_max', '?')}" if counts else ""
+    if info.get("file"):
+        made = f", built as set `{info['file_set']}`" if info.get("file_set") else ""
+        what = (f"Stage annotations: file `{info['file']}` (sha256 "
+                f"`{str(info.get('sha256', ''))[:12]}`{made}")
+        return what + (f"; {detail})." if detail else ").")
+    return f"Stage annotations: set `{info['set']}`" + (f" ({detail})." if detail else ".")
+
+
+def preset_note(arrangement_dir) -> str:
+    """One sentence on what the run's preset is (from `<dir>/config.json`, the resolved config
+    the runner writes beside episodes.csv); '' for `paper` or when not recorded."""
+    name = preset_name(arrangement_dir)
+    if not name or name == "paper":
+        return ""
+    about = PRESET_ABOUT.get(name, "a preset of its own, not the study's protocol")
+    return f"Preset `{name}`: {about}."
