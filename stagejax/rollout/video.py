@@ -20,6 +20,8 @@ from stagejax.data.stages import annotation_set
 from stagejax.errors import ConfigError
 from stagejax.model.interfaces import interface_code
 from stagejax.rollout import evaluation  # one direction only: evaluation never imports video
+from stagejax.sim import video as sim_video
+from stagejax.sim.tasks import TASKS
 
 VIDEO_MODES = ("none", "failures", "all")
 
@@ -67,9 +69,6 @@ def save_videos(scene, agent: evaluation.Agent, cfg, records, out_dir, which: st
 
     `phrases[t]` are task t's stage phrases, as the prompts were built (default: the
     selected annotation set's, `cfg.data.annotations`)."""
-    from stagejax.sim import video as sim_video  # the simulator (MuJoCo) loads only to film
-    from stagejax.sim.tasks import TASKS
-
     idx = select_episodes(records, which)
     if len(idx) == 0:
         return []

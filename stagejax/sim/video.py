@@ -1,7 +1,10 @@
-"""Episode videos for people: both cameras side by side, upscaled, with a text overlay.
+"""Episode videos for people, and the project's one mp4 writer.
 
 `compose_frame(images, ...)` -> one RGB uint8 frame; `write_episode(path, images, ...)`
-writes an mp4 atomically (a temp file in the same folder, then `os.replace`).
+writes an episode's mp4 atomically (a temp file in the same folder, then `os.replace`).
+`Mp4Writer` is the H.264 (or AV1) encoder every video of the project goes through (the
+episode videos here, the demos' videos, `data.lerobot`'s dataset videos); each caller's
+settings (pixel format, encoder options, frame timestamps) are its arguments.
 
 Codec: H.264 (yuv420p, `+faststart`), which browsers and GitHub play, through PyAV (`pip
 install 'stagejax[video]'`); AV1 when that PyAV build has no H.264 encoder. Without PyAV the
@@ -13,6 +16,7 @@ from __future__ import annotations
 
 import os
 import sys
+from fractions import Fraction
 
 import numpy as np
 
@@ -27,12 +31,14 @@ _FONT_SCALE = 0.45
 # Browser-playable encoders in order of preference (PyAV's manylinux wheels ship libx264
 # and SVT-AV1; a PyAV built on a system ffmpeg may have only some of them).
 ENCODERS = ("libx264", "libopenh264", "libsvtav1", "libaom-av1")
+EPISODE_X264_OPTIONS = {"crf": "20", "preset": "fast"}  # the episode videos' libx264 settings
+VIDEO_HINT = "pip install 'stagejax[video]'"
 _warned: set[str] = set()
 
 
 def _cv2():
     try:
-        import cv2  # opencv-python-headless; imported lazily so the sim imports without it
+        import cv2  # optional extra: video (opencv-python-headless); the sim imports without it
     except ImportError:
         raise InputError("episode videos need opencv for the overlay: "
                          "pip install 'stagejax[video]'") from None
@@ -48,7 +54,7 @@ def _warn_once(key: str, msg: str) -> None:
 def browser_encoder() -> str | None:
     """The first of `ENCODERS` this PyAV can write, or None (no PyAV, or none of them)."""
     try:
-        import av
+        import av  # optional extra: video (PyAV)
     except ImportError:
         return None
     for name in ENCODERS:
@@ -60,27 +66,44 @@ def browser_encoder() -> str | None:
     return None
 
 
-class _PyAVWriter:
-    """H.264/AV1 mp4 through PyAV; frames are RGB. Odd sizes are padded to even (yuv420p)."""
+class Mp4Writer:
+    """The project's mp4 writer: RGB uint8 frames through PyAV's `encoder` into an mp4 with
+    `+faststart` (playable while loading). yuv420p (what browsers decode) needs even sizes:
+    odd ones are padded by repeating the edge. Frame i is stamped at i / fps (LeRobot's
+    readers seek by timestamp; the same bytes as the encoder's own numbering with libx264 and
+    SVT-AV1). `options` are the encoder's (e.g. libx264's crf); `hint` ends the error a PyAV
+    without `encoder` gets."""
 
-    def __init__(self, path: str, fps: int, width: int, height: int, encoder: str):
-        import av
-
+    def __init__(self, path, fps: int, width: int, height: int, encoder: str = "libx264", *,
+                 pix_fmt: str = "yuv420p", options: dict | None = None, hint: str = VIDEO_HINT):
+        try:
+            import av  # optional extra: video (PyAV)
+        except ImportError:
+            raise InputError(f"mp4 videos need PyAV: {hint}") from None
         self._av = av
-        self.width, self.height = width + width % 2, height + height % 2
-        self.container = av.open(path, mode="w", format="mp4",
-                                 options={"movflags": "+faststart"})  # playable while loading
-        self.stream = self.container.add_stream(encoder, rate=fps)
+        even = pix_fmt == "yuv420p"
+        self.width, self.height = (width + width % 2, height + height % 2) if even else (width, height)
+        self.container = av.open(os.fspath(path), mode="w", format="mp4",
+                                 options={"movflags": "+faststart"})
+        try:
+            self.stream = self.container.add_stream(encoder, rate=fps)
+        except Exception as e:  # a PyAV built without this encoder
+            self.container.close()
+            raise InputError(f"this PyAV has no {encoder} encoder ({e}); {hint}") from None
         self.stream.width, self.stream.height = self.width, self.height
-        self.stream.pix_fmt = "yuv420p"  # what browsers decode
-        if encoder == "libx264":
-            self.stream.options = {"crf": "20", "preset": "fast"}
+        self.stream.pix_fmt = pix_fmt
+        if options:
+            self.stream.options = dict(options)
+        self._time_base = Fraction(1, fps)
+        self._frames = 0
 
     def write(self, rgb: np.ndarray) -> None:
         if rgb.shape[:2] != (self.height, self.width):
             pad = ((0, self.height - rgb.shape[0]), (0, self.width - rgb.shape[1]), (0, 0))
             rgb = np.pad(rgb, pad, mode="edge")
         frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
+        frame.pts, frame.time_base = self._frames, self._time_base
+        self._frames += 1
         for packet in self.stream.encode(frame):
             self.container.mux(packet)
 
@@ -109,12 +132,13 @@ class _OpenCVWriter:
 def _open_writer(path: str, fps: int, width: int, height: int):
     encoder = browser_encoder()
     if encoder is not None:
-        return _PyAVWriter(path, fps, width, height, encoder)
+        return Mp4Writer(path, fps, width, height, encoder,
+                         options=EPISODE_X264_OPTIONS if encoder == "libx264" else None)
     try:
-        import av  # noqa: F401
+        import av  # noqa: F401  # optional extra: video (PyAV)
         why = f"this PyAV has none of the encoders {', '.join(ENCODERS)}"
     except ImportError:
-        why = "PyAV is not installed (pip install 'stagejax[video]')"
+        why = f"PyAV is not installed ({VIDEO_HINT})"
     _warn_once("mp4v", f"{why}; writing MPEG-4 Part 2 (mp4v) videos, which browsers do not play")
     return _OpenCVWriter(path, fps, width, height)
 
