@@ -83,7 +83,8 @@ def bench(preset: str, train_steps: int, reps: int, width: int | None = None,
     # ---- forward latency of one chunk request (encoder + 4 Euler steps), interface stage_state
     @jax.jit
     def request(params, images, state8, task, k, key):
-        tokens, s64 = interfaces.policy_inputs(2, prompts, task, k, state8, K_MAX, m.max_state_dim)
+        tokens, s64 = interfaces.policy_inputs(2, prompts, prompt_id=task, k=k, state8=state8,
+                                               k_max=K_MAX, max_state_dim=m.max_state_dim)
         return policy.sample_actions(params, m, images, tokens, s64, key)
 
     for b in (() if train_only else (1, 50)):

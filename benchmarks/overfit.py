@@ -98,8 +98,9 @@ def open_loop(params, cfg, dataset, prompts, norm, seed: int, frame_stride: int 
     @jax.jit
     def predict(idx):
         b = gather_batch(dataset, idx)
-        tokens, state64 = interfaces.policy_inputs(0, prompts, b.prompt_id, b.stage, b.state,
-                                                   cfg.data.k_max, mcfg.max_state_dim)
+        tokens, state64 = interfaces.policy_inputs(0, prompts, prompt_id=b.prompt_id, k=b.stage,
+                                                   state8=b.state, k_max=cfg.data.k_max,
+                                                   max_state_dim=mcfg.max_state_dim)
         keys = jax.vmap(lambda i: jax.random.fold_in(base, i))(idx)
         pred = policy.sample_actions(params, mcfg, b.images, tokens, state64, keys)
         return pred[:, :stride], b.actions[:, :stride], b.action_mask[:, :stride]

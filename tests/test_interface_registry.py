@@ -90,7 +90,8 @@ def test_fourth_interface_policy_inputs():
         assert interfaces.interface_code("taskctx_stage_state") == 3
         # one batch mixing all four codes, as a vmapped training batch does
         codes = jnp.asarray([3, 3, 3, 0, 1, 2], jnp.int32)
-        tokens, s64 = interfaces.policy_inputs(codes, prompts, tasks, ks, state, K_MAX, 64)
+        tokens, s64 = interfaces.policy_inputs(codes, prompts, prompt_id=tasks, k=ks, state8=state,
+                                               k_max=K_MAX, max_state_dim=64)
     tokens, s64 = np.asarray(tokens), np.asarray(s64)
     for row, t, k, code in zip(tokens, tasks, ks, [3, 3, 3, 0, 1, 2]):
         words = tokenizer.split_words(lang[t])

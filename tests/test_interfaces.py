@@ -35,7 +35,8 @@ def cases(draw):
 @given(cases(), st.sampled_from([0, 1, 2]))
 def test_state_slots(case, code):
     tasks, ks, state = case
-    tokens, s64 = interfaces.policy_inputs(code, PROMPTS, tasks, ks, state, K_MAX, 64)
+    tokens, s64 = interfaces.policy_inputs(code, PROMPTS, prompt_id=tasks, k=ks, state8=state,
+                                           k_max=K_MAX, max_state_dim=64)
     s64 = np.asarray(s64)
     assert s64.shape == (len(tasks), 64) and tokens.shape == (len(tasks), CFG.model.max_prompt_len)
     np.testing.assert_array_equal(s64[:, :8], state)
@@ -52,7 +53,8 @@ def test_state_slots(case, code):
 @given(cases(), st.sampled_from([0, 1, 2]))
 def test_prompt_text(case, code):
     tasks, ks, state = case
-    tokens, _ = interfaces.policy_inputs(code, PROMPTS, tasks, ks, state, K_MAX, 64)
+    tokens, _ = interfaces.policy_inputs(code, PROMPTS, prompt_id=tasks, k=ks, state8=state,
+                                           k_max=K_MAX, max_state_dim=64)
     for row, t, k in zip(np.asarray(tokens), tasks, ks):
         text = TOK.decode(row)
         task_words = " ".join(tokenizer.split_words(LANG[t]))
@@ -73,7 +75,8 @@ def test_progress_inputs_use_phrase_and_eight_values():
 
 def test_interfaces_vmap_together():
     tasks = jnp.array([0, 3]); ks = jnp.array([2, 4]); state = jnp.zeros((2, 8))
-    f = jax.vmap(lambda c: interfaces.policy_inputs(c, PROMPTS, tasks, ks, state, K_MAX, 64))
+    f = jax.vmap(lambda c: interfaces.policy_inputs(c, PROMPTS, prompt_id=tasks, k=ks,
+                                                    state8=state, k_max=K_MAX, max_state_dim=64))
     tokens, s64 = jax.jit(f)(jnp.arange(3))
     assert tokens.shape == (3, 2, CFG.model.max_prompt_len) and s64.shape == (3, 2, 64)
     np.testing.assert_array_equal(tokens[0], tokens[2])

@@ -19,8 +19,8 @@ PARAMS = jax.jit(policy.init, static_argnums=1)(jax.random.PRNGKey(0), CFG.model
 
 
 def _inputs(code=2):
-    return interfaces.policy_inputs(code, PROMPTS, DATA["prompt_id"], DATA["stage"],
-                                    DATA["state"], K_MAX, 64)
+    return interfaces.policy_inputs(code, PROMPTS, prompt_id=DATA["prompt_id"], k=DATA["stage"],
+                                    state8=DATA["state"], k_max=K_MAX, max_state_dim=64)
 
 
 @jax.jit
@@ -87,8 +87,9 @@ def _big_batch(n=N_DROP, code=2):
     example's k drawn so that z is nonzero and varies."""
     idx = np.arange(n) % DATA["state"].shape[0]
     k = jnp.asarray(np.arange(n) % K_MAX + 1, jnp.int32)
-    tokens, s64 = interfaces.policy_inputs(code, PROMPTS, DATA["prompt_id"][idx], k,
-                                           DATA["state"][idx], K_MAX, 64)
+    tokens, s64 = interfaces.policy_inputs(code, PROMPTS, prompt_id=DATA["prompt_id"][idx], k=k,
+                                           state8=DATA["state"][idx], k_max=K_MAX,
+                                           max_state_dim=64)
     actions = DATA["actions"][idx]
     return DATA["images"][idx], tokens, s64, actions, jnp.ones(actions.shape[:2], jnp.float32)
 
@@ -103,9 +104,10 @@ def test_state_dropout_hides_z_at_the_configured_rate_in_training():
 
     @jax.jit
     def z_grads(s):  # every rate in one compiled program
-        return [jax.grad(lambda s: policy.flow_loss(PARAMS, CFG.model, images, tokens, s,
-                                                    actions, amask, jax.random.PRNGKey(3),
-                                                    state_dropout=r))(s)[:, 8] for r in RATES]
+        return [jax.grad(lambda s: policy.flow_loss(
+            PARAMS, CFG.model, images=images, tokens=tokens, state64=s, actions=actions,
+            action_mask=amask, key=jax.random.PRNGKey(3), state_dropout=r))(s)[:, 8]
+                for r in RATES]
 
     for rate, g in zip(RATES, z_grads(s64)):
         hidden = float(np.mean(np.asarray(g) == 0.0))
@@ -115,8 +117,9 @@ def test_state_dropout_hides_z_at_the_configured_rate_in_training():
 
 def test_state_dropout_draws_per_key_and_repeats_for_the_same_key():
     images, tokens, s64, actions, amask = _big_batch(128)
-    loss = jax.jit(lambda key: policy.flow_loss(PARAMS, CFG.model, images, tokens, s64,
-                                                actions, amask, key, state_dropout=0.5))
+    loss = jax.jit(lambda key: policy.flow_loss(
+        PARAMS, CFG.model, images=images, tokens=tokens, state64=s64, actions=actions,
+        action_mask=amask, key=key, state_dropout=0.5))
     k = jax.random.PRNGKey(11)
     assert float(loss(k)) == float(loss(k))  # same seed, same result (no hidden global RNG)
     assert float(loss(k)) != float(loss(jax.random.PRNGKey(12)))

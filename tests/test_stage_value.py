@@ -78,8 +78,9 @@ def test_same_value_for_k_tau_3_and_6_through_the_interface():
         task_stage_tokens=jnp.zeros((n, K_MAX, length), jnp.int32),
         num_stages=jnp.asarray(NUM_STAGES, jnp.int32))
     for k in (1, 2, 3):
-        _, s64 = interfaces.policy_inputs(2, prompts, jnp.array([5, 9]), jnp.array([k, k]),
-                                          jnp.zeros((2, 8)), K_MAX)
+        _, s64 = interfaces.policy_inputs(2, prompts, prompt_id=jnp.array([5, 9]),
+                                          k=jnp.array([k, k]), state8=jnp.zeros((2, 8)),
+                                          k_max=K_MAX)
         assert float(s64[0, 8]) == float(s64[1, 8]) == pytest.approx(z_value(k, K_MAX))
         assert float(s64[0, 8]) == pytest.approx(2 * (k - 1) / 5 - 1)
 
@@ -96,6 +97,7 @@ def test_subgoal_set_keeps_k_max_6_through_the_interface():
         task_tokens=jnp.zeros((n, length), jnp.int32),
         task_stage_tokens=jnp.zeros((n, K_MAX, length), jnp.int32),
         num_stages=jnp.asarray(SUBGOAL.stages_per_task, jnp.int32))
-    _, s64 = interfaces.policy_inputs(2, prompts, jnp.array([2, 2, 2]), jnp.array([1, 2, 3]),
-                                      jnp.zeros((3, 8)), K_MAX)
+    _, s64 = interfaces.policy_inputs(2, prompts, prompt_id=jnp.array([2, 2, 2]),
+                                      k=jnp.array([1, 2, 3]), state8=jnp.zeros((3, 8)),
+                                      k_max=K_MAX)
     np.testing.assert_allclose(np.asarray(s64[:, 8]), [-1.0, -0.6, -0.2], atol=1e-6)

@@ -26,13 +26,13 @@ def test_tiny_model_overfits_eight_examples():
     steps = 300  # 150 sufficed for one random init; the vocabulary (init) changed with the annotation sets
     tx, _ = train.make_optimizer(cfg.train, mask, steps)
     batch = sample_all(DATA, None, 8)
-    tokens, s64 = interfaces.policy_inputs(2, PROMPTS, batch.prompt_id, batch.stage, batch.state,
-                                           K_MAX, 64)
+    tokens, s64 = interfaces.policy_inputs(2, PROMPTS, prompt_id=batch.prompt_id, k=batch.stage,
+                                           state8=batch.state, k_max=K_MAX, max_state_dim=64)
     key = jax.random.PRNGKey(1)
 
     def loss_fn(p):
-        return policy.flow_loss(p, cfg.model, batch.images, tokens, s64, batch.actions,
-                                batch.action_mask, key)
+        return policy.flow_loss(p, cfg.model, images=batch.images, tokens=tokens, state64=s64,
+                                actions=batch.actions, action_mask=batch.action_mask, key=key)
 
     @jax.jit
     def run(p, s):

@@ -101,7 +101,7 @@ def pad_state(state8, slot9, max_state_dim: int):
     return out.at[:, state8.shape[1]].set(slot9)
 
 
-def policy_inputs(interface, prompts: PromptTable, prompt_id, k, state8, k_max: int = K_MAX,
+def policy_inputs(interface, prompts: PromptTable, *, prompt_id, k, state8, k_max: int = K_MAX,
                   max_state_dim: int = 64, phrase_k=None):
     """Policy inputs for a batch.
 

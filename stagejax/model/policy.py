@@ -157,7 +157,7 @@ def hide_state(state_tok, key, rate: float):
     return jnp.where(hidden[:, None], jnp.zeros_like(state_tok), state_tok), hidden
 
 
-def flow_loss(params, cfg, images, tokens, state64, actions, action_mask, key,
+def flow_loss(params, cfg, *, images, tokens, state64, actions, action_mask, key,
               state_dropout: float = 0.0):
     """GR00T's masked flow-matching loss. actions (B, H, action_dim) normalised.
 

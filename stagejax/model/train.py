@@ -10,18 +10,17 @@ Loss names: "flow" (policy, GR00T flow matching through an interface) and "progr
 (Smooth L1 of the progress head). Frozen params (mask False) get `stop_gradient` in the loss
 (so XLA drops their backward pass) and `optax.set_to_zero` updates in the optimizer: they stay
 bit-identical. `train_many` trains several members (seeds and/or interfaces) as one vmapped
-program over a leading axis.
+program over a leading axis. A killed run resumes from its snapshot (`model.snapshot`).
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import math
 import os
 import sys
 import time
-from typing import Callable, NamedTuple, Sequence
+from typing import Any, Callable, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -29,10 +28,13 @@ import numpy as np
 import optax
 
 from stagejax._host import atomic_write_text, atomic_writer, fmt_seconds
+from stagejax._optional import available
 from stagejax.config import config_hash, to_dict
+from stagejax.data.dataset import sample_batch
 from stagejax.data.stages import K_MAX
 from stagejax.errors import ConfigError, InputError, StagejaxError
 from stagejax.model import interfaces, policy, progress
+from stagejax.model.snapshot import Snapshot, load_snapshot, save_snapshot
 
 LOSSES = ("flow", "progress")
 
@@ -41,19 +43,6 @@ class TrainState(NamedTuple):
     params: dict
     opt_state: optax.OptState
     step: jax.Array  # i32 scalar: optimizer steps taken in this run
-
-
-class Snapshot(NamedTuple):
-    """Where a long training run keeps its state so that a killed run resumes mid-way.
-
-    path: a file; tag: what the state belongs to (e.g. the artifact's hash): a file with
-    another tag, step count or tree is ignored, never loaded. Saved every `every_s` seconds
-    of wall time; the RNG is `fold_in(key, step)`, so a resumed run equals an unbroken one.
-    """
-
-    path: str
-    tag: str
-    every_s: float = 60.0
 
 
 class TrainWatch:
@@ -126,6 +115,31 @@ def _write_jsonl(path: str, chunks: list) -> None:
     atomic_write_text(path, "".join(json.dumps(r) + "\n" for r in chunks))
 
 
+class TrainRun(NamedTuple):
+    """What a run's host loop (`_run_loop`) works with besides its state: the compiled chunks
+    (`chunk_fns`: {"make": n -> the jitted chunk of n steps}, filled with the compiled ones),
+    their inputs (dataset, prompts, interface codes, base key), the step count, the steps per
+    chunk (`cfg.train.log_every`), the lr schedule and the logs (`train`'s arguments)."""
+
+    name: str
+    chunk_fns: dict
+    dataset: Any
+    prompts: Any
+    codes: Any
+    base_key: Any
+    steps: int
+    chunk: int
+    schedule: Callable
+    cfg: Any
+    start_step: int = 0
+    log_path: Any = None
+    snapshot: Snapshot | None = None
+    on_chunk: Callable | None = None
+    jsonl_path: Any = None
+    tensorboard: Any = None
+    members: int | None = None  # train_many's member count (None: one run)
+
+
 class TrainResult(NamedTuple):
     params: dict
     opt_state: optax.OptState
@@ -170,21 +184,17 @@ def batch_loss(params, model_cfg, loss_name: str, batch, prompts, interface, key
     phrase_k = getattr(batch, "phrase_stage", batch.stage)
     if loss_name == "flow":
         tokens, state64 = interfaces.policy_inputs(
-            interface, prompts, batch.prompt_id, batch.stage, batch.state, K_MAX,
-            model_cfg.max_state_dim, phrase_k=phrase_k)
-        return policy.flow_loss(params, model_cfg, batch.images, tokens, state64, batch.actions,
-                                batch.action_mask, key, state_dropout=state_dropout)
+            interface, prompts, prompt_id=batch.prompt_id, k=batch.stage, state8=batch.state,
+            k_max=K_MAX, max_state_dim=model_cfg.max_state_dim, phrase_k=phrase_k)
+        return policy.flow_loss(params, model_cfg, images=batch.images, tokens=tokens,
+                                state64=state64, actions=batch.actions,
+                                action_mask=batch.action_mask, key=key,
+                                state_dropout=state_dropout)
     if loss_name == "progress":
         tokens, state64 = interfaces.progress_inputs(prompts, batch.prompt_id, phrase_k,
                                                      batch.state, model_cfg.max_state_dim)
         return progress.loss(params, model_cfg, batch.images, tokens, state64, batch.progress)
     raise ConfigError(f"unknown loss {loss_name!r}; choose from {list(LOSSES)}")
-
-
-def _default_sampler():
-    from stagejax.data.dataset import sample_batch  # noqa: PLC0415
-
-    return sample_batch
 
 
 def make_step(model_cfg, tx, mask, loss_name, batch_size, sample_fn, state_dropout: float = 0.0):
@@ -244,87 +254,28 @@ def _codes(interface) -> np.ndarray:
     return np.asarray([interfaces.interface_code(i) for i in seq], np.int32)
 
 
-def _save_snapshot(snap: Snapshot, state, done: int, steps: int, log: dict) -> None:
-    leaves = [np.asarray(x) for x in jax.tree_util.tree_leaves(state)]
-    blobs = [x.tobytes() for x in leaves]  # C order, 0-d arrays included
-    digest = hashlib.sha256()
-    for b in blobs:
-        digest.update(b)
-    # The digest of the tensors: a snapshot altered on disk is ignored, never trained on.
-    meta = {"tag": snap.tag, "done": done, "steps": steps, "log": log,
-            "leaves": [[list(x.shape), str(x.dtype)] for x in leaves],
-            "sha256": digest.hexdigest()}
-    with atomic_writer(snap.path, "wb") as f:
-        blob = json.dumps(meta).encode()
-        f.write(len(blob).to_bytes(8, "little") + blob)
-        for b in blobs:
-            f.write(b)
-
-
-def _load_snapshot(snap: Snapshot, state, steps: int, out):
-    """(state, done, log) from `snap.path` when it belongs to this run, else None."""
-    try:
-        with open(snap.path, "rb") as f:
-            n = int.from_bytes(f.read(8), "little")
-            meta = json.loads(f.read(n))
-            raw = f.read()
-    except FileNotFoundError:
-        return None
-    except (OSError, ValueError) as e:
-        print(f"[train] ignoring unreadable snapshot {snap.path}: {e}", file=out, flush=True)
-        return None
-    if not isinstance(meta, dict):
-        print(f"[train] ignoring unreadable snapshot {snap.path}", file=out, flush=True)
-        return None
-    if "sha256" in meta and hashlib.sha256(raw).hexdigest() != meta["sha256"]:
-        print(f"[train] ignoring snapshot {snap.path}: its tensors changed since it was written "
-              "(sha256); training from the start", file=out, flush=True)
-        return None
-    leaves, tree = jax.tree_util.tree_flatten(state)
-    want = [[list(np.shape(x)), str(jnp.asarray(x).dtype)] for x in leaves]
-    if meta.get("tag") != snap.tag or meta.get("steps") != steps or meta.get("leaves") != want:
-        print(f"[train] ignoring snapshot {snap.path}: made by another run", file=out, flush=True)
-        return None
-    new, off = [], 0
-    for old, (shape, dtype) in zip(leaves, want):
-        dt = jnp.dtype(dtype)
-        size = int(np.prod(shape, dtype=np.int64)) * dt.itemsize
-        arr = np.frombuffer(raw, dt, count=size // dt.itemsize, offset=off).reshape(shape)
-        off += size
-        new.append(jax.device_put(arr, old.sharding) if isinstance(old, jax.Array) else arr)
-    if off != len(raw):
-        print(f"[train] ignoring snapshot {snap.path}: truncated", file=out, flush=True)
-        return None
-    print(f"[train] resuming from {snap.path} at step {meta['done']}/{steps}", file=out, flush=True)
-    return jax.tree_util.tree_unflatten(tree, new), int(meta["done"]), meta["log"]
-
-
-def _run_loop(name, state, chunk_fns, dataset, prompts, codes, base_key, steps, chunk, schedule,
-              start_step, log_path, cfg, extra_log, out=None, snapshot: Snapshot | None = None,
-              on_chunk: Callable | None = None, jsonl_path=None, tensorboard=None,
-              members: int | None = None):
-    out = sys.stdout if out is None else out  # looked up now: the CLI may have replaced it
+def _run_loop(run: TrainRun, state, extra_log: dict):
+    out = sys.stdout  # looked up now: the CLI may have replaced it
     log = {"step": [], "loss": [], "lr": [], "grad_norm": [], **extra_log}
     done, t_start = 0, time.perf_counter()
-    if snapshot is not None:
-        loaded = _load_snapshot(snapshot, state, steps, out)
+    if run.snapshot is not None:
+        loaded = load_snapshot(run.snapshot, state, run.steps, out)
         if loaded is not None:
             state, done, log = loaded
     log.setdefault("chunks", [])  # (a snapshot from before the jsonl lacks it)
-    if jsonl_path is None and log_path is not None:
-        jsonl_path = os.path.splitext(os.fspath(log_path))[0] + ".jsonl"
-    watch = TrainWatch(jsonl_path, tensorboard, chunks=log["chunks"],
-                       resume_step=start_step + done if done else 0, members=members)
+    jsonl_path = run.jsonl_path
+    if jsonl_path is None and run.log_path is not None:
+        jsonl_path = os.path.splitext(os.fspath(run.log_path))[0] + ".jsonl"
+    watch = TrainWatch(jsonl_path, run.tensorboard, chunks=log["chunks"],
+                       resume_step=run.start_step + done if done else 0, members=run.members)
     try:
-        state, log = _train_chunks(name, state, chunk_fns, dataset, prompts, codes, base_key,
-                                   steps, chunk, schedule, start_step, log, done, t_start, out,
-                                   snapshot, on_chunk, watch, members)
+        state, log = _train_chunks(run, state, log, done, t_start, out, watch)
     finally:
         watch.close()
-    log["config_hash"] = config_hash(cfg)
-    log["config"] = to_dict(cfg)
-    if log_path is not None:
-        write_log(log_path, log)
+    log["config_hash"] = config_hash(run.cfg)
+    log["config"] = to_dict(run.cfg)
+    if run.log_path is not None:
+        write_log(run.log_path, log)
     return state, log
 
 
@@ -365,20 +316,21 @@ def _check_finite(name: str, loss_t, gn_t, first_step: int, snapshot) -> None:
         f"published{kept}. Check the data (NaN in actions or state?) or lower train.lr")
 
 
-def _train_chunks(name, state, chunk_fns, dataset, prompts, codes, base_key, steps, chunk,
-                  schedule, start_step, log, done, t_start, out, snapshot, on_chunk, watch,
-                  members):
+def _train_chunks(run: TrainRun, state, log: dict, done: int, t_start: float, out, watch):
+    name, chunk_fns, steps, schedule = run.name, run.chunk_fns, run.steps, run.schedule
+    start_step, snapshot, members = run.start_step, run.snapshot, run.members
+    inputs = (run.dataset, run.prompts, run.codes, run.base_key)
     t_run = 0.0
     resumed_at, last_save = done, time.perf_counter()
     compile_s = {}
     while done < steps:
-        n = min(chunk, steps - done)
+        n = min(run.chunk, steps - done)
         if n not in chunk_fns:
             t0 = time.perf_counter()
-            chunk_fns[n] = chunk_fns["make"](n).lower(state, dataset, prompts, codes, base_key).compile()
+            chunk_fns[n] = chunk_fns["make"](n).lower(state, *inputs).compile()
             compile_s[n] = time.perf_counter() - t0
         t0 = time.perf_counter()
-        state, metrics = chunk_fns[n](state, dataset, prompts, codes, base_key)
+        state, metrics = chunk_fns[n](state, *inputs)
         loss = np.asarray(metrics["loss"])  # (n,) or (members, n): the one host sync per chunk
         gnorm = np.asarray(metrics["grad_norm"])
         t_chunk = time.perf_counter() - t0
@@ -400,10 +352,10 @@ def _train_chunks(name, state, chunk_fns, dataset, prompts, codes, base_key, ste
         print(f"[{name}] step {start_step + done}/{start_step + steps} loss {loss_t[:, -1].mean():.5f}"
               f" lr {float(schedule(done - 1)):.2e} {rate:.1f} steps/s"
               f" ETA {fmt_seconds((steps - done) / rate)}", file=out, flush=True)
-        if on_chunk is not None:  # e.g. intermediate checkpoints of a learning curve
-            on_chunk(done, state)
+        if run.on_chunk is not None:  # e.g. intermediate checkpoints of a learning curve
+            run.on_chunk(done, state)
         if snapshot is not None and done < steps and time.perf_counter() - last_save >= snapshot.every_s:
-            _save_snapshot(snapshot, state, done, steps, log)
+            save_snapshot(snapshot, state, done, steps, log)
             last_save = time.perf_counter()
     log["compile_s"] = {str(k): v for k, v in compile_s.items()}
     log["train_s"] = t_run
@@ -435,7 +387,7 @@ def _prep(params, mask, loss_name, cfg, steps, lr, opt_state, batch_size, sample
         raise InputError("train: mask must have the same tree as params (use policy.trainable_mask)")
     batch_size = batch_size or cfg.train.batch_size
     tx, schedule = make_optimizer(cfg.train, mask, steps, lr)
-    step = make_step(cfg.model, tx, mask, loss_name, batch_size, sample_fn or _default_sampler(),
+    step = make_step(cfg.model, tx, mask, loss_name, batch_size, sample_fn or sample_batch,
                      state_dropout)
     return tx, schedule, step, batch_size
 
@@ -472,13 +424,12 @@ def train(params, mask, *, loss_name: str, dataset, prompts, interface, cfg, ste
     fns = {"make": lambda n: _chunk_fn(step, n, many=False)}
     codes = jnp.asarray(_codes(interface))
     base_key = jax.random.PRNGKey(seed)
-    state, log = _run_loop(name, state, fns, dataset, prompts, codes, base_key, steps,
-                           cfg.train.log_every, schedule, start_step, log_path, cfg,
-                           {"loss_name": loss_name, "seed": seed,
-                            "interface": codes.tolist(), "batch_size": batch_size,
-                            "state_dropout": rate},
-                           snapshot=snapshot, on_chunk=on_chunk, jsonl_path=jsonl_path,
-                           tensorboard=tensorboard)
+    run = TrainRun(name, fns, dataset, prompts, codes, base_key, steps, cfg.train.log_every,
+                   schedule, cfg, start_step=start_step, log_path=log_path, snapshot=snapshot,
+                   on_chunk=on_chunk, jsonl_path=jsonl_path, tensorboard=tensorboard)
+    state, log = _run_loop(run, state, {"loss_name": loss_name, "seed": seed,
+                                        "interface": codes.tolist(), "batch_size": batch_size,
+                                        "state_dropout": rate})
     return TrainResult(state.params, state.opt_state, start_step + steps, log)
 
 
@@ -532,13 +483,13 @@ def train_many(params, mask, *, loss_name: str, dataset, prompts, interfaces_: S
         state, codes, keys = jax.device_put((state, codes, keys), shard)
         dataset, prompts = jax.device_put((dataset, prompts), NamedSharding(mesh, PartitionSpec()))
     fns = {"make": lambda m: _chunk_fn(step, m, many=True, mesh=mesh)}
-    state, log = _run_loop(name, state, fns, dataset, prompts, codes, keys, steps,
-                           cfg.train.log_every, schedule, 0, log_path, cfg,
-                           {"loss_name": loss_name, "seeds": list(seeds),
-                            "interfaces": codes[:n, 0].tolist(), "batch_size": batch_size,
-                            "state_dropout": rate, "devices": max(1, len(devices))},
-                           snapshot=snapshot, jsonl_path=jsonl_path, tensorboard=tensorboard,
-                           members=n)
+    run = TrainRun(name, fns, dataset, prompts, codes, keys, steps, cfg.train.log_every, schedule,
+                   cfg, log_path=log_path, snapshot=snapshot, jsonl_path=jsonl_path,
+                   tensorboard=tensorboard, members=n)
+    state, log = _run_loop(run, state, {"loss_name": loss_name, "seeds": list(seeds),
+                                        "interfaces": codes[:n, 0].tolist(),
+                                        "batch_size": batch_size, "state_dropout": rate,
+                                        "devices": max(1, len(devices))})
     if pad:
         state = jax.tree_util.tree_map(lambda x: x[:n], state)
         for name_ in ("loss", "grad_norm"):
@@ -565,8 +516,6 @@ def write_log(log_path, log: dict) -> None:
 
 
 def plot_loss(log: dict, png_path: str) -> None:
-    from stagejax._optional import available  # noqa: PLC0415
-
     if not available("matplotlib", "loss plots"):
         return
     import matplotlib  # noqa: PLC0415

@@ -186,9 +186,9 @@ def make_agent(cfg, agent: Agent) -> loop.AgentFns:
 
     def act(obs, task_id, k, key):
         images, state8, pid = _one(obs, task_id)
-        tokens, state64 = interfaces.policy_inputs(agent.interface, prompts, pid,
-                                                   jnp.asarray(k)[None], state8, k_max,
-                                                   mcfg.max_state_dim)
+        tokens, state64 = interfaces.policy_inputs(agent.interface, prompts, prompt_id=pid,
+                                                   k=jnp.asarray(k)[None], state8=state8,
+                                                   k_max=k_max, max_state_dim=mcfg.max_state_dim)
         chunk = policy.sample_actions(agent.policy_params, mcfg, images, tokens, state64, key[None])
         actions = norm_stats.denormalize_action(chunk[0, :stride])  # (stride, 7)
         return binarize_gripper(actions)
