@@ -1,6 +1,7 @@
 """The stagejax command line: `python -m stagejax.run COMMAND [options]`.
 
-Commands: scenes, demos, pretrain, progress, direct, continuation, matched, eval, report.
+Commands: scenes, demos, pretrain, progress, one per arrangement (direct, continuation,
+matched: `experiment.arrangements`), eval, report, export.
 Every command caches its results under `--out` (default `runs/<preset>`), so a rerun reuses
 finished steps and a killed run picks up where it stopped, and appends what it prints (stdout
 and stderr) to `OUT/logs/<command>.log`. User errors (unknown preset, task,
@@ -24,10 +25,19 @@ from pathlib import Path
 from stagejax import config as config_mod
 from stagejax import interface_registry
 from stagejax._host import NUM_INIT_STATES, NUM_TASKS, folder_lock, select_devices
+from stagejax.data import annotations
+from stagejax.data.stages import ANNOTATION_SETS, DEFAULT_ANNOTATION_SET, annotation_set
 from stagejax.errors import ConfigError, StagejaxError, UnknownTaskError
+from stagejax.experiment import arrangements
+from stagejax.experiment import report as report_mod
 
-COMMANDS = ("scenes", "demos", "pretrain", "progress", "direct", "continuation", "matched", "eval",
-            "report", "export")
+
+def commands() -> tuple[str, ...]:
+    """The CLI's commands: one per registered arrangement among the fixed ones."""
+    return ("scenes", "demos", "pretrain", "progress", *arrangements.names(), "eval", "report",
+            "export")
+
+
 EXIT_USER_ERROR = 2
 _SETS_HELP = ("study (default: one stage per subgoal + Retract arms, task 2 as the paper's "
               "Table 1, task 9 in six stages for K_max = 6), subgoal (one stage per subgoal + "
@@ -118,8 +128,6 @@ def parse_annotations(text: str) -> tuple[str | None, Path | None]:
     """`--annotations`: a set name (`data.stages.ANNOTATION_SETS`) -> (name, None), or an
     existing annotation file -> (None, path). A set name wins over a file of the same name
     (write `./fine` for such a file)."""
-    from stagejax.data.stages import ANNOTATION_SETS
-
     if text in ANNOTATION_SETS:
         return text, None
     if Path(text).is_file():
@@ -133,8 +141,6 @@ def parse_annotations(text: str) -> tuple[str | None, Path | None]:
 def default_out(cfg: config_mod.StudyConfig) -> Path:
     """runs/<preset>, or runs/<preset>-<set> for a non-default annotation set (its demos
     folder is made by another config, so the two sets never share an output folder)."""
-    from stagejax.data.stages import DEFAULT_ANNOTATION_SET
-
     name = cfg.name if cfg.data.annotations == DEFAULT_ANNOTATION_SET else \
         f"{cfg.name}-{cfg.data.annotations}"
     return Path("runs") / name
@@ -148,8 +154,6 @@ def _positive(name: str, value: int | None) -> int | None:
 
 def resolve_config(args) -> config_mod.StudyConfig:
     """The preset with the command-line overrides applied (validated on the host)."""
-    from stagejax.data.stages import annotation_set
-
     cfg = config_mod.override(config_mod.get_preset(args.preset), getattr(args, "overrides", ()))
     train, rollout, data = {}, {}, {}
     if getattr(args, "annotations", None) is not None:
@@ -209,7 +213,7 @@ def compilation_cache_dir() -> Path | None:
 
 
 def enable_compilation_cache(out: Path | None = None) -> Path | None:
-    import jax
+    import jax  # here: only a command that computes loads JAX
 
     path = compilation_cache_dir()
     if path is None:
@@ -282,13 +286,7 @@ def build_parser() -> argparse.ArgumentParser:
                                  "(data/lerobot.py; needs the lerobot extra)")
 
     for name, text in (
-        ("direct", "Direct arrangement: fine-tune every (seed, interface) from the source "
-                   "checkpoint, then evaluate."),
-        ("continuation", "Continuation arrangement: continue each seed's Original direct "
-                         "checkpoint with every interface, then evaluate."),
-        ("matched", "Matched-budget arrangement: fine-tune Original alone from the source "
-                    "checkpoint for direct + continuation steps (the continuation cells' "
-                    "budget; same seeds and data stream as direct), then evaluate."),
+        *((a.name, a.help) for a in arrangements.ARRANGEMENTS.values()),
         ("eval", "Evaluate one checkpoint folder on its own: its weights, config, interface, "
                  "tokenizer and normalisation stats come from --ckpt alone (no run folder "
                  "needed); the preset gives the sim and rollout settings (tasks, episodes, "
@@ -475,9 +473,6 @@ def command_log(out: Path, command: str, words):
 
 def _dispatch(args, start_log=lambda out: None) -> int:
     if args.command == "report":
-        from stagejax.experiment import report as report_mod
-        from stagejax.experiment import runner
-
         out = args.out or Path("runs") / _preset_name(args.preset)
         if Path(out).is_dir():  # (a mistyped --out is an error, not a new folder)
             start_log(out, lock=not args.check)  # --check only reads
@@ -488,9 +483,9 @@ def _dispatch(args, start_log=lambda out: None) -> int:
             print(f"{args.readme}: results section {'matches' if same else 'differs from'} "
                   f"the tables rebuilt from {out}")
             return 0 if same else 1
-        runner.report(out)
+        report_mod.build_report(Path(out))
         if args.readme is not None:
-            block = (out / "README_tables.md").read_text()  # just written by runner.report
+            block = (out / "README_tables.md").read_text()  # just written by build_report
             changed = report_mod.update_readme(args.readme, out, block=block)
             print(f"{args.readme}: results section {'updated' if changed else 'unchanged'}")
         return 0
@@ -506,8 +501,6 @@ def _dispatch(args, start_log=lambda out: None) -> int:
         _, annotation_file = parse_annotations(args.annotations)
     if annotation_file is not None:
         if args.command == "demos":
-            from stagejax.data.stages import ANNOTATION_SETS
-
             raise ConfigError(f"demos --annotations {args.annotations}: the demos step writes "
                               f"a set's annotations.json; name a set ({', '.join(ANNOTATION_SETS)}"
                               "), or pass the file to progress / direct / continuation / eval")
@@ -518,7 +511,7 @@ def _dispatch(args, start_log=lambda out: None) -> int:
         select_devices(args.devices)
     start_log(out)  # after the checks above: a refused command leaves no folder behind
 
-    from stagejax.experiment import runner
+    from stagejax.experiment import runner  # here: --help and argument errors never load JAX
 
     opts = runner.RunOptions(
         out=Path(out), force=args.force, devices=args.devices,
@@ -530,72 +523,26 @@ def _dispatch(args, start_log=lambda out: None) -> int:
     if args.command == "scenes":
         r.scenes()
     elif args.command == "export":
-        _export(r, args)
+        r.export_demos(args.format, args.dest, pix_fmt=args.pix_fmt)
     elif args.command == "demos" and args.from_lerobot is not None:
-        _import_lerobot(r, args)
+        if args.annotations is not None or args.demo_tasks is not None:
+            raise ConfigError("demos --from-lerobot takes the stages and tasks from the dataset; "
+                              "leave out --annotations and --tasks (use --set data.tasks=... to "
+                              "choose tasks)")
+        r.import_demos(args.from_lerobot)
     elif args.command == "demos":
         r.demos(parse_tasks(args.demo_tasks) if args.demo_tasks else None)
     elif args.command == "pretrain":
         r.pretrain()
     elif args.command == "progress":
         r.progress_model()
-    elif args.command == "direct":
-        r.direct()
-    elif args.command == "continuation":
-        r.continuation()
-    elif args.command == "matched":
-        r.matched()
+    elif args.command in arrangements.ARRANGEMENTS:
+        r.run_arrangement(args.command)
     elif args.command == "eval":
         r.eval_checkpoint(args.ckpt, args.interface, dest=args.dest,
                           arrangement=args.arrangement, progress_ckpt=args.progress_ckpt,
                           pointer=args.pointer)
     return 0
-
-
-def _export(r, args) -> None:
-    """`export`: OUT/demos (complete) -> a LeRobot dataset."""
-    from stagejax.data import lerobot
-    from stagejax.experiment import artifacts as art
-
-    demos_dir = r.folder("demos")
-    if art.read_marker(demos_dir) is None:
-        raise ConfigError(f"export: {demos_dir} holds no complete demos; make them first with "
-                          f"`python -m stagejax.run demos --out {r.out}`")
-    dest = args.dest or Path(r.out) / "export" / args.format
-    lerobot.export(demos_dir, dest, args.format, k_max=r.cfg.data.k_max, pix_fmt=args.pix_fmt,
-                   log=r.log)
-
-
-# Step folders made from the demos: an import into an OUT holding any of them would leave
-# checkpoints and evaluations of other demos under the same cache keys.
-_DOWNSTREAM = ("pretrain", "progress", "direct", "continuation", "matched", "eval")
-
-
-def _import_lerobot(r, args) -> None:
-    """`demos --from-lerobot DIR`: OUT/demos from a LeRobot dataset, marked complete for this
-    config so that the later steps train on it."""
-    from stagejax.data import lerobot
-    from stagejax.experiment import artifacts as art
-
-    if args.annotations is not None or args.demo_tasks is not None:
-        raise ConfigError("demos --from-lerobot takes the stages and tasks from the dataset; "
-                          "leave out --annotations and --tasks (use --set data.tasks=... to "
-                          "choose tasks)")
-    out = Path(r.out)
-    stale = [d for d in _DOWNSTREAM if (out / d).exists()]
-    if stale:
-        raise ConfigError(f"demos --from-lerobot: {out} already holds {', '.join(stale)}/, made "
-                          "from other demos; import into a fresh --out")
-    folder = r.folder("demos")
-    if art.read_marker(folder) is not None and not args.force:
-        raise ConfigError(f"demos --from-lerobot: {folder} already holds complete demos; add "
-                          "--force to replace them, or use another --out")
-    with art.building(folder) as tmp:
-        manifest = lerobot.import_lerobot(args.from_lerobot, tmp, r.cfg, log=r.log)
-        art.write_config(tmp, r.cfg)
-        art.mark_done(tmp, r.key("demos"), step="demos",
-                      hash_of_config=config_mod.config_hash(r.cfg), source=manifest["source"])
-    r.log(f"[demos] {folder} ready")
 
 
 def _preset_name(name: str) -> str:
@@ -609,8 +556,6 @@ def _validate_annotations(path: Path, k_max: int) -> None:
     """Check a user's annotation file before any heavy work starts."""
     if not Path(path).is_file():
         raise ConfigError(f"--annotations {path}: no such file")
-    from stagejax.data import annotations
-
     annotations.load(path, k_max=k_max)
 
 

@@ -43,10 +43,9 @@ def _write_counts():
 @pytest.fixture
 def no_heavy_work(monkeypatch):
     """The runner's steps as no-ops: a command that passes its checks succeeds at once."""
-    for name in ("scenes", "demos", "pretrain", "progress_model", "run_arrangement"):
+    for name in ("scenes", "demos", "pretrain", "progress_model", "run_arrangement",
+                 "export_demos", "import_demos"):
         monkeypatch.setattr(runner_mod.Runner, name, lambda self, *a, **k: None)
-    monkeypatch.setattr(run, "_export", lambda r, args: None)
-    monkeypatch.setattr(run, "_import_lerobot", lambda r, args: None)
 
 
 # Where a step's results would appear: a failed command must leave none of them.
@@ -254,7 +253,7 @@ FLAGS = {
 SWITCHES = ["--force", "--wait", "--no-report", "--check", "--tensorboard", "--help-me"]
 
 
-@given(command=st.sampled_from(list(run.COMMANDS) + ["nope", ""]),
+@given(command=st.sampled_from(list(run.commands()) + ["nope", ""]),
        flags=st.lists(st.sampled_from(sorted(FLAGS)), max_size=4, unique=True),
        switches=st.lists(st.sampled_from(SWITCHES), max_size=2, unique=True), data=st.data())
 @FAST

@@ -80,7 +80,7 @@ def test_grouped_matched_trains_every_seed_in_one_program(tmp_path, monkeypatch)
     monkeypatch.setattr(jobs, "train_group",
                         lambda src, inits, members, steps, **kw:
                         seen.append((inits, members, steps)) or ([None] * len(members), None))
-    monkeypatch.setattr(jobs, "save_checkpoint", lambda *a, **k: {})
+    monkeypatch.setattr(jobs.training, "save_checkpoint", lambda *a, **k: {})  # (save_member's)
     r = _quiet(C.override(SMOKE, ["train.group=all"]), tmp_path)
     r.finetune("matched", 101, "original")
     (inits, members, steps), = seen
@@ -91,12 +91,13 @@ def test_grouped_matched_trains_every_seed_in_one_program(tmp_path, monkeypatch)
 
 def test_matched_is_a_command(tmp_path, monkeypatch):
     ran = []
-    monkeypatch.setattr(Runner, "matched", lambda self: ran.append(self.cfg.train.seeds))
+    monkeypatch.setattr(Runner, "run_arrangement",
+                        lambda self, name: ran.append((name, self.cfg.train.seeds)))
     monkeypatch.setenv("STAGEJAX_JAX_CACHE", "off")
     assert run.main(["matched", "--preset", "smoke", "--seeds", "3", "--out",
                      str(tmp_path / "o")]) == 0
-    assert ran == [(101, 202, 303)]
-    assert "matched" in run.COMMANDS
+    assert ran == [("matched", (101, 202, 303))]
+    assert "matched" in run.commands()
 
 
 # ----------------------------------------------------------------------------- report

@@ -23,10 +23,9 @@ from stagejax.experiment import artifacts as art
 from stagejax.experiment import groups, jobs
 from stagejax.experiment.progress import Progress
 from stagejax.experiment.runner import RunOptions, Runner
+from stagejax.rollout.csv import COLUMNS
 
 ROOT = Path(__file__).resolve().parents[1]
-COLUMNS = ("arrangement", "interface", "run", "train_seed", "task_id", "task", "episode",
-           "init_state", "success", "steps", "final_stage", "K", "advance_steps", "rollout_seed")
 
 
 def _quiet(cfg, out, **kw):
@@ -34,7 +33,8 @@ def _quiet(cfg, out, **kw):
 
 
 def _write_cell(r, arrangement, seed, interface, successes):
-    """A complete evaluation folder of one cell, as the evaluation step publishes it."""
+    """A complete evaluation folder of one cell, as the evaluation step publishes it (no goal
+    terms recorded, the learned pointer)."""
     folder = r.folder(arrangement, seed, interface, "eval")
     folder.mkdir(parents=True)
     buf = io.StringIO()
@@ -44,7 +44,8 @@ def _write_cell(r, arrangement, seed, interface, successes):
         w.writerow({"arrangement": arrangement, "interface": interface, "run": 0,
                     "train_seed": seed, "task_id": 0, "task": "t", "episode": e,
                     "init_state": e, "success": s, "steps": 10, "final_stage": 1, "K": 5,
-                    "advance_steps": "", "rollout_seed": 7001})
+                    "advance_steps": "", "rollout_seed": 7001, "goal_terms": "",
+                    "failed_terms": "", "pointer": "learned"})
     (folder / "episodes.csv").write_text(buf.getvalue())
     art.mark_done(folder, r.key("eval", arrangement=arrangement, seed=seed,
                                 interface=interface), step="eval")
@@ -138,7 +139,7 @@ def test_grouped_finetune_returns_the_asked_cells_checkpoint(tmp_path, monkeypat
     monkeypatch.setattr(jobs, "train_group",
                         lambda src, inits, members, steps, **kw: ([None] * len(members), None))
     saved = []
-    monkeypatch.setattr(jobs, "save_checkpoint",
+    monkeypatch.setattr(jobs.training, "save_checkpoint",  # (what jobs.save_member calls)
                         lambda tmp, res, cfg_, tok, extra, **kw: saved.append(extra["interface"]))
     folder, sec = r.finetune("direct", 101, "taskctx")
     assert folder == r.folder("direct", 101, "taskctx", "ckpt") and sec is not None

@@ -1,5 +1,6 @@
-"""Running the study: `runner.Runner` (schedules direct / continuation / matched / eval over
-cached artifacts), `artifacts` (keys, folders, atomic writes, DONE markers, resume), `groups`
-(the cells and how they are batched), `jobs` (the training / evaluation work), `provenance`,
-`progress` (ETA lines, timings), `stats` (Wilson intervals) and `report` (tables and plots
-from CSVs)."""
+"""Running the study: `runner.Runner` (schedules the arrangements and `eval` over cached
+artifacts), `arrangements` (one record per arrangement: start, budget, interfaces, CLI help,
+report section), `artifacts` (keys, folders, atomic writes, DONE markers, resume), `groups`
+(the cells and how they are batched), `jobs` (the work itself: data, training, evaluation,
+assembly), `provenance`, `progress` (ETA lines, timings), `source_quality` (the source check's
+file), `stats` (Wilson intervals) and `report` (tables and plots from CSVs)."""

@@ -36,7 +36,11 @@ from stagejax._host import (atomic_path, atomic_write_bytes, atomic_write_json, 
 from stagejax import config as config_mod
 from stagejax.config import StudyConfig, to_dict
 from stagejax.errors import ConfigError
-from stagejax.experiment import groups
+from stagejax.data import demos, pretrain_corpus
+from stagejax.experiment import groups, source_quality
+from stagejax.experiment.arrangements import ARRANGEMENTS
+from stagejax.model import checkpoint
+from stagejax.rollout import csv as rollout_csv
 
 DONE = "DONE.json"
 CONFIG = "config.json"
@@ -63,7 +67,7 @@ def step_folder(out, step: str, seed=None, interface=None, part=None, *,
     evaluation of a pointer other than the learned one goes beside it, `eval-<pointer>`)."""
     if step in _STEP_DIRS:
         return step_dir(out, *_STEP_DIRS[step])
-    if step in groups.ARRANGEMENTS:
+    if step in ARRANGEMENTS:
         if part == "eval" and pointer != "learned":
             part = f"eval-{pointer}"  # beside the learned pointer's
         return step_dir(out, step, seed, interface, part)
@@ -119,14 +123,11 @@ def artifact_key(cfg: StudyConfig, spec: Spec, upstream: Mapping[str, str] | Non
 # (rollout.n_envs, the seed list itself, ...) can change without invalidating the cache;
 # results must not depend on it. Upstream artifacts enter through their own hashes.
 _OPT = ["weight_decay", "warmup_ratio", "grad_clip", "batch_size", "log_every"]
-SPECS = {
+_SHARED_SPECS = {
     "demos": {"sim": None, "camera": None, "data": None},
     "corpus": {"sim": None, "camera": None, "data": None},
     "pretrain": {"model": None, "train": _OPT + ["pretrain_lr", "pretrain_steps", "pretrain_seed"]},
     "progress": {"model": None, "train": _OPT + ["lr", "progress_steps", "progress_seed"]},
-    "direct": {"model": None, "train": _OPT + ["lr", "direct_steps"]},
-    "continuation": {"model": None, "train": _OPT + ["lr", "continuation_steps"]},
-    "matched": {"model": None, "train": _OPT + ["lr", "direct_steps", "continuation_steps"]},
     "eval": {"sim": None, "camera": None, "model": None,
              # eval_group enters as the group's members (step_key), as train.group does
              "rollout": [f.name for f in dataclasses.fields(config_mod.RolloutConfig)
@@ -140,14 +141,29 @@ SPECS = {
 }
 
 
+class _Specs(Mapping):
+    """The shared steps' specs, then each arrangement's (`arrangements.ARRANGEMENTS`, read
+    live: a record registered after import has its spec): the model and the optimizer
+    fields, with the fine-tune's lr and the record's budget fields."""
+
+    def __getitem__(self, step):
+        if step in _SHARED_SPECS:
+            return _SHARED_SPECS[step]
+        return {"model": None, "train": _OPT + ["lr", *ARRANGEMENTS[step].budget]}
+
+    def __iter__(self):
+        return iter((*_SHARED_SPECS, *ARRANGEMENTS))
+
+    def __len__(self):
+        return len(_SHARED_SPECS) + len(ARRANGEMENTS)
+
+
+SPECS = _Specs()
+
+
 def formats() -> dict:
     """Format versions of the artifacts whose content changes with the code, not the config
     (in their keys, so folders made by older code are rebuilt rather than reused)."""
-    from stagejax.data import demos, pretrain_corpus
-    from stagejax.experiment import source_quality
-    from stagejax.model import checkpoint
-    from stagejax.rollout import csv as rollout_csv
-
     return {"demos": demos.FORMAT, "corpus": pretrain_corpus.FORMAT,
             "eval": rollout_csv.FORMAT, "checkpoint": checkpoint.FORMAT,
             "source_quality": source_quality.FORMAT}
@@ -185,9 +201,10 @@ def step_key(cfg: StudyConfig, step: str, *, arrangement: str | None = None,
     up["pretrain"] = hash_key(key("pretrain"))
     if step == "progress":
         return artifact_key(cfg, SPECS[step], up, format=fmt["checkpoint"])
-    if step in groups.ARRANGEMENTS:
-        if groups.ARRANGEMENT_SPECS[step].init == "direct_original":
-            up["source"] = hash_key(key("direct", seed=seed, interface="original"))
+    if step in ARRANGEMENTS:
+        init = ARRANGEMENTS[step].init  # another arrangement's cell of the seed: its hash
+        if init is not None:
+            up["source"] = hash_key(key(init[0], seed=seed, interface=init[1]))
         more = {}
         members = groups.train_group(cfg, step, seed, interface)
         if len(members) > 1:  # a vmapped program: its members are part of what made it

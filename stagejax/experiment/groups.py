@@ -1,7 +1,7 @@
 """Which cells an arrangement has and how they are batched into vmapped programs.
 
-`ARRANGEMENT_SPECS` (name -> `Arrangement`: start, budget, interfaces), `cells(cfg, arrangement)`
-(every (seed, interface) cell in a fixed order), `train_group` / `eval_group` (the members run
+`cells(cfg, arrangement)` (every `Cell(seed, interface)` of an `arrangements` record, in a
+fixed order), `train_group` / `eval_group` (the members run
 with a cell as one program: `train.group` / `rollout.eval_group`, capped by `train.group_size` /
 `train.eval_group_size` through `split_group`) and `group_name` (a group's name in logs and
 timings). All are functions of the config alone, never of which cells happen to be missing, so
@@ -10,61 +10,29 @@ a resumed run reruns exactly the same programs.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
-from stagejax import interface_registry
 from stagejax.config import StudyConfig
 from stagejax.errors import ConfigError
-
-Cell = tuple[int, str]  # (train seed, interface)
-
-
-@dataclass(frozen=True)
-class Arrangement:
-    """What makes one arrangement's checkpoints: where each seed's fine-tune starts, how many
-    steps it trains (the sum of the named TrainConfig budgets) and which interfaces it has
-    (None: every interface the config selects)."""
-
-    name: str
-    init: str  # "source": the pretrained checkpoint; "direct_original": the seed's Original direct
-    budget: tuple[str, ...]  # TrainConfig fields summed into the step count
-    interfaces: tuple[str, ...] | None = None
-    about: str = ""
-
-    def steps(self, train_cfg) -> int:
-        return sum(int(getattr(train_cfg, f)) for f in self.budget)
-
-    def cell_interfaces(self, cfg: StudyConfig) -> list[str]:
-        wanted = cfg.interfaces if self.interfaces is None else self.interfaces
-        return [i for i in interface_registry.names() if i in cfg.interfaces and i in wanted]
+from stagejax.experiment.arrangements import ARRANGEMENTS, get
 
 
-ARRANGEMENT_SPECS = {a.name: a for a in (
-    Arrangement("direct", "source", ("direct_steps",),
-                about="every interface fine-tuned from the source checkpoint"),
-    Arrangement("continuation", "direct_original", ("continuation_steps",),
-                about="each seed's Original direct checkpoint continued with every interface"),
-    # The matched budget: Original alone for direct + continuation steps from the source, so
-    # that "more steps" and "stage information" separate. train.train draws step t's batch
-    # with fold_in(seed, t), so its first direct_steps batches are direct Original's; its
-    # cosine schedule spans the whole budget (a direct run of that length, not a restart).
-    Arrangement("matched", "source", ("direct_steps", "continuation_steps"), ("original",),
-                about="Original fine-tuned directly for direct + continuation steps"),
-)}
-ARRANGEMENTS = tuple(ARRANGEMENT_SPECS)
+class Cell(NamedTuple):
+    """One checkpoint of an arrangement: its train seed and interface."""
+
+    seed: int
+    interface: str
 
 
 def cells(cfg: StudyConfig, arrangement: str) -> list[Cell]:
     """(seed, interface) of every cell of the arrangement: seeds in config order, each with
     the arrangement's interfaces in the study's order."""
-    if arrangement not in ARRANGEMENT_SPECS:
-        raise ConfigError(f"unknown arrangement {arrangement!r}; choose from "
-                          f"{list(ARRANGEMENTS)}")
-    interfaces = ARRANGEMENT_SPECS[arrangement].cell_interfaces(cfg)
+    record = get(arrangement)
+    interfaces = record.cell_interfaces(cfg)
     if not interfaces:
-        raise ConfigError(f"{arrangement} trains only {list(ARRANGEMENT_SPECS[arrangement].interfaces)}"
-                          f", which the selected interfaces {list(cfg.interfaces)} leave out")
-    return [(s, i) for s in cfg.train.seeds for i in interfaces]
+        raise ConfigError(f"{arrangement} trains only {list(record.interfaces)}, which the "
+                          f"selected interfaces {list(cfg.interfaces)} leave out")
+    return [Cell(s, i) for s in cfg.train.seeds for i in interfaces]
 
 
 def group_members(cfg: StudyConfig, arrangement: str, mode: str, seed: int, interface: str,
@@ -74,9 +42,9 @@ def group_members(cfg: StudyConfig, arrangement: str, mode: str, seed: int, inte
     `split_group` puts (seed, interface) in. `what` names the group in errors."""
     everything = cells(cfg, arrangement)
     if mode == "cell":
-        members = [(seed, interface)]
+        members = [Cell(seed, interface)]
     elif mode == "seed":
-        members = [(seed, i) for i in ARRANGEMENT_SPECS[arrangement].cell_interfaces(cfg)]
+        members = [Cell(seed, i) for i in ARRANGEMENTS[arrangement].cell_interfaces(cfg)]
     elif mode == "all":
         members = everything
     else:

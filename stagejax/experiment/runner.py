@@ -1,30 +1,25 @@
-"""The study's two arrangements as resumable steps over cached artifacts.
+"""The study's arrangements as resumable steps over cached artifacts.
 
-`Runner(cfg, opts).direct()` makes, where missing: the demos, the pretraining corpus and the
-source checkpoint, then for every training seed and interface a fine-tune of
-`cfg.train.direct_steps` from the source checkpoint and its evaluation; then the shared
-progress model is used by every evaluation. `continuation()` continues each seed's Original
-direct checkpoint for `cfg.train.continuation_steps` with every interface. `matched()` trains
-Original alone from the source checkpoint for direct + continuation steps (the continuation
-cells' budget; `ARRANGEMENT_SPECS` holds each arrangement's start, budget and interfaces).
-`train.group_size` / `train.eval_group_size` cap the vmapped groups (`groups.split_group`).
-Each (seed, interface) evaluation writes its own CSV; `OUT/<arrangement>/episodes.csv` is assembled from
-them in a fixed order (seeds in config order, interfaces in the study's order), so a run killed
-at any point and started again ends with the same file as an uninterrupted run.
+`Runner(cfg, opts).run_arrangement(name)` makes, where missing: the demos, the pretraining
+corpus and the source checkpoint, the shared progress model, then for every cell (seed,
+interface) of the arrangement (`experiment.arrangements`: where each fine-tune starts, its
+step budget, its interfaces) a checkpoint and its evaluation. `train.group_size` /
+`train.eval_group_size` cap the vmapped groups (`groups.split_group`). Each (seed, interface)
+evaluation writes its own CSV; `OUT/<arrangement>/episodes.csv` is assembled from them in a
+fixed order (seeds in config order, interfaces in the study's order), so a run killed at any
+point and started again ends with the same file as an uninterrupted run.
 
 Every step folder is built in a temp folder and published whole with its `config.json` and a
 `DONE.json` marker (experiment.artifacts), so a killed step is simply redone.
 
-The runner only schedules: which step runs, the reuse of finished artifacts, progress lines and
-timings. The keys and folders are `artifacts.step_key` / `step_folder`, the cells and their
-groups `experiment.groups`, the work itself `experiment.jobs`.
+The runner only schedules: which step runs, in which order, the reuse of finished artifacts,
+progress lines and timings. The keys and folders are `artifacts.step_key` / `step_folder`, the
+cells and their groups `experiment.groups`, the work itself `experiment.jobs`.
 """
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import io
 import json
 import shutil
 import sys
@@ -37,8 +32,11 @@ from stagejax.config import StudyConfig
 from stagejax.errors import ConfigError
 from stagejax.experiment import artifacts as art
 from stagejax.experiment import groups, jobs
-from stagejax.experiment.groups import ARRANGEMENT_SPECS, ARRANGEMENTS  # noqa: F401 (public here)
+from stagejax.experiment import report as report_mod
+from stagejax.experiment.arrangements import ARRANGEMENTS
 from stagejax.experiment.progress import Progress, Timer
+from stagejax.model import checkpoint
+from stagejax.model.train import Snapshot
 
 _PARTIAL = object()  # a builder's answer: this piece is done, the artifact is not complete
 
@@ -58,13 +56,21 @@ class RunOptions:
 class Runner:
     """Orchestrates the study for one resolved config over one output folder."""
 
-    def __init__(self, cfg: StudyConfig, opts: RunOptions, stream=None):
+    def __init__(self, cfg: StudyConfig, opts: RunOptions, stream=None, *,
+                 cache: jobs.SourceCache | None = None):
         self.cfg, self.opts, self.stream = cfg, opts, stream
         self.out = Path(opts.out)
-        self._cache: dict = {}  # what the jobs build once (jobs.Sources.cache)
+        self.cache = jobs.SourceCache() if cache is None else cache  # what the jobs build once
         self._reported: set = set()
         self._eval_shares: dict = {}  # (arrangement, seed, interface) -> seconds (eval groups)
         self._annotations_hash: str | None = None
+
+    def sibling(self, cfg: StudyConfig) -> "Runner":
+        """A Runner of another config over the same folder, sharing this one's cache and its
+        "reusing" lines (an evaluation's own config, the other pointer's cells)."""
+        other = Runner(cfg, self.opts, self.stream, cache=self.cache)
+        other._reported = self._reported
+        return other
 
     # ------------------------------------------------------------------ small helpers
 
@@ -72,7 +78,7 @@ class Runner:
         print(msg, file=self.stream or sys.stdout, flush=True)
 
     def _sources(self) -> jobs.Sources:
-        return jobs.Sources(self.cfg, self.folder("demos"), self.opts.annotations, self._cache)
+        return jobs.Sources(self.cfg, self.folder("demos"), self.opts.annotations, self.cache)
 
     def _logs(self, snapshot, jsonl_dir=None) -> dict:
         return jobs.train_logs(snapshot, jsonl_dir, out=self.out,
@@ -101,8 +107,6 @@ class Runner:
     def snapshot(self, folder: Path, key):
         """Where a training step keeps its state while it runs (`model.train.Snapshot`), so
         that a killed run resumes mid-way; tagged with the artifact's hash."""
-        from stagejax.model.train import Snapshot
-
         folder = Path(folder)
         return Snapshot(str(folder.parent / f".{folder.name}.snapshot"), art.hash_key(key))
 
@@ -177,14 +181,7 @@ class Runner:
 
     def scenes(self) -> Path:
         def build(tmp):
-            from stagejax import sim
-
-            sim.write_scene_images(tmp, self.cfg)  # writes tmp/scenes/taskN.png
-            inner = Path(tmp) / "scenes"
-            if inner.is_dir():  # the step folder is OUT/scenes itself
-                for p in inner.iterdir():
-                    p.replace(Path(tmp) / p.name)
-                inner.rmdir()
+            jobs.write_scenes(self.cfg, tmp)
 
         key = art.artifact_key(self.cfg, {"sim": None, "camera": None})
         folder, _ = self._step("scenes", art.step_dir(self.out, "scenes"), key, build)
@@ -193,20 +190,9 @@ class Runner:
     def demos(self, tasks=None) -> Path:
         """The demos of all ten tasks; `tasks` makes only those now (a resumable piece: the
         folder is marked complete once every task is there)."""
-        every = jobs.demo_tasks(self.cfg)
-
         def build(folder):
-            from stagejax.data import demos
-
-            rec = self._sources().recorder()
-            if tasks is not None:
-                demos.generate_demos(self.cfg, folder, tasks=list(tasks), log=self.log,
-                                     recorder=rec)
-                missing = [t for t in every if not (folder / f"task{t}.npz").is_file()]
-                if missing:
-                    self.log(f"[demos] tasks {list(tasks)} done; still missing {missing}")
-                    return _PARTIAL
-            demos.generate_demos(self.cfg, folder, tasks=list(every), log=self.log, recorder=rec)
+            missing = jobs.make_demos(self._sources(), folder, tasks=tasks, log=self.log)
+            return _PARTIAL if missing else None
 
         folder, _ = self._step("demos", self.folder("demos"), self.key("demos"), build,
                                in_place=True)
@@ -214,10 +200,7 @@ class Runner:
 
     def corpus(self) -> Path:
         def build(tmp):
-            from stagejax.data import pretrain_corpus
-
-            return pretrain_corpus.build_corpus(self.cfg, tmp, tasks=list(jobs.demo_tasks(self.cfg)),
-                                                log=self.log, recorder=self._sources().recorder())
+            return jobs.make_corpus(self._sources(), tmp, log=self.log)
 
         folder, _ = self._step("corpus", self.folder("corpus"), self.key("corpus"), build)
         return folder
@@ -273,7 +256,7 @@ class Runner:
             self._reuse(name, folder)
             return folder, None
         self.demos()
-        steps = ARRANGEMENT_SPECS[arrangement].steps(self.cfg.train)
+        steps = ARRANGEMENTS[arrangement].steps(self.cfg.train)
         members = groups.train_group(self.cfg, arrangement, seed, interface)
         if len(members) > 1:  # the group's wall time is reported by the cell that started it
             return folder, self._finetune_group(arrangement, members, steps)
@@ -288,9 +271,11 @@ class Runner:
         return self._step(name, folder, key, build, snapshot=snap)
 
     def _init_ckpt(self, arrangement: str, seed: int) -> Path:
-        if ARRANGEMENT_SPECS[arrangement].init == "source":
+        """Where the arrangement's fine-tune of `seed` starts (its record's `init`)."""
+        init = ARRANGEMENTS[arrangement].init
+        if init is None:
             return self.pretrain()
-        return self.finetune("direct", seed, "original")[0]
+        return self.finetune(init[0], seed, init[1])[0]
 
     def _finetune_group(self, arrangement, members, steps) -> float:
         """Train `members` together (model.train.train_many), publish each missing checkpoint,
@@ -315,10 +300,8 @@ class Runner:
                     continue
                 with art.publish_step(self.folder(arrangement, s, i, "ckpt"), self.cfg,
                                       keys[(s, i)], name) as tmp:
-                    jobs.save_checkpoint(tmp, results[j], self.cfg, tok,
-                                         {"phase": "finetune", "interface": i, "seed": s,
-                                          "init": str(inits[j]),
-                                          "group": [list(m) for m in members]}, src=src)
+                    jobs.save_member(tmp, results[j], tok, src, cell=(s, i), init_ckpt=inits[j],
+                                     members=members)
         _drop(snap)
         self._done(name, t, {**t.record(), "members": len(members)})
         return t.wall_s
@@ -427,61 +410,48 @@ class Runner:
         out_dir = art.step_dir(self.out, arrangement)
         if self.opts.only != "train" and self.opts.report:
             csv_path = self.assemble(arrangement)
-            build_report(out_dir)
+            report_mod.build(out_dir)
             self.log(f"[{arrangement}] wrote {csv_path} and {out_dir / 'table.md'}")
         return out_dir
 
-    def direct(self) -> Path:
-        return self.run_arrangement("direct")
-
-    def continuation(self) -> Path:
-        return self.run_arrangement("continuation")
-
-    def matched(self) -> Path:
-        return self.run_arrangement("matched")
-
     def assemble(self, arrangement: str) -> Path:
-        """OUT/<arrangement>/episodes.csv from the per-cell CSVs, in a fixed order; `run` is
-        the seed's position (1-based) in the config's seed list."""
-        header, rows = None, []
-        # Cells of this run's pointer, then those of the other pointer source where they are
-        # complete for the same config otherwise: the report puts learned beside oracle.
-        others = [Runner(dataclasses.replace(self.cfg, rollout=dataclasses.replace(
-            self.cfg.rollout, pointer=p)), self.opts, self.stream)
-            for p in config_mod.POINTERS if p != self.cfg.rollout.pointer]
+        """OUT/<arrangement>/episodes.csv (`jobs.assemble`) from the cells of this run's
+        pointer, then those of the other pointer source where they are complete for the same
+        config otherwise (the report puts learned beside oracle)."""
         cells = groups.cells(self.cfg, arrangement)
+        others = [self.sibling(dataclasses.replace(self.cfg, rollout=dataclasses.replace(
+            self.cfg.rollout, pointer=p))) for p in config_mod.POINTERS
+            if p != self.cfg.rollout.pointer]
         todo = [(self, s, i) for s, i in cells]
         for other in others:
-            todo += [(other, s, i) for s, i in cells
-                     if art.check_complete(other.folder(arrangement, s, i, "eval"),
-                                           other.key("eval", arrangement=arrangement, seed=s,
-                                                     interface=i), force=False)]
-        for src, seed, interface in todo:
-            path = src.folder(arrangement, seed, interface, "eval") / "episodes.csv"
-            key = src.key("eval", arrangement=arrangement, seed=seed, interface=interface)
-            if not art.check_complete(path.parent, key, force=False):
-                raise ConfigError(f"cannot assemble {arrangement}: {path.parent} is incomplete")
-            # The cell's CSV text is copied, not re-made from its records: only the columns
-            # that name the cell's place in this run change.
-            with open(path, newline="") as f:
-                reader = csv.DictReader(f)
-                if header is None:
-                    header = reader.fieldnames
-                elif reader.fieldnames != header:
-                    raise ConfigError(f"{path} has columns {reader.fieldnames}, expected {header}")
-                run = self.cfg.train.seeds.index(seed) + 1
-                for row in reader:
-                    row["arrangement"], row["run"], row["train_seed"] = arrangement, str(run), str(seed)
-                    rows.append(row)
-        buf = io.StringIO()
-        writer = csv.DictWriter(buf, fieldnames=header, lineterminator="\n")
-        writer.writeheader()
-        writer.writerows(rows)
-        dest = art.step_dir(self.out, arrangement, "episodes.csv")
-        art.atomic_write_text(dest, buf.getvalue())
-        art.write_config(dest.parent, self.cfg)
-        art.atomic_write_json(dest.parent / jobs.ANNOTATION_INFO,
-                              self._sources().annotation_info())
+            todo += [(other, s, i) for s, i in cells if other._eval_complete(arrangement, s, i)]
+        for r, seed, interface in todo:
+            if not r._eval_complete(arrangement, seed, interface):
+                raise ConfigError(f"cannot assemble {arrangement}: "
+                                  f"{r.folder(arrangement, seed, interface, 'eval')} is incomplete")
+        return jobs.assemble(art.step_dir(self.out, arrangement, "episodes.csv"),
+                             [(r.folder(arrangement, s, i, "eval"), s) for r, s, i in todo],
+                             self.cfg, self._sources(), arrangement=arrangement)
+
+    def _eval_complete(self, arrangement: str, seed: int, interface: str) -> bool:
+        return art.check_complete(self.folder(arrangement, seed, interface, "eval"),
+                                  self.key("eval", arrangement=arrangement, seed=seed,
+                                           interface=interface), force=False)
+
+    # ------------------------------------------------------------------ the demos as a dataset
+
+    def import_demos(self, dataset: Path) -> Path:
+        """`demos --from-lerobot DIR`: OUT/demos from a LeRobot dataset (`jobs.import_demos`)."""
+        folder = self.folder("demos")
+        jobs.import_demos(dataset, self.out, folder, self.cfg, self.key("demos"),
+                          force=self.opts.force, log=self.log)
+        return folder
+
+    def export_demos(self, fmt: str, dest: Path | None = None, pix_fmt: str = "yuv444p") -> Path:
+        """`export`: OUT/demos (complete) as a LeRobot dataset (default OUT/export/<format>)."""
+        dest = Path(dest) if dest else self.out / "export" / fmt
+        jobs.export_demos(self.folder("demos"), dest, fmt, out=self.out,
+                          k_max=self.cfg.data.k_max, pix_fmt=pix_fmt, log=self.log)
         return dest
 
     # ------------------------------------------------------------------ one checkpoint
@@ -499,8 +469,6 @@ class Runner:
         predicates; said in the log, provenance.json and the CSV's pointer column).
         pointer: "learned" (then a progress model must be found) or "oracle" forces one.
         Results go to `dest` (default OUT/eval/<interface>, OUT/eval-oracle/<interface>)."""
-        from stagejax.model import checkpoint
-
         ckpt = Path(ckpt)
         bundle = checkpoint.load_pretrained(ckpt)
         interface = interface or bundle.interface.name
@@ -508,23 +476,17 @@ class Runner:
             raise ConfigError(f"--ckpt {ckpt} is a {bundle.phase or 'progress'} model without a "
                               "policy interface; name one with --interface")
         cfg = jobs.eval_config(self.cfg, bundle, log=self.log)
-        own = self.folder("progress")
         progress, pointer = jobs.choose_progress(
-            self.cfg, bundle, progress_ckpt, pointer, own=own,
+            self.cfg, bundle, progress_ckpt, pointer, own=self.folder("progress"),
             own_hash=art.hash_key(self.key("progress")), log=self.log)
         cfg = dataclasses.replace(cfg, rollout=dataclasses.replace(cfg.rollout, pointer=pointer))
-        er = Runner(cfg, self.opts, self.stream)  # the evaluation's own config
-        er._cache, er._reported = self._cache, self._reported
+        er = self.sibling(cfg)  # the evaluation's own config
         if dest is None:
             dest = art.step_dir(self.out, "eval" if pointer == "learned" else "eval-oracle",
                                 interface)
         dest = Path(dest)
-        up = {"ckpt": checkpoint.content_hash(ckpt),
-              "progress": checkpoint.content_hash(progress.path) if progress else "oracle"}
-        if self.opts.annotations:
-            up["annotations"] = self._annotation_hash()
-        key = art.artifact_key(cfg, art.SPECS["eval"], up, arrangement=arrangement,
-                               interface=interface, format=art.formats()["eval"])
+        key = jobs.standalone.step_key(cfg, ckpt, progress, annotations=self._annotation_hash(),
+                                       arrangement=arrangement, interface=interface)
         seed = int((bundle.meta.get("extra") or {}).get("seed", -1))
         src = er._sources()
         inputs = jobs.standalone_inputs(src, bundle, progress)
@@ -559,16 +521,3 @@ def _success_counts(eval_dir: Path) -> tuple[int, int]:
     from the same records (`jobs.write_eval`)."""
     summary = json.loads((Path(eval_dir) / "summary.json").read_text())
     return int(summary["successes"]), int(summary["episodes"])
-
-
-def build_report(arrangement_dir: Path) -> None:
-    from stagejax.experiment import report as report_mod
-
-    report_mod.build(arrangement_dir)
-
-
-def report(out: Path) -> list[Path]:
-    """Rebuild tables and plots of every arrangement found under `out`, from CSVs alone."""
-    from stagejax.experiment import report as report_mod
-
-    return report_mod.build_report(Path(out))

@@ -17,6 +17,9 @@ Original on the study's own instructions with the demos' norm stats, the whole t
 LIBERO's horizon from the same states, judged by LIBERO's goal. It says how far from the
 study's starting point the direct arrangement begins (issue 24 item 2): GR00T's source has
 never done a LIBERO-10 task, this one has done their sub-tasks in the same scenes.
+
+This module is the check's file (its configs, JSON, table) and imports no JAX (the report reads
+it); the measurement itself is the source-check job, `experiment.jobs.source_check`.
 """
 
 from __future__ import annotations
@@ -26,7 +29,7 @@ import json
 from collections import Counter
 from pathlib import Path
 
-import numpy as np
+from stagejax.errors import InputError
 
 FORMAT = "stagejax-source-quality/2"  # /2: + step 0 (Original, full task)
 FILE = "source_quality.json"
@@ -37,8 +40,6 @@ def first_subtask_prompts(corpus_meta: dict, tasks) -> dict[int, str]:
     """task -> the corpus's most frequent instruction of its stage-1 episodes.
 
     corpus_meta: corpus.json's contents (`pretrain_corpus.build_corpus`)."""
-    from stagejax.errors import InputError
-
     instructions = corpus_meta["instructions"]
     out = {}
     for t in tasks:
@@ -62,76 +63,15 @@ def check_config(cfg):
                                     tasks=tuple(cfg.data.tasks)))
 
 
-def measure(scene, source, corpus_dir, cfg, *, log=None) -> dict:
-    """Run the check; returns the JSON-able result (see module doc).
-
-    source: the source checkpoint (`checkpoint.load_pretrained`): its params, tokenizer and
-    the corpus's norm stats it was trained with; corpus_dir: only corpus.json is read."""
-    from stagejax.data.stages import annotation_set
-    from stagejax.model.interfaces import PromptTable
-    from stagejax.rollout import evaluation
-    from stagejax.sim.tasks import TASKS
-
-    meta = json.loads((Path(corpus_dir) / "corpus.json").read_text())
-    ccfg = check_config(cfg)
-    tasks = list(ccfg.rollout.tasks)
-    chosen = first_subtask_prompts(meta, tasks)
-    fine = annotation_set(ORACLE_SET)
-    # one row per LIBERO-10 task (prompt_id == task_id); unmeasured tasks keep their own text
-    texts = [chosen.get(t, TASKS[t].language) for t in range(len(TASKS))]
-    phrases = [fine.phrases[t] for t in range(len(TASKS))]
-    prompts = PromptTable.build(source.tokenizer, cfg.model, texts, phrases)
-    # Original never reads the pointer, so the source's own (untrained) progress head drives it
-    agent = evaluation.Agent(policy_params=source.params, progress_params=source.params,
-                             interface="original", prompts=prompts, norm_stats=source.norm_stats)
-    records = evaluation.evaluate(scene, agent, ccfg, log=log, label="source check")
-    reached = np.any(records.true_stage >= 2, axis=1)
-    per_task = {}
-    for t in tasks:
-        sel = records.task_id == t
-        per_task[str(t)] = {"prompt": chosen[t], "episodes": int(sel.sum()),
-                            "successes": int(reached[sel].sum()),
-                            "success_rate": round(float(reached[sel].mean()), 4)}
-    return {"format": FORMAT, "what": "source checkpoint, first sub-task of each task, "
-            "closed loop from LIBERO's states, corpus prompt and norm stats",
-            "oracle_set": ORACLE_SET, "max_steps": ccfg.rollout.max_steps,
-            "episodes_per_task": ccfg.rollout.episodes_per_task,
-            "rollout_seed": ccfg.rollout.rollout_seed,
-            "mean_success": round(float(reached.mean()), 4), "per_task": per_task}
-
-
 def step0_config(cfg):
     """The run's own evaluation (tasks, horizon, pointer, seed), at the check's episodes."""
     return dataclasses.replace(cfg, rollout=dataclasses.replace(
         cfg.rollout, episodes_per_task=cfg.rollout.source_check_episodes))
 
 
-def measure_step0(scene, source, prompts, norm_stats, cfg, *, log=None) -> dict:
-    """Original's full-task success of the source's weights (see module doc).
-
-    prompts: the run's PromptTable under the source's tokenizer (the study's instructions);
-    norm_stats: the demos' (the fine-tune's) normalisation."""
-    from stagejax.rollout import evaluation
-
-    ccfg = step0_config(cfg)
-    agent = evaluation.Agent(policy_params=source.params, progress_params=source.params,
-                             interface="original", prompts=prompts, norm_stats=norm_stats)
-    records = evaluation.evaluate(scene, agent, ccfg, log=log, label="source step 0")
-    ok = np.asarray(records.success, bool)
-    tid = np.asarray(records.task_id)
-    return {"what": "source checkpoint's weights as the direct fine-tune's step 0: Original on "
-                    "the study's instructions, the whole task, LIBERO's goal and horizon",
-            "max_steps": ccfg.rollout.max_steps,
-            "episodes_per_task": ccfg.rollout.episodes_per_task,
-            "mean_success": round(float(ok.mean()), 4),
-            "per_task": {str(t): {"episodes": int((tid == t).sum()),
-                                  "successes": int(ok[tid == t].sum())}
-                         for t in sorted(set(tid.tolist()))}}
-
-
 def markdown(result: dict) -> str:
     """A table of the check for the report."""
-    from stagejax.sim.tasks import TASKS
+    from stagejax.sim.tasks import TASKS  # here: the report prints this table without JAX
 
     lines = [f"Source checkpoint on its own sub-tasks: the first sub-task of each task from "
              f"LIBERO's states, {result['episodes_per_task']} episodes a task, at most "
@@ -153,8 +93,6 @@ def markdown(result: dict) -> str:
 
 def load(path) -> dict | None:
     """The check's JSON, or None if absent; InputError names the file when malformed."""
-    from stagejax.errors import InputError
-
     p = Path(path)
     if not p.is_file():
         return None

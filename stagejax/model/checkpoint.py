@@ -41,7 +41,7 @@ OPT_FILE, STATE_FILE = f"{STATE_DIR}/optimizer.safetensors", f"{STATE_DIR}/state
 TOKENIZER_FORMAT = "stagejax-tokenizer/1"
 OLD_META_FILE = "meta.json"  # format 1's sidecar (its weights were params.safetensors)
 # fields that change numerics but not the parameter tree: a checkpoint may be loaded across them
-_COMPATIBLE_MODEL_FIELDS = ("compute_dtype", "num_inference_steps")
+COMPATIBLE_MODEL_FIELDS = ("compute_dtype", "num_inference_steps")
 _SECTIONS = ("interface", "checkpoint")  # config.json keys beside the study config's
 
 
@@ -342,7 +342,7 @@ def check_compatible(meta: dict, expected_cfg, where: str) -> None:
     have = meta.get("model_config", {})
     bad = [f"model.{k} (checkpoint {have.get(k)!r}, expected {v!r})"
            for k, v in sorted(want.items())
-           if k not in _COMPATIBLE_MODEL_FIELDS and have.get(k) != v]
+           if k not in COMPATIBLE_MODEL_FIELDS and have.get(k) != v]
     if bad:
         raise CheckpointError(f"{where}: checkpoint was made by an incompatible config: "
                               + "; ".join(bad))

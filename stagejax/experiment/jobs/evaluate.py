@@ -1,0 +1,177 @@
+"""The evaluation jobs: one checkpoint (`run_eval`), several as one program (`eval_many`),
+an eval folder's files (`write_eval`: episodes.csv, provenance.json, summary.json, records) and
+its videos (`write_videos`). What an evaluation runs with is an `EvalInputs`: the run folder's
+(`run_inputs`) or a standalone checkpoint's (`experiment.jobs.standalone`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any, Callable, NamedTuple
+
+import numpy as np
+
+from stagejax import config as config_mod
+from stagejax import rollout
+from stagejax._host import provenance, select_devices
+from stagejax.config import StudyConfig
+from stagejax.errors import ConfigError
+from stagejax.experiment import artifacts as art
+from stagejax.experiment.jobs.sources import Sources
+from stagejax.experiment.jobs.training import load_params, load_tokenizer
+from stagejax.rollout import csv as rollout_csv
+from stagejax.rollout import video as rollout_video
+from stagejax.rollout.evaluation import EpisodeRecords, stack_params
+
+RECORDS_FILE = "records.npz"
+
+Log = Callable[[str], None]
+
+
+class EvalInputs(NamedTuple):
+    """What an evaluation of one checkpoint runs with: its prompts, norm stats, params, the
+    progress model's params (the policy's for the oracle pointer, which never runs them) and
+    the stage phrases (for videos)."""
+
+    prompts: Any
+    norm_stats: Any
+    params: dict
+    progress_params: dict
+    phrases: list
+
+    def agent(self, interface):
+        """The `rollout.Agent` that evaluates these inputs with `interface`."""
+        return rollout.Agent(policy_params=self.params, progress_params=self.progress_params,
+                             interface=interface, prompts=self.prompts,
+                             norm_stats=self.norm_stats)
+
+
+def run_inputs(src: Sources, ckpt: Path, progress_ckpt: Path | None) -> EvalInputs:
+    """EvalInputs of a checkpoint of this run folder (the demos' prompts with its tokenizer
+    and norm stats)."""
+    cfg = src.cfg
+    return EvalInputs(src.task_prompts(load_tokenizer(ckpt)), src.norm_stats(),
+                      load_params(ckpt, cfg), load_params(progress_ckpt, cfg),
+                      src.stage_phrases())
+
+
+def run_eval(src: Sources, ckpt: Path, progress_ckpt: Path | None, dest: Path, *,
+             interface: str, arrangement: str, seed: int, key_hash: str | None, log: Log,
+             devices: int | None, video: str = "none", inputs: EvalInputs | None = None) -> dict:
+    """One checkpoint's evaluation (`rollout.evaluate`) and its eval folder's files
+    (`write_eval`; `key_hash` goes into provenance.json), then its videos (`video`). inputs:
+    default the run folder's (`run_inputs`)."""
+    cfg = src.cfg
+    if inputs is None:  # loaded once, for the evaluation and its videos
+        inputs = run_inputs(src, ckpt, progress_ckpt)
+    kwargs = {"n_envs": cfg.rollout.n_envs, "log": log, "devices": select_devices(devices),
+              "label": f"{arrangement} {seed} {interface}"}
+    t0 = time.perf_counter()
+    records = rollout.evaluate(src.scene(), inputs.agent(interface), cfg, cfg.rollout.tasks,
+                               cfg.rollout.episodes_per_task, **kwargs)
+    eval_s = time.perf_counter() - t0
+    summary = write_eval(cfg, records, ckpt, progress_ckpt, dest, interface=interface,
+                         arrangement=arrangement, seed=seed, eval_s=eval_s, key_hash=key_hash)
+    if video != "none":
+        write_videos(src, ckpt, progress_ckpt, dest, interface, mode=video, log=log,
+                     devices=devices, inputs=inputs)
+    return summary
+
+
+def eval_many(src: Sources, ckpts: list[Path], progress_ckpt: Path, members, arrangement: str,
+              *, log: Log, devices: int | None):
+    """rollout.evaluate_many over the members' checkpoints -> ([records] per member, seconds)."""
+    cfg = src.cfg
+    fps = {load_tokenizer(p).fingerprint for p in ckpts}
+    if len(fps) != 1:  # one prompt table is shared by every member
+        raise ConfigError(f"checkpoints {[str(p) for p in ckpts]} use different tokenizers")
+    prompts, norm = src.task_prompts(load_tokenizer(ckpts[0])), src.norm_stats()
+    params = stack_params([load_params(p, cfg) for p in ckpts])
+    progress_params = load_params(progress_ckpt, cfg)
+    kwargs = {"n_envs": cfg.rollout.n_envs, "log": log, "devices": select_devices(devices),
+              "label": f"{arrangement} x{len(members)}"}
+    t0 = time.perf_counter()
+    agent = rollout.Agent(policy_params=params, progress_params=progress_params,
+                          interface=[i for _, i in members], prompts=prompts, norm_stats=norm)
+    records = rollout.evaluate_many(src.scene(), agent, cfg, cfg.rollout.tasks,
+                                    cfg.rollout.episodes_per_task, **kwargs)
+    return records, time.perf_counter() - t0
+
+
+def eval_summary(cfg: StudyConfig, records_list, eval_s: float) -> dict:
+    """Counts and throughput of the records evaluated in `eval_s` seconds (one cell, or
+    every member of a group: then the rates are the group program's)."""
+    n = sum(len(rec) for rec in records_list)
+    k = sum(int(np.sum(rec.success)) for rec in records_list)
+    executed = sum(int(np.sum(rec.steps)) for rec in records_list)
+    simulated = n * (cfg.rollout.max_steps + cfg.sim.wait_steps)
+    return {"episodes": n, "successes": k, "success_rate": k / n if n else None,
+            "eval_s": round(eval_s, 3), "executed_env_steps": executed,
+            "executed_env_steps_per_s": round(executed / eval_s, 1),
+            "simulated_env_steps_per_s": round(simulated / eval_s, 1)}
+
+
+def write_eval(cfg: StudyConfig, records, ckpt: Path, progress_ckpt: Path | None, dest: Path, *,
+               interface: str, arrangement: str, seed: int, eval_s: float,
+               key_hash: str | None, group=None, group_records=None) -> dict:
+    """One cell's eval folder contents: episodes.csv, provenance.json (`key_hash`: the eval
+    artifact's hash, None outside an arrangement), summary.json and the records. With `group`
+    (the members evaluated together) and `group_records` (all their records) eval_s and the
+    rates in the summary are the group's; the counts are this cell's."""
+    run = cfg.train.seeds.index(seed) + 1 if seed in cfg.train.seeds else 0
+    rows = rollout_csv.records_to_rows(records, arrangement=arrangement, interface=interface,
+                                       run=run, train_seed=seed)
+    rollout_csv.write_rows(dest / "episodes.csv", rows)
+    extra = {} if group is None else {"eval_group": [list(m) for m in group]}
+    art.atomic_write_json(dest / "provenance.json", provenance(
+        config_hash=key_hash,
+        study_config_hash=config_mod.config_hash(cfg), checkpoint=str(ckpt),
+        progress_checkpoint=None if progress_ckpt is None else str(progress_ckpt),
+        pointer=cfg.rollout.pointer, interface=interface, arrangement=arrangement,
+        train_seed=seed, **extra))
+    summary = eval_summary(cfg, [records], eval_s)
+    if group is not None:  # the seconds were spent on every member: rates of the program
+        whole = eval_summary(cfg, group_records, eval_s)
+        summary.update(executed_env_steps_per_s=whole["executed_env_steps_per_s"],
+                       simulated_env_steps_per_s=whole["simulated_env_steps_per_s"],
+                       eval_group_members=len(group))
+    art.atomic_write_json(dest / "summary.json", summary)
+    save_records(dest / RECORDS_FILE, records)
+    return summary
+
+
+def write_videos(src: Sources, ckpt: Path, progress_ckpt: Path | None, eval_dir: Path,
+                 interface: str, *, mode: str, log: Log, devices: int | None,
+                 inputs: EvalInputs | None = None) -> None:
+    """Videos of the chosen episodes (`mode`: failures | all) into eval_dir/videos; a marker
+    per mode lets a later run with videos fill in a reused evaluation. inputs: default the
+    run folder's (`run_inputs`)."""
+    marker = eval_dir / "videos" / f".{mode}.done"
+    if marker.exists() or (mode == "failures" and (eval_dir / "videos" / ".all.done").exists()):
+        return
+    cfg = src.cfg
+    if inputs is None:
+        inputs = run_inputs(src, ckpt, progress_ckpt)
+    kwargs = {"n_envs": cfg.rollout.n_envs, "log": log, "devices": select_devices(devices),
+              "phrases": inputs.phrases}
+    paths = rollout_video.save_videos(src.scene(), inputs.agent(interface), cfg,
+                                      load_records(eval_dir / RECORDS_FILE), eval_dir / "videos",
+                                      mode, **kwargs)
+    art.atomic_write_json(marker, {"videos": [p.name for p in paths]})
+    log(f"[video] {len(paths)} video(s) in {eval_dir / 'videos'}")
+
+
+def save_records(path: Path, records) -> None:
+    arrays = {f.name: getattr(records, f.name) for f in dataclasses.fields(records)}
+    with art.atomic_writer(path, "wb") as f:
+        np.savez_compressed(f, **{k: np.asarray(v) for k, v in arrays.items()})
+
+
+def load_records(path: Path):
+    with np.load(path) as z:
+        fields = {k: z[k] for k in z.files}
+    for name in ("interface", "rollout_seed"):
+        fields[name] = int(fields[name])
+    return EpisodeRecords(**fields)
