@@ -72,13 +72,6 @@ def plan_recipe(base, name: str, assigns: list[str], at: list[int]):
     return name, assigns, cfg, points
 
 
-def train_state_of(params):
-    """A stand-in for the training state at step 0: `keep` reads only its params."""
-    from types import SimpleNamespace
-
-    return SimpleNamespace(params=params)
-
-
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--preset", default="auto")
@@ -102,8 +95,9 @@ def main(argv=None) -> int:
     from stagejax.experiment import artifacts as art
     from stagejax.experiment import jobs
     from stagejax.experiment import runner as R
+    from stagejax.experiment import source_quality
     from stagejax.experiment.provenance import provenance
-    from stagejax.model import checkpoint, policy, train
+    from stagejax.model import train
 
     base = C.override(C.get_preset(args.preset), args.overrides)
     at = sorted({int(x) for x in args.at.split(",") if x.strip()})
@@ -133,8 +127,6 @@ def main(argv=None) -> int:
     result["shared_wall_s"] = round(time.perf_counter() - t0, 1)
     save()
     if not args.no_source_check:  # the source's own sub-task success (issue 15, item 2)
-        from stagejax.experiment import source_quality
-
         t0 = time.perf_counter()
         quality = source_quality.load(shared.source_quality() / source_quality.FILE)
         result["source_quality"] = {"mean_success": quality["mean_success"],
@@ -153,32 +145,27 @@ def main(argv=None) -> int:
         folder = args.out / "curves" / name
         ckpts = {s: folder / f"step{s}" for s in points}
         missing = [s for s in points if not (ckpts[s] / art.DONE).is_file()]
-        src = jobs.Sources(cfg, demos_dir, cache=shared._cache)  # same demos and scene in memory
+        src = jobs.Sources(cfg, demos_dir, cache=shared.cache)  # same demos and scene in memory
         if missing:
             tok = jobs.load_tokenizer(source)
-            dataset, norm = src.finetune_data()
-            iface = jobs.interface_spec(cfg, "original", src)
-            prompts = src.task_prompts(tok)
-            params = jobs.load_params(source, cfg)
-            mask = policy.trainable_mask(params, "finetune")
             snap = train.Snapshot(str(folder / ".snapshot"), art.hash_key(
                 {"recipe": name, "cfg": C.config_hash(cfg), "source": str(source)}))
 
-            def keep(done, state, cfg=cfg, tok=tok, points=points, norm=norm, iface=iface):
+            def keep(done, params, cfg=cfg, tok=tok, points=points, src=src, name=name):
                 if done in points and not (ckpts[done] / art.DONE).is_file():
                     with art.building(ckpts[done]) as tmp:  # standalone: eval --ckpt reads it
-                        checkpoint.save(tmp, state.params, None, done, cfg,
-                                        {"phase": "finetune", "interface": "original",
-                                         "seed": SEED, "init": str(source), "recipe": name},
-                                        tokenizer=tok, norm_stats=norm, interface=iface)
+                        extra = {"phase": "finetune", "interface": "original", "seed": SEED,
+                                 "init": str(source), "recipe": name}
+                        jobs.save_weights(tmp, params, done, cfg, tok, extra, src=src)
                         art.mark_done(tmp, {"recipe": name, "step": done}, step=f"curve {name}")
 
             if 0 in missing:  # the start of the fine-tune: the source's weights, untrained here
-                keep(0, train_state_of(params))
+                keep(0, jobs.load_params(source, cfg))
             if any(s > 0 for s in missing):
                 t1 = time.perf_counter()
-                res = train.train(params, mask, loss_name="flow", dataset=dataset, prompts=prompts,
-                                  interface="original", cfg=cfg, steps=steps, seed=SEED, name=f"curve {name}", snapshot=snap, on_chunk=keep)
+                res, _ = jobs.finetune(src, source, interface="original", steps=steps, seed=SEED,
+                                       name=f"curve {name}", snapshot=snap,
+                                       on_chunk=lambda done, state, k=keep: k(done, state.params))
                 Path(snap.path).unlink(missing_ok=True)
                 rec.update(train_wall_s=round(time.perf_counter() - t1, 1),
                            train_steps_per_s=round(float(res.log["steps_per_s"]), 2),

@@ -4,6 +4,7 @@ Checkpoints are kept between compiled training chunks (`train.log_every` steps),
 is not on a chunk boundary would never be saved; the script must refuse it up front, naming the
 recipe, instead of failing at evaluation after the demos and the source checkpoint are built."""
 
+import json
 import sys
 from pathlib import Path
 
@@ -39,3 +40,49 @@ def test_step_zero_is_the_source_and_negative_steps_are_refused():
     assert lc.plan_recipe(SMOKE, "a", [], [0, 4])[3] == [0, 4]
     with pytest.raises(SystemExit, match=r"evaluation steps \[-2\]"):
         lc.plan_recipe(SMOKE, "b", ["at=-2/4"], [2])
+
+
+def test_the_curve_is_the_fine_tune_job_with_an_on_chunk_hook(tmp_path, monkeypatch):
+    """The benchmark trains through `jobs.finetune` (seed 101, Original, the recipe's direct
+    steps) and saves the `--at` points from its `on_chunk` hook, step 0 from the source's
+    weights; the other chunks' states are not saved. (The training and the evaluation are
+    stand-ins here: they are the jobs' own, tested with the runner.)"""
+    import numpy as np
+
+    from stagejax.experiment import jobs
+    from stagejax.experiment.runner import Runner
+    from stagejax.model import train
+
+    for step in ("demos", "pretrain"):
+        monkeypatch.setattr(Runner, step, lambda self, step=step: self.folder(step))
+    monkeypatch.setattr(jobs, "load_tokenizer", lambda folder: "tok")
+    monkeypatch.setattr(jobs, "load_params", lambda ckpt, cfg: "source weights")
+    saved, trained = {}, []
+
+    def save_weights(folder, params, step, cfg, tok, extra, *, src):
+        saved[step] = (params, extra["recipe"], extra["seed"])
+        (Path(folder) / "weights").write_text(str(params))
+
+    def finetune(src, init_ckpt, *, interface, steps, seed, name, snapshot, on_chunk):
+        trained.append((interface, steps, seed, Path(init_ckpt).name))
+        for done in range(2, steps + 1, 2):  # smoke: log_every 2
+            on_chunk(done, train.TrainState(f"weights at {done}", None, None))
+        log = {"steps_per_s": 1.0, "compile_s": {}, "loss": [0.5], "resumed_at_step": 0}
+        return train.TrainResult("final", None, steps, log), "tok"
+
+    def eval_many(src, ckpts, progress, members, arrangement, *, log, devices):
+        one = type("R", (), {"success": np.array([1, 0]), "task_id": np.array([2, 2])})
+        return [one] * len(ckpts), 0.0
+
+    monkeypatch.setattr(jobs, "save_weights", save_weights)
+    monkeypatch.setattr(jobs, "finetune", finetune)
+    monkeypatch.setattr(jobs, "eval_many", eval_many)
+    monkeypatch.setenv("STAGEJAX_JAX_CACHE", "off")
+    out = tmp_path / "lc"
+    assert lc.main(["--preset", "smoke", "--out", str(out), "--recipe", "a:", "--at", "0,2",
+                    "--no-source-check", "--json", str(tmp_path / "lc.json")]) == 0
+    assert trained == [("original", SMOKE.train.direct_steps, lc.SEED, "ckpt")]
+    assert saved == {0: ("source weights", "a", lc.SEED), 2: ("weights at 2", "a", lc.SEED)}
+    assert all((out / "curves" / "a" / f"step{s}" / "DONE.json").is_file() for s in (0, 2))
+    assert json.loads((tmp_path / "lc.json").read_text())["recipes"]["a"]["success"] == {
+        "0": 0.5, "2": 0.5}
