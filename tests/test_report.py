@@ -273,7 +273,7 @@ def test_report_cli_writes_and_checks_the_readme_section(tmp_path, capsys):
 RESULTS = Path(__file__).resolve().parents[1] / "experiments" / "results"
 
 
-@pytest.mark.skipif(not any((RESULTS / a / "episodes.csv").is_file() for a in report.ARRANGEMENTS),
+@pytest.mark.skipif(not any((RESULTS / a / "episodes.csv").is_file() for a in report.study_names()),
                     reason="no protocol results committed under experiments/results yet")
 def test_readme_tables_are_the_ones_rebuilt_from_the_committed_csvs():
     assert report.readme_matches(RESULTS.parent.parent / "README.md", RESULTS)

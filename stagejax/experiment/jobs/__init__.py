@@ -14,12 +14,13 @@ calls the jobs through this namespace.
 from stagejax.experiment.jobs.assemble import assemble
 from stagejax.experiment.jobs.datasets import (export_demos, import_demos, make_corpus,
                                                make_demos, write_scenes)
-from stagejax.experiment.jobs.evaluate import (RECORDS_FILE, EvalInputs, eval_many,
+from stagejax.experiment.files import ANNOTATION_INFO, RECORDS_FILE
+from stagejax.experiment.jobs.evaluate import (EvalInputs, eval_many,
                                                eval_summary, load_records, run_eval,
                                                run_inputs, save_records, write_eval,
                                                write_videos)
 from stagejax.experiment.jobs.source_check import check_source
-from stagejax.experiment.jobs.sources import (ANNOTATION_INFO, SourceCache, Sources, demo_tasks,
+from stagejax.experiment.jobs.sources import (SourceCache, Sources, demo_tasks,
                                               interface_spec)
 from stagejax.experiment.jobs.standalone import (choose_progress, eval_config,
                                                  standalone_inputs)

@@ -9,7 +9,8 @@ from pathlib import Path
 from stagejax.config import StudyConfig
 from stagejax.errors import ConfigError
 from stagejax.experiment import artifacts as art
-from stagejax.experiment.jobs.sources import ANNOTATION_INFO, Sources
+from stagejax.experiment.files import ANNOTATION_INFO
+from stagejax.experiment.jobs.sources import Sources
 from stagejax.rollout import csv as rollout_csv
 
 

@@ -13,6 +13,7 @@ from typing import Any, Callable, NamedTuple
 
 import numpy as np
 
+from stagejax.experiment.files import RECORDS_FILE
 from stagejax import config as config_mod
 from stagejax import rollout
 from stagejax._host import provenance, select_devices
@@ -25,7 +26,6 @@ from stagejax.rollout import csv as rollout_csv
 from stagejax.rollout import video as rollout_video
 from stagejax.rollout.evaluation import EpisodeRecords, stack_params
 
-RECORDS_FILE = "records.npz"
 
 Log = Callable[[str], None]
 

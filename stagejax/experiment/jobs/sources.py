@@ -8,6 +8,7 @@ import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from stagejax.experiment.files import ANNOTATION_INFO
 from stagejax import sim
 from stagejax._host import NUM_TASKS
 from stagejax.config import StudyConfig
@@ -17,7 +18,6 @@ from stagejax.model.checkpoint import InterfaceSpec
 from stagejax.model.interfaces import PromptTable
 from stagejax.model.tokenizer import task_languages
 
-ANNOTATION_INFO = "annotation_set.json"  # beside episodes.csv: the stages the run used
 
 
 def demo_tasks(cfg: StudyConfig) -> tuple[int, ...]:

@@ -60,7 +60,7 @@ from stagejax.experiment.report.build import build, build_report
 from stagejax.experiment.report.figures import (
     FOREST_FIGURE, HEADLINE_FIGURE, arrangement_figures, write_summary_figures)
 from stagejax.experiment.report.loading import (
-    ARRANGEMENTS, Results, annotation_note, load_rows, preset_note)
+    Results, annotation_note, load_rows, preset_note, section_names, study_names)
 from stagejax.experiment.report.matched import (
     MATCHED, MATCHED_ORIGINAL, matched_labels, matched_md, matched_pairs, matched_results,
     matched_rows, write_matched)
@@ -82,7 +82,7 @@ from stagejax.experiment.report.tables import (
 from stagejax.experiment.stats import wilson_interval
 
 __all__ = ["InputError", "build", "build_report", "FOREST_FIGURE", "HEADLINE_FIGURE",
-           "arrangement_figures", "write_summary_figures", "ARRANGEMENTS", "Results",
+           "arrangement_figures", "write_summary_figures", "section_names", "study_names", "Results",
            "annotation_note", "load_rows", "preset_note", "MATCHED", "MATCHED_ORIGINAL",
            "matched_labels", "matched_md", "matched_pairs", "matched_results", "matched_rows",
            "write_matched", "POINTER_DIAGNOSTICS_HEADER", "load_pointer_records",

@@ -9,8 +9,9 @@ from pathlib import Path
 from stagejax.config import INTERFACE_LABELS
 from stagejax.errors import InputError
 from stagejax.experiment.report.figures import arrangement_figures, write_summary_figures
-from stagejax.experiment.report.loading import (ARRANGEMENTS, Results, annotation_note,
-                                                load_rows, preset_name, preset_note)
+from stagejax.experiment.report.loading import (Results, annotation_note, load_rows,
+                                                preset_name, preset_note, section_names,
+                                                study_names)
 from stagejax.experiment.report.matched import MATCHED, matched_md, write_matched
 from stagejax.experiment.report.pointers import (POINTER_DIAGNOSTICS_HEADER,
                                                  load_pointer_records, pointer_diagnostics_md,
@@ -38,7 +39,7 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
     d = Path(arrangement_dir)
     csv_path = d / "episodes.csv"
     res = Results(load_rows(csv_path), str(csv_path))
-    arrangement = res.arrangement if res.arrangement in ARRANGEMENTS else d.name
+    arrangement = res.arrangement if res.arrangement in section_names() else d.name
     written = {}
     header, md, csv_rows = main_table(res)
     ann_note = annotation_note(d)
@@ -139,13 +140,15 @@ def build_report(out_dir, **kw) -> list[Path]:
     out = Path(out_dir)
     header = run_header(out)  # a bad run.json stops the report before anything is written
     done = []
-    for arrangement in (*ARRANGEMENTS, MATCHED):  # matched last: it reads continuation's CSV
+    # registration order: matched comes after continuation, whose CSV it reads
+    for arrangement in section_names():
         d = out / arrangement
         if (d / "episodes.csv").is_file():
             build(d, **kw)
             done.append(d)
     if not done:
-        raise InputError(f"no {' or '.join(a + '/episodes.csv' for a in ARRANGEMENTS)} under {out}")
+        raise InputError(f"no {' or '.join(a + '/episodes.csv' for a in study_names())} "
+                         f"under {out}")
     header_kw = {k: v for k, v in kw.items() if k in ("resamples", "seed")}
     if kw.get("plots", True):
         write_summary_figures(out, **header_kw)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 from stagejax._optional import available
 from stagejax.experiment import plots as plots_mod
-from stagejax.experiment.report.loading import ARRANGEMENTS, Results, load_rows
+from stagejax.experiment.report.loading import Results, load_rows, study_names
 from stagejax.experiment.report.statistics import (BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED,
                                                    difference_rows, published_means)
 
@@ -41,7 +41,7 @@ def write_summary_figures(out_dir, *, resamples: int = BOOTSTRAP_RESAMPLES,
     from the arrangements' CSVs alone; [] without matplotlib or CSVs."""
     out = Path(out_dir)
     found = {a: Results(load_rows(out / a / "episodes.csv"), str(out / a / "episodes.csv"))
-             for a in ARRANGEMENTS if (out / a / "episodes.csv").is_file()}
+             for a in study_names() if (out / a / "episodes.csv").is_file()}
     if not found or not available("matplotlib", "report plots"):
         return []
     diffs = {a: difference_rows(r, resamples=resamples, seed=seed) for a, r in found.items()}

@@ -1,7 +1,7 @@
 """What the report reads from a run folder: the episodes CSVs (`load_rows`, indexed as
 `Results`) and the JSON files beside them (the resolved config's preset, the stage annotation
-the run used), and which arrangements have tables of their own (`ARRANGEMENTS`, from
-`groups.ARRANGEMENT_SPECS`)."""
+the run used), and which arrangements have sections of their own (`section_names`, from
+`experiment.arrangements`)."""
 
 from __future__ import annotations
 
@@ -12,14 +12,23 @@ from pathlib import Path
 from stagejax import interface_registry as registry
 from stagejax.config import POINTERS, PRESET_ABOUT
 from stagejax.errors import InputError
-from stagejax.experiment.groups import ARRANGEMENT_SPECS
-from stagejax.experiment.jobs import ANNOTATION_INFO
+from stagejax.experiment import arrangements
+from stagejax.experiment.files import ANNOTATION_INFO
 from stagejax.rollout.csv import read_rows  # the CSV module imports no JAX
 
-# The arrangements that train every interface get tables of their own; one that trains a
-# subset (the matched budget: Original alone) is reported beside the one it matches
-# (`report.matched`).
-ARRANGEMENTS = tuple(name for name, a in ARRANGEMENT_SPECS.items() if a.interfaces is None)
+
+
+def section_names(*sections: str) -> tuple[str, ...]:
+    """The registered arrangements whose `report_section` is one of `sections` (all of them
+    when none is given), in registration order; read at call time, so an arrangement
+    registered after import reaches the report."""
+    return tuple(a.name for a in arrangements.ARRANGEMENTS.values()
+                 if not sections or a.report_section in sections)
+
+
+def study_names() -> tuple[str, ...]:
+    """The arrangements with the study's tables (today direct and continuation)."""
+    return section_names("study")
 
 
 def load_rows(csv_path, *, all_pointers: bool = False) -> list[dict]:

@@ -1,5 +1,5 @@
 """The matched budget beside continuation: each continuation interface against Original
-trained directly for the same steps (`groups.ARRANGEMENT_SPECS["matched"]`), paired by (train
+trained directly for the same steps (the `matched` arrangement's record), paired by (train
 seed, task, episode) over the seeds both arrangements have; report.md's "Continuation against
 the matched budget" and `matched_vs_continuation.csv`."""
 
@@ -11,7 +11,7 @@ from pathlib import Path
 from stagejax import interface_registry as registry
 from stagejax.config import INTERFACE_LABELS
 from stagejax.errors import InputError
-from stagejax.experiment.groups import ARRANGEMENT_SPECS
+from stagejax.experiment import arrangements
 from stagejax.experiment.report.loading import Results, load_rows
 from stagejax.experiment.report.statistics import (BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED,
                                                    difference_rows, fmt, mean_std,
@@ -20,7 +20,7 @@ from stagejax.experiment.report.tables import (PRECISION_HEADER, csv_text, diffe
                                                md_table, precision_csv_rows, precision_md,
                                                write_file)
 
-MATCHED = ARRANGEMENT_SPECS["matched"].name  # the registry's record (an error if it is gone)
+MATCHED = arrangements.get("matched").name  # the registry's record (an error if it is gone)
 MATCHED_ORIGINAL = "matched_original"  # the matched arrangement's Original, beside continuation
 
 

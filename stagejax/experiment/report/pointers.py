@@ -1,6 +1,6 @@
 """The stage pointer in the report: success with the learned pointer beside the oracle's
 (from the CSV's pointer column), and the learned pointer against the true stage per task and
-interface (from each cell's eval records, `jobs.RECORDS_FILE`)."""
+interface (from each cell's eval records, `files.RECORDS_FILE`)."""
 
 from __future__ import annotations
 
@@ -12,7 +12,7 @@ import numpy as np
 from stagejax import interface_registry as registry
 from stagejax.config import INTERFACE_LABELS, POINTERS
 from stagejax.errors import InputError
-from stagejax.experiment.jobs import RECORDS_FILE
+from stagejax.experiment.files import RECORDS_FILE
 from stagejax.experiment.report.statistics import fmt, fmt_signed
 from stagejax.experiment.report.tables import md_table
 

@@ -8,9 +8,11 @@ import os
 from pathlib import Path
 
 from stagejax.errors import InputError
+from stagejax.experiment import arrangements
 from stagejax.experiment.report.figures import FOREST_FIGURE, HEADLINE_FIGURE
-from stagejax.experiment.report.loading import (ARRANGEMENTS, Results, annotation_note,
-                                                load_rows, optional_json, preset_note)
+from stagejax.experiment.report.loading import (Results, annotation_note, load_rows,
+                                                optional_json, preset_note, section_names,
+                                                study_names)
 from stagejax.experiment.report.matched import MATCHED, matched_md
 from stagejax.experiment.report.statistics import (BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED,
                                                    difference_rows, precision_rows, study_wins)
@@ -61,16 +63,14 @@ def run_header(out_dir) -> str:
     if missing:
         raise InputError(f"{path}: missing field(s) {', '.join(missing)}")
     walls = info["wall_s"]
-    if not all(isinstance(walls.get(a), (int, float)) for a in ARRANGEMENTS):
-        raise InputError(f"{path}: field wall_s needs numbers for {' and '.join(ARRANGEMENTS)}")
+    if not all(isinstance(walls.get(a), (int, float)) for a in study_names()):
+        raise InputError(f"{path}: field wall_s needs numbers for {' and '.join(study_names())}")
     n = info.get("devices_used", 1)
     where = f"one {info['card']}" if n == 1 else f"{n} x {info['card']}"
     return (f"Run {str(info['time'])[:10]} on {where}, preset `{info['preset']}`, "
             f"commit `{info['git_commit']}`. Wall time from an empty output folder, compilation "
-            f"included: direct {_minutes(walls['direct'])}, continuation "
-            f"{_minutes(walls['continuation'])}"
-            + (f", matched {_minutes(walls[MATCHED])}"
-               if isinstance(walls.get(MATCHED), (int, float)) else "")
+            "included: " + ", ".join(f"{a} {_minutes(walls[a])}" for a in section_names()
+                                     if isinstance(walls.get(a), (int, float)))
             + f"; {_minutes(info['total_wall_s'])} in all over "
             f"{info['calls']} call(s) of `benchmarks/protocol.py`.")
 
@@ -89,15 +89,15 @@ def readme_block(out_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = B
         parts.append(header.rstrip("\n") + "\n\n")
     parts.append(_figure_links(out, ""))
     found = False
-    for arrangement in ARRANGEMENTS:
+    for arrangement in study_names():
         p = out / arrangement / "episodes.csv"
         if not p.is_file():
             continue
         found = True
         res = Results(load_rows(p), str(p))
         diffs = difference_rows(res, resamples=resamples, seed=seed)
-        title = {"direct": "Direct fine-tuning", "continuation": "Baseline-first continuation"}
-        parts += [f"### {title[arrangement]} ({arrangement})\n\n", "Ours. ",
+        title = arrangements.get(arrangement).title
+        parts += [f"### {title} ({arrangement})\n\n", "Ours. ",
                   table_markdown(res, " ".join(x for x in (preset_note(out / arrangement),
                                                            annotation_note(out / arrangement))
                                                if x)),
@@ -117,9 +117,17 @@ def readme_block(out_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = B
         if not text:  # no continuation to compare with: the matched table alone
             res = Results(load_rows(matched_csv), str(matched_csv))
             text = table_markdown(res, annotation_note(out / MATCHED))
-        parts += [f"### Matched budget beside continuation ({MATCHED})\n\n", text, "\n"]
+        parts += [f"### {arrangements.get(MATCHED).title} ({MATCHED})\n\n", text, "\n"]
+    for arrangement in section_names("table"):  # any other arrangement: its table alone
+        p = out / arrangement / "episodes.csv"
+        if p.is_file():
+            found = True
+            res = Results(load_rows(p), str(p))
+            parts += [f"### {arrangements.get(arrangement).title or arrangement} ({arrangement})"
+                      "\n\n", table_markdown(res, annotation_note(out / arrangement)), "\n"]
     if not found:
-        raise InputError(f"no {' or '.join(a + '/episodes.csv' for a in ARRANGEMENTS)} under {out}")
+        raise InputError(f"no {' or '.join(a + '/episodes.csv' for a in study_names())} "
+                         f"under {out}")
     parts.append(README_END + "\n")
     return "".join(parts)
 
