@@ -233,11 +233,6 @@ def _concat(*trees):
     return jax.tree.map(lambda *xs: jnp.concatenate(xs), *trees)
 
 
-def run_task(rec: Recorder, task_id: int, n_keep: int, n_eval: int, base_key, **kw) -> TaskRun:
-    """`run_tasks` for one task."""
-    return run_tasks(rec, [task_id], n_keep, n_eval, base_key, **kw)[0]
-
-
 @dataclass
 class _TaskTally:
     """Host bookkeeping of one task across rounds."""

@@ -29,7 +29,7 @@ import numpy as np
 from safetensors.numpy import load_file, save_file
 
 from stagejax import config as config_lib
-from stagejax._host import atomic_write_text, building, library_versions, umask_mode
+from stagejax._host import building, library_versions, umask_mode
 from stagejax.errors import CheckpointError
 
 FORMAT = "stagejax-checkpoint/2"
@@ -144,17 +144,6 @@ def flatten(tree) -> dict[str, np.ndarray]:
     return flat
 
 
-def unflatten_params(flat: dict[str, np.ndarray]) -> dict:
-    tree: dict = {}
-    for k in sorted(flat):
-        node = tree
-        *parents, leaf = k.split("/")
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[leaf] = flat[k]
-    return tree
-
-
 def restore_into(template, flat: dict[str, np.ndarray], where: str):
     """Fill `template`'s leaves from `flat` by path (shapes and dtypes checked)."""
     leaves, _ = jax.tree_util.tree_flatten_with_path(template)
@@ -196,12 +185,6 @@ def _key_list(key):
 
 def tokenizer_dict(tok) -> dict:
     return {"format": TOKENIZER_FORMAT, "words": list(tok.words), "fingerprint": tok.fingerprint}
-
-
-def save_tokenizer(folder, tok) -> None:
-    """tokenizer.json in `folder` (atomic)."""
-    atomic_write_text(pathlib.Path(folder) / TOKENIZER_FILE,
-                      json.dumps(tokenizer_dict(tok), indent=1))
 
 
 def load_tokenizer(folder):

@@ -24,7 +24,6 @@ run at another batch width).
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Sequence
@@ -538,7 +537,3 @@ def _check_prompts(prompts, task_ids):
     bad = [int(t) for t in np.unique(task_ids) if not 1 <= num[t] <= K_MAX]
     if bad:
         raise InputError(f"prompts.num_stages must be in 1..{K_MAX} for evaluated tasks; bad tasks {bad}")
-
-
-def log_to_stderr(line: str) -> None:
-    print(line, file=sys.stderr, flush=True)

@@ -193,12 +193,6 @@ def eef_pose(q, base_pos):
     return p[-1], r[-1]
 
 
-def hand_pose(q, base_pos):
-    """Pose of gripper0_right_gripper (the mocap hand body)."""
-    p, r = fk(q, base_pos)
-    return p[-2], r[-2]
-
-
 def _vee_skew(m):
     a = 0.5 * (m - m.T)
     return jnp.stack([a[2, 1], a[0, 2], a[1, 0]])
