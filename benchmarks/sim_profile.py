@@ -12,7 +12,8 @@ The step is a jitted vmapped call driven from the host, as benchmarks/sim.py doe
 moves (+-0.3 in x on alternate steps).
 
 Each variant switches one part off (`VARIANTS`), in this one process:
-- env parts, through `env.step(..., off=...)` (a profiling-only argument, default none):
+- env parts, through `profiled_step(..., off=...)` (this script's `env.step`, composed from
+  the step's parts in `stagejax.sim.env` with those named in `off` left out):
   `no_controller` (no IK, arm held), `no_interp` (hand at its end pose for every substep),
   `no_grasp` (no grasp assist, no pinning of unused slots);
 - physics, through the model: `no_collision` (MJCF `<flag contact="disable"/>`: no collision
@@ -52,11 +53,16 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
+from mujoco import mjx  # noqa: E402
+
 from stagejax import sim  # noqa: E402  (imports set the CPU dispatch flag, jax-ml/jax#25861)
 from stagejax.config import get_preset  # noqa: E402
-from stagejax.sim import env, scene as scene_mod  # noqa: E402
+from stagejax.errors import ConfigError  # noqa: E402
+from stagejax.sim import env, robot, scene as scene_mod  # noqa: E402
 
 CHUNK = 8  # control steps per observation (one executed action chunk)
+# Parts of `env.step` that `profiled_step` can leave out to time them.
+STEP_PARTS = ("controller", "interpolation", "grasp")
 
 VARIANTS = {
     "base": {},
@@ -69,7 +75,7 @@ VARIANTS = {
     "no_collision": {"flags": ("contact",)},
     "no_constraint": {"flags": ("constraint",)},
     "solver_it1": {"sim": {"iterations": 1, "ls_iterations": 1}},
-    "physics_only": {"off": env.STEP_PARTS, "success": False, "observe": False},
+    "physics_only": {"off": STEP_PARTS, "success": False, "observe": False},
 }
 
 
@@ -80,6 +86,46 @@ def device_slug() -> str:
     kind = getattr(dev, "device_kind", str(dev))
     m = re.search(r"([A-Z]\d{2,4}[A-Z]?)", kind)
     return (m.group(1) if m else re.sub(r"\W+", "_", kind)).lower()
+
+
+def profiled_step(scene, state, action, off: tuple = ()):
+    """`env.step` with the STEP_PARTS named in `off` left out: "controller" holds the arm (no
+    IK), "interpolation" puts the hand at its end pose for every substep, "grasp" drops the
+    grasp assist (and the pinning of unused slots). With `off=()` it is `env.step` itself."""
+    bad = [p for p in off if p not in STEP_PARTS]
+    if bad:
+        raise ConfigError(f"profiled_step off={bad}: choose from {list(STEP_PARTS)}")
+    if not off:
+        return env.step(scene, state, action)
+    m = scene_mod.model_for_task(scene, state.task_id)
+    tp = scene_mod.task_params_for(scene, state.task_id)
+    a = env.clip_action(action)
+    links0 = robot.fk(state.arm_q, tp.robot_base)
+    if "controller" in off:
+        q_new, links1 = state.arm_q, links0
+    else:
+        q_new, links1 = env.controller(scene.cfg, tp, state.arm_q, links0, a)
+    hand0, hand1 = env.hand_poses(links0, links1)
+    g = a[6]
+    ctrl = env.finger_ctrl(g)
+
+    def pin(d, hp, hq):
+        return d if "grasp" in off else env.pin_slots(scene, tp, state, d, hp, hq)
+
+    if "interpolation" in off:
+        d0 = env.set_mocap(scene, state.data, *links1, *hand1).replace(ctrl=ctrl)
+        m_end = env.hand_model(scene, m, *hand1)
+
+        def sub(d, _):
+            return pin(mjx.step(m_end, d), *hand1), None
+
+        d, _ = jax.lax.scan(sub, d0, jnp.arange(scene.cfg.substeps, dtype=jnp.float32))
+    else:
+        d = env.substeps(scene, m, state.data, links0, links1, hand0, hand1, ctrl, pin)
+    if "grasp" in off:
+        return dataclasses.replace(state, data=d, t=state.t + 1, arm_q=q_new, gripper_cmd=g,
+                                   attached=jnp.int32(-1))
+    return env.grasp_assist(scene, m, tp, state, d, q_new, links1, g)
 
 
 def build_variant_scene(sim_cfg, flags=()):
@@ -126,7 +172,7 @@ def make_fns(scene, cam_cfg, spec, cameras):
     check = spec.get("success", True)
 
     def control(s, a):
-        s = env.step(scene, s, a, off=off)
+        s = profiled_step(scene, s, a, off=off)
         if not check:
             return s, jnp.zeros((), bool)
         terms = env.success(scene, s)

@@ -5,7 +5,6 @@ package copy of shared/libero10/reference.json) and LIBERO's formula from the ki
 In holds iff the root lies strictly inside `pos +- |xmat| @ size`, bottom lowered by 0.01 m.
 """
 
-import copy
 import dataclasses
 
 import jax
@@ -45,8 +44,7 @@ def scene():
 def at_init0(scene):
     """Env state and privileged view at LIBERO's init state 0 of every task, before settling
     (the kit's site poses are those of init state 0 itself)."""
-    unsettled = copy.copy(scene)
-    unsettled.cfg = dataclasses.replace(scene.cfg, settle_steps=0)
+    unsettled = dataclasses.replace(scene, cfg=dataclasses.replace(scene.cfg, settle_steps=0))
     inits = [jax.tree_util.tree_map(lambda x: x[0], sim.libero_init_states(scene, t)) for t in range(10)]
     init = jax.tree_util.tree_map(lambda *x: jnp.stack(x), *inits)
     st = jax.jit(jax.vmap(lambda ti, i: E.reset(unsettled, ti, i)))(jnp.arange(10), init)

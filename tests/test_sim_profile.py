@@ -8,7 +8,6 @@ import pytest
 
 from stagejax.config import SimConfig
 from stagejax.errors import ConfigError
-from stagejax.sim import env
 from tests.bench_loader import load_benchmark
 
 prof = load_benchmark("sim_profile")
@@ -32,7 +31,7 @@ def test_flag_injection_disables_contacts_and_constraints():
 
 def test_unknown_step_part_is_refused_before_tracing():
     with pytest.raises(ConfigError, match="bogus"):
-        env.step(None, None, None, off=("bogus",))
+        prof.profiled_step(None, None, None, off=("bogus",))
 
 
 @pytest.mark.slow

@@ -271,16 +271,18 @@ _JIT_CACHE: dict = {}
 def _batch_fn(scene, cfg, spec: loop.LoopSpec, mesh, members: bool = False,
               oracle_set: str | None = None):
     """The one jit'd entry point, cached per (scene, sim/camera/model config, spec, mesh,
-    members). Its arguments are (Agent, task_ids, inits, keys). With `members` the agent's
-    policy params and interface code carry a leading member axis (`MEMBER_AXES`) and the
-    results come back env-major, [B, M, ...], so that the env axis stays the sharded one and
-    the host driver cuts batches along it as before."""
-    key = (id(scene), cfg.sim, cfg.camera, cfg.model, cfg.data.k_max, cfg.rollout.action_stride,
+    members, oracle set): what the traced program closes over. The scene is a key by identity
+    (`sim.scene.Scene` is frozen, so the program built on it stays valid). Its arguments are
+    (Agent, task_ids, inits, keys). With `members` the agent's policy params and interface
+    code carry a leading member axis (`MEMBER_AXES`) and the results come back env-major,
+    [B, M, ...], so that the env axis stays the sharded one and the host driver cuts batches
+    along it as before."""
+    key = (scene, cfg.sim, cfg.camera, cfg.model, cfg.data.k_max, cfg.rollout.action_stride,
            spec, None if mesh is None else tuple(d.id for d in mesh.devices.flat), members,
            oracle_set)
     hit = _JIT_CACHE.get(key)
-    if hit is not None and hit[0] is scene:
-        return hit[1]
+    if hit is not None:
+        return hit
 
     def run(agent: Agent, task_ids, inits, keys):
         return loop.run_batch(make_env(scene, cfg, oracle_set), make_agent(cfg, agent), spec,
@@ -289,7 +291,7 @@ def _batch_fn(scene, cfg, spec: loop.LoopSpec, mesh, members: bool = False,
     if members:
         run = _over_members(run)
     fn = jax.jit(shard_batch(run, mesh, n_consts=1))
-    _JIT_CACHE[key] = (scene, fn)
+    _JIT_CACHE[key] = fn
     return fn
 
 

@@ -1,7 +1,9 @@
 """LIBERO-10 on MJX. Public API: `build_scene`, `reset`, `step`, `robot_state`, `privileged`,
 `success`, `render_inputs`, `observe`, `libero_init_states`, `sample_init_states`, `TASKS`,
 `EnvState`, `InitState`, `Privileged`, `Observation` (what `observe` returns: images, state),
-`write_scene_images` (pure; jit/vmap-able)."""
+`write_scene_images(out_dir, cfg)` (host: writes out_dir/scenes/taskN.png). Besides
+`build_scene` and `write_scene_images` they are pure and jit/vmap-able: their input checks
+run on the host and skip traced values."""
 
 from __future__ import annotations
 
@@ -13,6 +15,7 @@ from stagejax.errors import InputError
 from stagejax.sim import env as _env
 from stagejax.sim import initstates as _init
 from stagejax.sim.env import EnvState, InitState, Observation, Privileged
+from stagejax.sim.images import write_scene_images  # noqa: F401 (public API)
 from stagejax.sim.scene import Scene, build_scene
 from stagejax.sim.tasks import FIXTURE_JOINTS, FIXTURES, N_SLOTS, REGIONS, TASKS, Task, check_task_id
 
@@ -88,18 +91,10 @@ def observe(scene, state, cam_cfg) -> Observation:
     return _env.observe(scene, state, cam_cfg)
 
 
-def write_scene_images(out_dir, cfg):
-    from stagejax.sim.images import write_scene_images as _w
-
-    return _w(out_dir, cfg)
-
-
 def _avoid_cpu_async_dispatch_hang() -> None:
     # MJX's solver while-loops can hang jaxlib's CPU backend under asynchronous dispatch
     # (jax-ml/jax#25861; seen here as every XLA thread idle in Execute). Synchronous
     # dispatch costs little on CPU and nothing on GPU, where this flag does not apply.
-    import jax
-
     try:
         jax.config.update("jax_cpu_enable_async_dispatch", False)
     except (AttributeError, KeyError):  # a JAX without the flag has no such hang to avoid

@@ -24,9 +24,10 @@ import jax.numpy as jnp
 import numpy as np
 from mujoco import mjx
 
-from stagejax.errors import ConfigError, InputError
+from stagejax.errors import InputError
 from stagejax.sim import camera, robot
-from stagejax.sim.scene import FINGER_OPEN, Scene, model_for_task, park_pose, task_params_for
+from stagejax.sim.scene import (FINGER_OPEN, Scene, TaskParams, model_for_task, park_pose,
+                                task_params_for)
 from stagejax.sim.tasks import (BASKET_SLOT, FIXTURE_JOINTS, FIXTURES, N_SLOTS, NUM_TASKS, REGIONS,
                                 TASKS)
 
@@ -136,7 +137,7 @@ def _park_arrays():
     return jnp.asarray(p), jnp.asarray(q)
 
 
-def _hand_model(scene, m, hand_p, hand_q):
+def hand_model(scene, m, hand_p, hand_q):
     """The model with the hand's body pose set to its mocap pose.
 
     MJX places children of a mocap body from the model's `body_pos`, not from the mocap pose
@@ -151,7 +152,7 @@ def _hand_body(scene) -> int:
     return int(np.flatnonzero(np.asarray(scene.mj_model.body_mocapid) == scene.ids.hand_mocap)[0])
 
 
-def _set_mocap(scene, d, link_p, link_r, hand_p, hand_q):
+def set_mocap(scene, d, link_p, link_r, hand_p, hand_q):
     ids = scene.ids
     lq = jax.vmap(robot.mat_to_quat)(link_r[:8])
     mp = d.mocap_pos.at[ids.link_mocap].set(link_p[:8]).at[ids.hand_mocap].set(hand_p)
@@ -185,8 +186,8 @@ def reset(scene: Scene, task_id, init: InitState) -> EnvState:
     d = d.replace(qpos=qpos, qvel=jnp.zeros_like(d.qvel), ctrl=jnp.array([FINGER_OPEN, -FINGER_OPEN]))
     lp, lr = _hand_from_q(q_home, tp.robot_base)
     hq0 = robot.mat_to_quat(lr[9])
-    d = _set_mocap(scene, d, lp, lr, lp[9], hq0)
-    d = mjx.forward(_hand_model(scene, m, lp[9], hq0), d)
+    d = set_mocap(scene, d, lp, lr, lp[9], hq0)
+    d = mjx.forward(hand_model(scene, m, lp[9], hq0), d)
     state = EnvState(data=d, task_id=jnp.asarray(task_id, jnp.int32), t=jnp.int32(0), arm_q=q_home,
                      gripper_cmd=jnp.float32(-1.0), attached=jnp.int32(-1),
                      attach_pos=jnp.zeros(3), attach_mat=jnp.eye(3))
@@ -199,80 +200,100 @@ def reset(scene: Scene, task_id, init: InitState) -> EnvState:
     return dataclasses.replace(state, t=jnp.int32(0))
 
 
-# Parts of `step` that benchmarks/sim_profile.py can switch off to time them (never used by
-# the study: with the default `off=()` the step is the env as documented).
-STEP_PARTS = ("controller", "interpolation", "grasp")
-
-
-def step(scene: Scene, state: EnvState, action, off: tuple = ()) -> EnvState:
-    """One control step. `off` (static, for profiling only) names STEP_PARTS to skip:
-    "controller" holds the arm (no IK), "interpolation" puts the hand at its end pose for every
-    substep, "grasp" drops the grasp assist (and the pinning of unused slots)."""
-    bad = [p for p in off if p not in STEP_PARTS]
-    if bad:
-        raise ConfigError(f"env.step off={bad}: choose from {list(STEP_PARTS)}")
-    cfg = scene.cfg
+def step(scene: Scene, state: EnvState, action) -> EnvState:
+    """One control step: the controller turns the action into the arm's new joint angles,
+    `cfg.substeps` physics substeps carry the hand there, then the grasp assist attaches or
+    releases. The parts are the functions below (benchmarks/sim_profile.py times them by
+    composing its own step from them)."""
     m = model_for_task(scene, state.task_id)
     tp = task_params_for(scene, state.task_id)
-    a = jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
-    # --- controller: delta eef pose (OSC_POSE semantics) -> IK -> new joint angles
-    lp0, lr0 = _hand_from_q(state.arm_q, tp.robot_base)
-    if "controller" in off:
-        q_new, lp1, lr1 = state.arm_q, lp0, lr0
-    else:
-        p_eef, r_eef = lp0[10], lr0[10]
-        p_goal = jnp.clip(p_eef + cfg.pos_scale * a[:3], tp.ws_lo, tp.ws_hi)
-        r_goal = robot.axis_angle_to_mat(cfg.rot_scale * a[3:6]) @ r_eef
-        moving = jnp.any(a[:6] != 0)
-        q_new = jnp.where(moving, robot.ik(state.arm_q, tp.robot_base, p_goal, r_goal), state.arm_q)
-        lp1, lr1 = _hand_from_q(q_new, tp.robot_base)
+    a = clip_action(action)
+    links0 = _hand_from_q(state.arm_q, tp.robot_base)
+    q_new, links1 = controller(scene.cfg, tp, state.arm_q, links0, a)
+    hand0, hand1 = hand_poses(links0, links1)
+    g = a[6]
+    ctrl = finger_ctrl(g)
+
+    def pin(d, hp, hq):
+        return pin_slots(scene, tp, state, d, hp, hq)
+
+    d = substeps(scene, m, state.data, links0, links1, hand0, hand1, ctrl, pin)
+    return grasp_assist(scene, m, tp, state, d, q_new, links1, g)
+
+
+def clip_action(action):
+    return jnp.clip(jnp.nan_to_num(action.astype(jnp.float32)), -1.0, 1.0)
+
+
+def controller(cfg, tp: TaskParams, arm_q, links0, a):
+    """Delta eef pose (OSC_POSE semantics) -> IK -> (new joint angles, their link poses);
+    `links0` are the link poses (pos, rot) at `arm_q`."""
+    lp0, lr0 = links0
+    p_eef, r_eef = lp0[10], lr0[10]
+    p_goal = jnp.clip(p_eef + cfg.pos_scale * a[:3], tp.ws_lo, tp.ws_hi)
+    r_goal = robot.axis_angle_to_mat(cfg.rot_scale * a[3:6]) @ r_eef
+    moving = jnp.any(a[:6] != 0)
+    q_new = jnp.where(moving, robot.ik(arm_q, tp.robot_base, p_goal, r_goal), arm_q)
+    return q_new, _hand_from_q(q_new, tp.robot_base)
+
+
+def hand_poses(links0, links1):
+    """The hand's (pos, quat) before and after the controller, the end quaternion on the
+    start's hemisphere (so that interpolating them takes the short way)."""
+    (lp0, lr0), (lp1, lr1) = links0, links1
     h0p, h1p = lp0[9], lp1[9]
     h0q, h1q = robot.mat_to_quat(lr0[9]), robot.mat_to_quat(lr1[9])
     h1q = h1q * jnp.sign(jnp.dot(h0q, h1q) + 1e-12)
-    g = a[6]
+    return (h0p, h0q), (h1p, h1q)
+
+
+def finger_ctrl(g):
+    """Finger position targets of a gripper command g in [-1, 1] (-1 open)."""
     open_frac = (1.0 - g) / 2.0
-    ctrl = jnp.array([FINGER_OPEN, -FINGER_OPEN]) * open_frac
-    n = cfg.substeps
-    attached = state.attached
-    grasp = "grasp" not in off
+    return jnp.array([FINGER_OPEN, -FINGER_OPEN]) * open_frac
 
-    if "interpolation" in off:
-        d0 = _set_mocap(scene, state.data, lp1, lr1, h1p, h1q).replace(ctrl=ctrl)
-        m_end = _hand_model(scene, m, h1p, h1q)
-        targets = _slot_targets(scene, attached, state.attach_pos, state.attach_mat, h1p,
-                                robot.quat_to_mat(h1q), tp.slot_in_use)
 
-        def sub(d, i):
-            d = mjx.step(m_end, d)
-            return (_override_slots(scene, d, *targets) if grasp else d), None
-    else:
-        d0 = state.data
+def substeps(scene, m, d0, links0, links1, hand0, hand1, ctrl, after_substep):
+    """`scene.cfg.substeps` physics steps from `d0` with the hand (and the arm's link visuals)
+    moved linearly from `hand0` to `hand1`; `after_substep(d, hand_pos, hand_quat) -> d` runs
+    after each (the env's: `pin_slots`)."""
+    n = scene.cfg.substeps
+    (lp0, _), (lp1, lr1) = links0, links1
+    (h0p, h0q), (h1p, h1q) = hand0, hand1
 
-        def sub(d, i):
-            alpha = (i + 1.0) / n
-            hp = h0p + alpha * (h1p - h0p)
-            hq = h0q + alpha * (h1q - h0q)
-            hq = hq / jnp.linalg.norm(hq)
-            lp = lp0 + alpha * (lp1 - lp0)
-            d = _set_mocap(scene, d, lp, lr1, hp, hq)  # link visuals: end orientation is fine
-            d = d.replace(ctrl=ctrl)
-            d = mjx.step(_hand_model(scene, m, hp, hq), d)
-            if not grasp:
-                return d, None
-            mask, pos, quat = _slot_targets(scene, attached, state.attach_pos, state.attach_mat, hp,
-                                            robot.quat_to_mat(hq), tp.slot_in_use)
-            return _override_slots(scene, d, mask, pos, quat), None
+    def sub(d, i):
+        alpha = (i + 1.0) / n
+        hp = h0p + alpha * (h1p - h0p)
+        hq = h0q + alpha * (h1q - h0q)
+        hq = hq / jnp.linalg.norm(hq)
+        lp = lp0 + alpha * (lp1 - lp0)
+        d = set_mocap(scene, d, lp, lr1, hp, hq)  # link visuals: end orientation is fine
+        d = d.replace(ctrl=ctrl)
+        d = mjx.step(hand_model(scene, m, hp, hq), d)
+        return after_substep(d, hp, hq), None
 
     d, _ = jax.lax.scan(sub, d0, jnp.arange(n, dtype=jnp.float32))
-    if not grasp:
-        return dataclasses.replace(state, data=d, t=state.t + 1, arm_q=q_new, gripper_cmd=g,
-                                   attached=jnp.int32(-1))
-    # --- grasp assist: attach on close when both pads touch one object, release on open
+    return d
+
+
+def pin_slots(scene, tp: TaskParams, state: EnvState, d, hand_p, hand_q):
+    """Unused slots back at their park pose and the attached one (if any) on the hand at
+    (hand_p, hand_q), velocities zeroed: the grasp assist's hold, after every substep."""
+    mask, pos, quat = _slot_targets(scene, state.attached, state.attach_pos, state.attach_mat,
+                                    hand_p, robot.quat_to_mat(hand_q), tp.slot_in_use)
+    return _override_slots(scene, d, mask, pos, quat)
+
+
+def grasp_assist(scene, m, tp: TaskParams, state: EnvState, d, q_new, links1, g) -> EnvState:
+    """The state after the substeps: attach on close when both pads touch one object,
+    release on open (see the module docstring)."""
+    lp1, lr1 = links1
     touch = pads_touch(scene, m, d) & tp.slot_in_use
     gap = d.qpos[scene.ids.finger_qadr[0]] - d.qpos[scene.ids.finger_qadr[1]]
     closing = g > 0
     can = touch & (gap < 2 * FINGER_OPEN - 0.002)
     first = jnp.argmax(can).astype(jnp.int32)
+    attached = state.attached
     new_att = jnp.where(closing, jnp.where(attached >= 0, attached, jnp.where(jnp.any(can), first, -1)), -1)
     hand_p, hand_r = lp1[9], lr1[9]
     qi, _ = _slot_indices(scene)

@@ -14,6 +14,11 @@ import jax
 import numpy as np
 
 from stagejax._host import atomic_write_bytes
+# the sim's modules, not the `stagejax.sim` facade: the facade re-exports this module's
+# `write_scene_images`, and the pictures need no input checks
+from stagejax.sim import camera, env, initstates
+from stagejax.sim.scene import build_scene
+from stagejax.sim.tasks import TASKS
 
 
 def png_bytes(rgb: np.ndarray) -> bytes:
@@ -32,17 +37,15 @@ def png_bytes(rgb: np.ndarray) -> bytes:
 
 
 def write_scene_images(out_dir, cfg, resolution: int = 256):
-    from stagejax import sim
-    from stagejax.sim import camera
-
-    scene = sim.build_scene(cfg.sim)
-    reset = jax.jit(lambda ti, i: sim.reset(scene, ti, i))
-    draw = jax.jit(lambda s: camera.render(sim.render_inputs(scene, s), resolution))
+    """Every task's picture at LIBERO's init state 0 (settled) -> the paths written."""
+    scene = build_scene(cfg.sim)
+    reset = jax.jit(lambda ti, i: env.reset(scene, ti, i))
+    draw = jax.jit(lambda s: camera.render(env.render_inputs(scene, s), resolution))
     folder = os.path.join(out_dir, "scenes")
     os.makedirs(folder, exist_ok=True)
     paths = []
-    for t in range(len(sim.TASKS)):
-        init = jax.tree_util.tree_map(lambda x: x[0], sim.libero_init_states(scene, t))
+    for t in range(len(TASKS)):
+        init = jax.tree_util.tree_map(lambda x: x[0], initstates.libero_init_states(scene, t))
         img = np.asarray(draw(reset(np.int32(t), init)))
         pic = np.concatenate([img[0], img[1]], axis=1)
         path = os.path.join(folder, f"task{t}.png")

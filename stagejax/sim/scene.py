@@ -395,20 +395,23 @@ class Ids:
     drawer_bodies: dict
 
 
-@dataclass
+@dataclass(frozen=True, eq=False)
 class Scene:
-    cfg: object
+    """Everything `build_scene` made, fixed at construction (frozen): compiled programs close
+    over a scene and caches key on it by identity (`eq=False`), so a scene never changes
+    under them. A variant is a new Scene (`dataclasses.replace`)."""
+
+    cfg: object  # the SimConfig it was built from
     mj_model: mujoco.MjModel  # task-0 variant (host, for MuJoCo rendering)
     mj_models: list
     model: object  # mjx.Model (task-0 variant); per-task leaves replaced by model_for_task
-    model_params: dict  # mjx.Model field -> stacked per-task array
+    model_params: dict  # leaf index in `model`'s flattening -> stacked per-task array
     task_params: TaskParams
     ids: Ids
     layouts: list
     data_json: dict
-
-    def __hash__(self):
-        return id(self)
+    treedef: object  # the tree structure of `model` (to rebuild it in model_for_task)
+    data0: object  # mjx.Data of `model` at its defaults (reset starts from it)
 
 
 def _carrier_pose0(t, lay, on):
@@ -540,10 +543,9 @@ def build_scene(cfg) -> Scene:
         geom_visible=jnp.asarray(vis),
         fixture_pos=jnp.asarray(np.array([[l.fixture_pos[f] for f in FIXTURES] for l in lays], np.float32)),
     )
-    scene = Scene(cfg, m0, mjs, mx[0], params, tp, ids, lays, data)
-    scene._treedef = treedef
-    scene.data0 = mjx.make_data(mx[0])
-    return scene
+    return Scene(cfg=cfg, mj_model=m0, mj_models=mjs, model=mx[0], model_params=params,
+                 task_params=tp, ids=ids, layouts=lays, data_json=data, treedef=treedef,
+                 data0=mjx.make_data(mx[0]))
 
 
 def _root_of(m, b):
@@ -556,7 +558,7 @@ def model_for_task(scene: Scene, task_id):
     """The mjx.Model of one task (task_id may be traced): shared leaves + this task's leaves."""
     leaves = jax.tree_util.tree_leaves(scene.model)
     leaves = [scene.model_params[k][task_id] if k in scene.model_params else l for k, l in enumerate(leaves)]
-    return jax.tree_util.tree_unflatten(scene._treedef, leaves)
+    return jax.tree_util.tree_unflatten(scene.treedef, leaves)
 
 
 def task_params_for(scene: Scene, task_id) -> TaskParams:
