@@ -113,7 +113,7 @@ def test_axis_angle_quaternion_round_trip(v):
     # numpy reference: q = (cos a/2, sin a/2 * axis)
     ref = np.concatenate([[np.cos(angle / 2)], np.sin(angle / 2) * (v / max(angle, 1e-12))])
     np.testing.assert_allclose(q, ref, atol=1e-5)
-    back = np.asarray(X.quat_to_axis_angle(jnp.asarray(q)))
+    back = np.asarray(X.quat_to_rotvec(jnp.asarray(q)))
     np.testing.assert_allclose(back, v, atol=2e-4)
 
 

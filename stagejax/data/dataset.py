@@ -95,7 +95,7 @@ class NormStats:
         return NormStats(**vals)
 
     def save(self, path: str | os.PathLike) -> None:
-        atomic_write_json(path, self.to_dict())
+        atomic_write_data_json(path, self.to_dict())
 
     @staticmethod
     def load(path: str | os.PathLike) -> "NormStats":
@@ -136,10 +136,15 @@ def _denorm(y, lo, hi):
     return ((y + 1.0) * 0.5 * (hi - lo) + lo).astype(xp.float32)
 
 
-def atomic_write_json(path: str | os.PathLike, obj) -> None:
+def atomic_write_data_json(path: str | os.PathLike, obj) -> None:
     """The data files' JSON layout (indent 1, keys in insertion order, no final newline: the
-    bytes these files have always had), written atomically by `stagejax._host`."""
+    bytes these files have always had), written atomically by `stagejax._host`. Not
+    `_host.atomic_write_json`'s layout (indent 2, sorted keys, final newline: markers)."""
     atomic_write_text(path, json.dumps(obj, indent=1))
+
+
+# data/lerobot.py still imports the old name; drop this once it imports atomic_write_data_json
+atomic_write_json = atomic_write_data_json
 
 
 # ----------------------------------------------------------------------------- dataset

@@ -39,7 +39,7 @@ import numpy as np
 from stagejax import config as config_mod
 from stagejax._host import NUM_TASKS, atomic_writer, fmt_seconds, library_versions
 from stagejax.data import annotations as ann_lib
-from stagejax.data.dataset import NormStats, atomic_write_json
+from stagejax.data.dataset import NormStats, atomic_write_data_json
 from stagejax.data.stages import ANNOTATION_SETS, NUM_STAGES, STAGE_PHRASES, annotation_set
 from stagejax.errors import ConfigError, StagejaxError
 
@@ -453,7 +453,7 @@ def generate_demos(cfg, demos_dir, tasks=None, log=print, recorder: Recorder | N
                     "expert_success_libero_init": run.success_libero, "eval_episodes": run.n_eval,
                     "seconds": round(run.seconds, 2)}
                 manifest["versions"] = versions()
-                atomic_write_json(man_path, manifest)
+                atomic_write_data_json(man_path, manifest)
                 log(f"[demos] task {tid}: {len(lengths)} demos, mean length {np.mean(lengths):.0f}, "
                     f"{run.discarded} discarded, expert success {run.success_sampled:.2f} sampled / "
                     f"{run.success_libero:.2f} LIBERO")
@@ -505,7 +505,7 @@ def finalize(cfg, demos_dir, tasks, manifest, log=print, videos: bool = True, si
                           "frames": sum(manifest["tasks"][str(t)]["frames"] for t in tasks),
                           "training_demos_per_task": cfg.data.demos_per_task}
     manifest["annotations"] = stage_set.name
-    atomic_write_json(os.path.join(demos_dir, "manifest.json"), manifest)
-    atomic_write_json(os.path.join(demos_dir, "summary.json"), summary)
+    atomic_write_data_json(os.path.join(demos_dir, "manifest.json"), manifest)
+    atomic_write_data_json(os.path.join(demos_dir, "summary.json"), summary)
     print_table(summary, log)
     return summary

@@ -47,7 +47,7 @@ from stagejax._host import NUM_TASKS
 from stagejax.data import annotations as ann_lib
 from stagejax.data import demos as demos_lib
 from stagejax.config import ModelConfig
-from stagejax.data.dataset import Dataset, Episode, NormStats, atomic_write_json, from_episodes
+from stagejax.data.dataset import Dataset, Episode, NormStats, atomic_write_data_json, from_episodes
 from stagejax.data.stages import ANNOTATION_SETS, NUM_STAGES, split_words, stage_prompt
 from stagejax.errors import InputError
 
@@ -419,7 +419,7 @@ def build_corpus(cfg, corpus_dir, tasks=None, log=print, recorder=None) -> dict:
             "corpus_seed": cfg.data.corpus_seed, "tasks": tasks,
             "instructions": instructions, "episodes": rows,
             "versions": demos_lib.versions()}
-    atomic_write_json(os.path.join(corpus_dir, "corpus.json"), meta)
+    atomic_write_data_json(os.path.join(corpus_dir, "corpus.json"), meta)
     return {"episodes": len(rows), "instructions": len(instructions)}
 
 

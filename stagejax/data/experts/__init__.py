@@ -53,10 +53,10 @@ from stagejax.data.experts.view import (DOOR_FACE, DOOR_HINGE, DOOR_LEAD, DOOR_R
                                         P_DRAWER_APPROACH, P_DRAWER_PUSH, P_KNOB_APPROACH,
                                         P_KNOB_PUSH, P_REG, P_ROOT, PAD_HALF, Q_DOOR,
                                         Q_DRAWER_BOTTOM, Q_KNOB, make_view)
-from stagejax.sim.robot import axis_angle_to_quat, quat_conj, quat_mul, quat_yaw, yaw_quat
-# The experts' axis-angle is the smooth one (no dead zone at identity); `sim.robot`'s
-# `quat_to_axis_angle` is robosuite's, which the sim's observed state uses.
-from stagejax.sim.robot import quat_to_rotvec as quat_to_axis_angle
+# The experts' axis-angle is `quat_to_rotvec`, the smooth one (no dead zone at identity);
+# `sim.robot.quat_to_axis_angle` is robosuite's, which the sim's observed state uses.
+from stagejax.sim.robot import (axis_angle_to_quat, quat_conj, quat_mul, quat_to_rotvec, quat_yaw,
+                                yaw_quat)
 
 
 def build_plans(scene) -> PlanTable:
