@@ -27,7 +27,7 @@ FIELDS = ("success", "steps", "final_stage", "advance_steps", "stage")
 
 
 def _toy_run(spec):
-    """A per-batch function with the real one's signature, (Agent, task_ids, inits, keys), over a
+    """A per-batch function with the real one's signature, (AgentArrays, task_ids, inits, keys), over a
     1-D toy env: the 'policy params' set the speed, the interface code adds a bias, the
     progress reads x, the 'prompts' are the stage counts."""
 
@@ -40,10 +40,10 @@ def _toy_run(spec):
     env = loop.EnvFns(reset, step, lambda s: {"x": s["x"]},
                       lambda s: s["x"] >= jnp.array([0.55, 100.0, 1.2])[s["task"]])
 
-    def run(agent: evaluation.Agent, t, i, k):
+    def run(agent: evaluation.AgentArrays, t, i, k):
         def act(obs, task_id, kk, key):
             noise = jax.random.uniform(key, (8, 7), minval=-1, maxval=1)
-            speed = agent.policy_params["w"] + 0.1 * agent.interface.astype(jnp.float32)
+            speed = agent.policy_params["w"] + 0.1 * agent.interface_code.astype(jnp.float32)
             return noise.at[:, 0].set(speed)
 
         def progress(obs, task_id, kk):
@@ -60,20 +60,20 @@ def test_toy_members_equal_their_single_runs_and_lines_count_every_member():
     tasks, eps = evaluation.episode_plan([0, 1, 2], 3)
     inits = (eps.astype(np.float32) - 1) / 4
     keys = evaluation.episode_keys(7001, tasks, eps)
-    shared = evaluation.Agent(policy_params=None, progress_params=jnp.float32(1.5),
-                              interface=None, prompts=jnp.array([3, 5, 2]),
-                              norm_stats=jnp.float32(0.0))
+    shared = evaluation.AgentArrays(policy_params=None, progress_params=jnp.float32(1.5),
+                                    interface_code=None, prompts=jnp.array([3, 5, 2]),
+                                    norm_stats=jnp.float32(0.0))
     ws, codes = [0.3, 1.0, 0.6], [2, 0, 1]
     single = jax.jit(run)
     alone = [evaluation.drive(single, (shared._replace(policy_params={"w": jnp.float32(w)},
-                                                       interface=jnp.int32(c)),),
+                                                       interface_code=jnp.int32(c)),),
                               tasks, inits, keys, n_envs=4, lanes=2)[0]
              for w, c in zip(ws, codes)]
     lines = []
     many = jax.jit(evaluation._over_members(run))
     stacked = shared._replace(
         policy_params=evaluation.stack_params([{"w": jnp.float32(w)} for w in ws]),
-        interface=jnp.asarray(codes, jnp.int32))
+        interface_code=jnp.asarray(codes, jnp.int32))
     res = evaluation.drive(many, (stacked,), tasks, inits, keys, n_envs=4, lanes=2,
                            log=lines.append, members=3)[0]
     assert res.success.shape == (9, 3)  # env-major: [episodes, members]
@@ -103,9 +103,9 @@ run = evaluation._over_members(T._toy_run(spec))
 tasks, eps = evaluation.episode_plan([0, 1, 2], 3)
 inits = (eps.astype(np.float32) - 1) / 4
 keys = evaluation.episode_keys(7001, tasks, eps)
-consts = (evaluation.Agent(
+consts = (evaluation.AgentArrays(
     policy_params=evaluation.stack_params([{"w": jnp.float32(w)} for w in (0.3, 1.0)]),
-    progress_params=jnp.float32(1.5), interface=jnp.array([2, 0], jnp.int32),
+    progress_params=jnp.float32(1.5), interface_code=jnp.array([2, 0], jnp.int32),
     prompts=jnp.array([3, 5, 2]), norm_stats=jnp.float32(0.0)),)
 one = evaluation.drive(jax.jit(run), consts, tasks, inits, keys, n_envs=4, lanes=1,
                        members=2)[0]
@@ -164,15 +164,18 @@ def test_real_env_members_equal_single_checkpoint_evaluations(real_setup):
 
 
 def test_evaluations_take_one_agent_and_say_what_is_wrong_with_it():
-    """The evaluated checkpoint travels as one `Agent`; a bare params dict, or members with a
-    single interface name (which would iterate its letters), is refused on the host."""
+    """The evaluated checkpoint travels as one `Agent`; a bare params dict, a code for a name,
+    or members with a single interface name (which would iterate its letters), is refused on
+    the host."""
     cfg = C.get_preset("smoke")
     with pytest.raises(InputError, match="rollout.evaluation.Agent"):
         evaluation.evaluate(None, {"w": 1.0}, cfg)
     one = evaluation.Agent(policy_params={"w": jnp.ones(2)}, progress_params=None,
                            interface="original", prompts=None, norm_stats=None)
-    with pytest.raises(InputError, match="sequence of M names or codes"):
+    with pytest.raises(InputError, match="sequence of M interface names"):
         evaluation.evaluate_many(None, one, cfg)
+    with pytest.raises(InputError, match="takes interface names.*got 2"):  # a code is not a name
+        evaluation.evaluate(None, one._replace(interface=2), cfg)
     with pytest.raises(InputError, match="stack one checkpoint per interface"):
         evaluation.run_episodes_many(None, one._replace(interface=["original"] * 3), cfg,
                                      [0], [0])

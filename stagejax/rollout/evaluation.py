@@ -9,8 +9,9 @@ depends only on (seed, task, episode), never on `n_envs`, on the batch it landed
 device count or on which other tasks were run.
 
 One jit serves every batch, interface and checkpoint of a process: what is evaluated is one
-`Agent` (policy params, progress params, interface, prompts, norm stats), the traced argument
-of that jit; the scene and the config pick the compiled program and are passed beside it.
+`Agent` (policy params, progress params, interface name, prompts, norm stats); the jit's traced
+argument is its `AgentArrays` (the same with the interface as its code); the scene and the
+config pick the compiled program and are passed beside it.
 With several devices the env batch is sharded along a 1-D `jax.sharding.Mesh`
 (NamedSharding); the per-episode computation is unchanged.
 
@@ -44,24 +45,41 @@ EPISODE_STRIDE = 10_000  # global episode index = task_id * EPISODE_STRIDE + epi
 
 
 class Agent(NamedTuple):
-    """What an evaluation runs: the traced argument of the one jit (`_batch_fn`).
+    """What an evaluation runs: one checkpoint and the interface it is evaluated with.
 
     The scene and the config are not in it: they are static (they pick the compiled program
     and key its cache), while everything here may change between calls of one program. For
     the member functions (`evaluate_many`, `run_episodes_many`) `policy_params` carry a leading
-    member axis (`stack_params`) and `interface` is a sequence of M names or codes; the other
-    fields are shared by the members (`MEMBER_AXES`)."""
+    member axis (`stack_params`) and `interface` is a sequence of M names; the other fields are
+    shared by the members (`MEMBER_AXES`)."""
 
     policy_params: Any  # the VLA's params (`model.policy.init`)
     progress_params: Any  # the progress model's params
-    interface: Any  # name or code (i32 inside the jit); M of them for the member functions
+    interface: Any  # the interface's name (`interface_registry.names()`); M names for members
     prompts: Any  # `model.interfaces.PromptTable`, one row per LIBERO-10 task
     norm_stats: Any  # `data.dataset.NormStats` of the policy's training data
 
 
-# vmap axes of an Agent over members: one checkpoint and interface each, the rest shared
-MEMBER_AXES = Agent(policy_params=0, progress_params=None, interface=0, prompts=None,
-                    norm_stats=None)
+class AgentArrays(NamedTuple):
+    """An `Agent` as the one jit (`_batch_fn`) takes it: its interface as the i32 code (M
+    codes for the member functions), everything else as is."""
+
+    policy_params: Any
+    progress_params: Any
+    interface_code: Any  # i32[] (i32[M] for members)
+    prompts: Any
+    norm_stats: Any
+
+
+# vmap axes of AgentArrays over members: one checkpoint and interface each, the rest shared
+MEMBER_AXES = AgentArrays(policy_params=0, progress_params=None, interface_code=0, prompts=None,
+                          norm_stats=None)
+
+
+def agent_arrays(agent: Agent, codes) -> AgentArrays:
+    """The jit's form of `agent`, with `codes` its interface's code(s) (`_interface_codes`)."""
+    return AgentArrays(agent.policy_params, agent.progress_params, codes, agent.prompts,
+                       agent.norm_stats)
 
 
 @dataclass(frozen=True)
@@ -165,13 +183,13 @@ def binarize_gripper(actions):
     return jnp.concatenate([arm, grip], axis=-1).astype(jnp.float32)
 
 
-def make_agent(cfg, agent: Agent) -> loop.AgentFns:
+def make_agent(cfg, agent: AgentArrays) -> loop.AgentFns:
     """Per-env policy and progress functions (over one `sim.Observation`) of an Agent: the VLA
     and the progress model.
 
-    The agent's fields are traced values (the caller passes them through jit; its interface is
-    a code). The policy sees the pointer only through `interfaces.policy_inputs`; the progress
-    estimate is never an input.
+    The agent's fields are traced values (the caller passes them through jit). The policy sees
+    the pointer only through `interfaces.policy_inputs`; the progress estimate is never an
+    input.
     """
     from stagejax.model import interfaces, policy, progress
 
@@ -185,7 +203,7 @@ def make_agent(cfg, agent: Agent) -> loop.AgentFns:
 
     def act(obs, task_id, k, key):
         images, state8, pid = _one(obs, task_id)
-        tokens, state64 = interfaces.policy_inputs(agent.interface, prompts, pid,
+        tokens, state64 = interfaces.policy_inputs(agent.interface_code, prompts, pid,
                                                    jnp.asarray(k)[None], state8, k_max,
                                                    mcfg.max_state_dim)
         chunk = policy.sample_actions(agent.policy_params, mcfg, images, tokens, state64, key[None])
@@ -273,8 +291,8 @@ def _batch_fn(scene, cfg, spec: loop.LoopSpec, mesh, members: bool = False,
     """The one jit'd entry point, cached per (scene, sim/camera/model config, spec, mesh,
     members, oracle set): what the traced program closes over. The scene is a key by identity
     (`sim.scene.Scene` is frozen, so the program built on it stays valid). Its arguments are
-    (Agent, task_ids, inits, keys). With `members` the agent's policy params and interface
-    code carry a leading member axis (`MEMBER_AXES`) and the results come back env-major,
+    (AgentArrays, task_ids, inits, keys). With `members` the agent's policy params and
+    interface code carry a leading member axis (`MEMBER_AXES`) and the results come back env-major,
     [B, M, ...], so that the env axis stays the sharded one and the host driver cuts batches
     along it as before."""
     key = (scene, cfg.sim, cfg.camera, cfg.model, cfg.data.k_max, cfg.rollout.action_stride,
@@ -284,7 +302,7 @@ def _batch_fn(scene, cfg, spec: loop.LoopSpec, mesh, members: bool = False,
     if hit is not None:
         return hit
 
-    def run(agent: Agent, task_ids, inits, keys):
+    def run(agent: AgentArrays, task_ids, inits, keys):
         return loop.run_batch(make_env(scene, cfg, oracle_set), make_agent(cfg, agent), spec,
                               agent.prompts.num_stages, task_ids, inits, keys)
 
@@ -347,15 +365,22 @@ def _init_rows(scene, task_ids, init_idx):
     return jax.tree_util.tree_map(lambda *xs: np.stack(xs), *rows)
 
 
-def _check_agent(agent, where: str, members: bool = False) -> None:
+def _interface_codes(agent, where: str, members: bool = False):
+    """Host: `agent` checked; its interface's code (members: i32[M], one per name)."""
     if not isinstance(agent, Agent):
         raise InputError(f"{where}: pass the evaluated checkpoint as a rollout.evaluation.Agent("
                          f"policy_params, progress_params, interface, prompts, norm_stats), got "
                          f"{type(agent).__name__}")
-    if members and (isinstance(agent.interface, (str, int, np.integer))
-                    or np.ndim(agent.interface) != 1):
-        raise InputError(f"{where}: Agent.interface must be a sequence of M names or codes (one "
-                         f"per stacked checkpoint), got {agent.interface!r}")
+    if members and (isinstance(agent.interface, str) or np.ndim(agent.interface) != 1):
+        raise InputError(f"{where}: Agent.interface must be a sequence of M interface names "
+                         f"(one per stacked checkpoint), got {agent.interface!r}")
+    names = list(agent.interface) if members else [agent.interface]
+    bad = [n for n in names if not isinstance(n, str)]
+    if bad:
+        raise InputError(f"{where}: Agent.interface takes interface names "
+                         f"({', '.join(interface_registry.names())}), got {bad[0]!r}")
+    codes = [interface_code(n) for n in names]
+    return np.asarray(codes, np.int32) if members else codes[0]
 
 
 def run_episodes(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=None, devices=None,
@@ -366,8 +391,7 @@ def run_episodes(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=None, d
     Used by `evaluate` and by the video pass (`record_frames=True`). inits: an InitState with
     one row per pair (e.g. the demos' sampled training states) instead of LIBERO's state
     episodes[i] mod 50; the episode key is unchanged."""
-    _check_agent(agent, "run_episodes")
-    code = interface_code(agent.interface)
+    code = _interface_codes(agent, "run_episodes")
     task_ids = np.asarray(task_ids, np.int32)
     episodes = np.asarray(episodes, np.int32)
     mesh = _mesh(devices)
@@ -383,7 +407,7 @@ def run_episodes(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=None, d
                              f"({len(task_ids)}), got leading axes {sorted(map(str, rows))}")
         inits = jax.tree_util.tree_map(np.asarray, inits)
     keys = episode_keys(cfg.rollout.rollout_seed, task_ids, episodes)
-    consts = (agent._replace(interface=jnp.int32(code)),)
+    consts = (agent_arrays(agent, jnp.int32(code)),)
     return drive(fn, consts, task_ids, inits, keys, n_envs=int(n_envs or cfg.rollout.n_envs),
                  lanes=spec.lanes, mesh=mesh, log=log, label=label)
 
@@ -391,11 +415,10 @@ def run_episodes(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=None, d
 def run_episodes_many(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=None,
                       devices=None, log=None, label=""):
     """`run_episodes` for M members at once: the agent's `policy_params` stacked on a leading
-    axis of M (`stack_params`), its `interface` M names or codes; the episodes, progress
+    axis of M (`stack_params`), its `interface` M names; the episodes, progress
     params, prompts and norm stats are shared. A batch holds `n_envs` episodes of the list for
     every member (M x n_envs envs). Returns ([EpisodeResult as numpy] * M, wall s)."""
-    _check_agent(agent, "evaluate_many", members=True)
-    codes = np.asarray([interface_code(i) for i in agent.interface], np.int32)
+    codes = _interface_codes(agent, "evaluate_many", members=True)
     m = len(codes)
     lead = {np.shape(x)[0] if np.ndim(x) else None
             for x in jax.tree_util.tree_leaves(agent.policy_params)}
@@ -410,7 +433,7 @@ def run_episodes_many(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=No
                    oracle_set=oracle_set_for(cfg, agent.prompts, task_ids))
     inits = _init_rows(scene, task_ids, episodes % NUM_INIT_STATES)
     keys = episode_keys(cfg.rollout.rollout_seed, task_ids, episodes)  # the same for every member
-    consts = (agent._replace(interface=jnp.asarray(codes)),)
+    consts = (agent_arrays(agent, jnp.asarray(codes)),)
     res, wall = drive(fn, consts, task_ids, inits, keys, n_envs=int(n_envs or cfg.rollout.n_envs),
                       lanes=spec.lanes, mesh=mesh, log=log, label=label, members=m)
     return [jax.tree_util.tree_map(lambda a: a[:, j], res) for j in range(m)], wall
@@ -478,7 +501,7 @@ def evaluate(scene, agent: Agent, cfg, tasks=None, episodes=None, *, n_envs=None
     """Closed-loop evaluation of one Agent on tasks x episodes -> EpisodeRecords (host numpy,
     sorted).
 
-    agent: the checkpoint evaluated (`Agent`; its interface a name or code);
+    agent: the checkpoint evaluated (`Agent`; its interface a name);
     tasks: task ids (default cfg.rollout.tasks); episodes: count per task (default
     cfg.rollout.episodes_per_task) or explicit indices;
     n_envs: batch size (default cfg.rollout.n_envs; results do not depend on it);
@@ -487,11 +510,10 @@ def evaluate(scene, agent: Agent, cfg, tasks=None, episodes=None, *, n_envs=None
     """
     tasks = cfg.rollout.tasks if tasks is None else tasks
     episodes = cfg.rollout.episodes_per_task if episodes is None else episodes
-    _check_agent(agent, "evaluate")
-    code = interface_code(agent.interface)
+    code = _interface_codes(agent, "evaluate")
     task_ids, eps = episode_plan(tasks, episodes)
     _check_prompts(agent.prompts, task_ids)
-    res, _ = run_episodes(scene, agent._replace(interface=code), cfg, task_ids, eps,
+    res, _ = run_episodes(scene, agent, cfg, task_ids, eps,
                           n_envs=n_envs, devices=devices, log=log,
                           label=label or interface_registry.names()[code])
     return _records(task_ids, eps, res, code, cfg)
@@ -502,17 +524,16 @@ def evaluate_many(scene, agent: Agent, cfg, tasks=None, episodes=None, *, n_envs
     """`evaluate` of M checkpoints as one program -> one EpisodeRecords per member, in order.
 
     agent: an Agent whose policy_params are the members' params stacked on a leading axis
-    (`stack_params`) and whose interface is M names or codes (member j runs checkpoint j with
+    (`stack_params`) and whose interface is M names (member j runs checkpoint j with
     interface[j]); everything else as in `evaluate`, shared by all members (same episodes,
     init states and keys). n_envs counts episodes per member, so a batch steps M x n_envs
     envs."""
     tasks = cfg.rollout.tasks if tasks is None else tasks
     episodes = cfg.rollout.episodes_per_task if episodes is None else episodes
-    _check_agent(agent, "evaluate_many", members=True)
-    codes = [interface_code(i) for i in agent.interface]
+    codes = [int(c) for c in _interface_codes(agent, "evaluate_many", members=True)]
     task_ids, eps = episode_plan(tasks, episodes)
     _check_prompts(agent.prompts, task_ids)
-    res, _ = run_episodes_many(scene, agent._replace(interface=codes), cfg, task_ids, eps,
+    res, _ = run_episodes_many(scene, agent, cfg, task_ids, eps,
                                n_envs=n_envs, devices=devices, log=log,
                                label=label or f"x{len(codes)}")
     return [_records(task_ids, eps, r, c, cfg) for r, c in zip(res, codes)]
