@@ -102,7 +102,7 @@ def main(argv=None) -> int:
     from stagejax.experiment import artifacts as art
     from stagejax.experiment import jobs
     from stagejax.experiment import runner as R
-    from stagejax.experiment.provenance import provenance
+    from stagejax._host import provenance
     from stagejax.model import checkpoint, policy, train
 
     base = C.override(C.get_preset(args.preset), args.overrides)

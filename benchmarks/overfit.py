@@ -145,7 +145,7 @@ def run_probe(*, task: int, demos: int = 8, steps: int = 4000, batch: int = 32, 
     from stagejax.data import demos as demos_mod
     from stagejax.data.stages import STAGE_PHRASES
     from stagejax.errors import ConfigError
-    from stagejax.experiment.provenance import provenance
+    from stagejax._host import provenance
     from stagejax.model import interfaces, policy, tokenizer, train
     from stagejax.rollout import evaluation
 

@@ -88,7 +88,7 @@ def main(argv=None) -> int:
         os.environ["STAGEJAX_JAX_CACHE"] = "off"
     from stagejax import config as C
     from stagejax import run
-    from stagejax.experiment.provenance import provenance
+    from stagejax._host import provenance
 
     preset = C.get_preset(args.preset).name
     out = args.out or Path(tempfile.mkdtemp(prefix=f"stagejax-protocol-{preset}-"))

@@ -31,7 +31,7 @@ def main():
     from stagejax import config, sim
     from stagejax.data.dataset import NormStats
     from stagejax.data.stages import STAGE_PHRASES
-    from stagejax.experiment.provenance import device_info
+    from stagejax._host import device_info
     from stagejax.model import interfaces, policy, tokenizer
     from stagejax.rollout import evaluation
 

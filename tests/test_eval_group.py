@@ -117,7 +117,8 @@ for name in ("success", "steps", "final_stage", "advance_steps", "stage", "progr
     np.testing.assert_array_equal(getattr(one, name), getattr(four, name))
 print("ok", one.success.shape)
 '''
-    assert run_on_cpu_devices(code, 4).strip() == "ok (9, 2)"
+    # the last line: importing MJX may print its own notes first (e.g. no warp)
+    assert run_on_cpu_devices(code, 4).strip().splitlines()[-1] == "ok (9, 2)"
 
 
 # ----------------------------------------------------------------------------- real env

@@ -257,7 +257,8 @@ for name in ("success", "steps", "final_stage", "advance_steps", "stage", "progr
     np.testing.assert_array_equal(getattr(one, name), getattr(eight, name))
 print("ok", len(one.success))
 '''
-    assert run_on_cpu_devices(code, 8).strip() == "ok 15"
+    # the last line: importing MJX may print its own notes first (e.g. no warp)
+    assert run_on_cpu_devices(code, 8).strip().splitlines()[-1] == "ok 15"
 
 
 def test_video_names_frames_and_stage_lines():

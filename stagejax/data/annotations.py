@@ -226,10 +226,11 @@ def load(path: str | os.PathLike, k_max: int = K_MAX) -> Annotations:
 
 
 def _known_instructions() -> tuple[str, ...] | None:
-    # The sim package owns LIBERO's instruction strings; it may not be importable in a
-    # data-only setting, in which case only the task id range is checked.
+    # The sim package owns LIBERO's instruction strings. Where it cannot load (no MuJoCo, say)
+    # only the task id range is checked.
     try:
-        from stagejax.sim import TASKS  # noqa: PLC0415
+        # keeps this module JAX-free until a file is validated; the sim package loads JAX
+        from stagejax.sim.tasks import TASKS
     except Exception:  # pragma: no cover - depends on the sim package being present
         return None
     return tuple(t.language for t in TASKS)

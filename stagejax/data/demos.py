@@ -23,11 +23,9 @@ Per-episode keys are `fold_in(task_key, index)`, so a demo never depends on the 
 
 from __future__ import annotations
 
-import dataclasses
 import hashlib
 import json
 import os
-import sys
 import time
 from dataclasses import dataclass
 from typing import NamedTuple
@@ -37,11 +35,17 @@ import jax.numpy as jnp
 import numpy as np
 
 from stagejax import config as config_mod
+from stagejax import sim as sim_lib
 from stagejax._host import NUM_TASKS, atomic_writer, fmt_seconds, library_versions
+from stagejax._optional import available
 from stagejax.data import annotations as ann_lib
+from stagejax.data import experts as experts_lib
 from stagejax.data.dataset import NormStats, atomic_write_data_json
+# the experts' one control-step body, shared with `experts.rollout_fn`
+from stagejax.data.experts.rollout import expert_params, expert_start, expert_step
 from stagejax.data.stages import ANNOTATION_SETS, NUM_STAGES, STAGE_PHRASES, annotation_set
 from stagejax.errors import ConfigError, StagejaxError
+from stagejax.sim import video as sim_video
 
 CHUNK = 32  # control steps per compiled scan; the host checks for completion between chunks
 # /2: LIBERO's region boxes (site rotation) and its success rule for keeping a demo
@@ -104,13 +108,8 @@ class Recorder:
     """Compiled reset / chunk functions over a fixed batch of envs (one compile, all tasks)."""
 
     def __init__(self, cfg, scene=None, plans=None, render: bool = True, sim=None, experts=None):
-        if sim is None:
-            from stagejax import sim
-        if experts is None:
-            from stagejax.data import experts
-        # the experts' one control-step body, shared with `experts.rollout_fn` (heavy import)
-        from stagejax.data.experts.rollout import expert_params, expert_start, expert_step
-
+        sim = sim_lib if sim is None else sim
+        experts = experts_lib if experts is None else experts
         self.cfg, self.sim, self.experts = cfg, sim, experts
         self._expert_start, self._expert_step = expert_start, expert_step
         self._expert_params = expert_params(cfg.data)  # pace and swap_prob
@@ -378,9 +377,7 @@ def _read_json(path, default):
 
 
 def task_language(task_id: int, sim=None) -> str:
-    if sim is None:
-        from stagejax import sim
-    return sim.TASKS[task_id].language
+    return (sim_lib if sim is None else sim).TASKS[task_id].language
 
 
 def write_video(path: str, task_id: int, images: np.ndarray, stage: np.ndarray, fps: float,
@@ -388,12 +385,10 @@ def write_video(path: str, task_id: int, images: np.ndarray, stage: np.ndarray, 
     """First demo of a task as mp4 (via sim.video): both cameras, active stage phrase overlaid.
 
     `stage` indexes `phrases` (one-based; default the fine phrases `STAGE_PHRASES[task_id]`)."""
-    from stagejax.sim import video
-
     phrases = STAGE_PHRASES[task_id] if phrases is None else phrases
     lines = [f"{int(k)}/{len(phrases)} {phrases[int(k) - 1]}" for k in stage]
     done = np.arange(len(stage)) == len(stage) - 1  # a kept demo has succeeded by its last frame
-    return video.write_episode(path, np.asarray(images, np.uint8), task, success=done,
+    return sim_video.write_episode(path, np.asarray(images, np.uint8), task, success=done,
                                stages=lines, fps=int(round(fps)))
 
 
@@ -471,8 +466,6 @@ def _task_complete(demos_dir, manifest, tid, cfg) -> bool:
 
 def finalize(cfg, demos_dir, tasks, manifest, log=print, videos: bool = True, sim=None) -> list[dict]:
     """Annotations, norm stats, videos, summary and the table from the task files."""
-    from stagejax._optional import available
-
     fps = cfg.sim.control_hz
     stage_set = annotation_set(cfg.data.annotations)
     videos = videos and available("cv2", "demo videos")

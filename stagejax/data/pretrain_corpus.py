@@ -47,9 +47,11 @@ from stagejax._host import NUM_TASKS
 from stagejax.data import annotations as ann_lib
 from stagejax.data import demos as demos_lib
 from stagejax.config import ModelConfig
-from stagejax.data.dataset import Dataset, Episode, NormStats, atomic_write_data_json, from_episodes
+from stagejax.data.dataset import (Dataset, Episode, NormStats, atomic_write_data_json, demo_path,
+                                   from_episodes, read_task_file)
 from stagejax.data.stages import ANNOTATION_SETS, NUM_STAGES, split_words, stage_prompt
 from stagejax.errors import InputError
+from stagejax.sim.tasks import TASKS
 
 # /4: recorded in the demos' batch shape (the same episodes, but XLA rounds the batched
 # physics by batch width); /3: the study's words in other sentences, and context clauses;
@@ -297,8 +299,6 @@ def study_prompts(tasks=None, sets=None) -> tuple[str, ...]:
     """The prompts the study's models read for `tasks` (default all ten), under the annotation
     sets named in `sets` (default every set): the instructions, and the TaskCtx / progress
     prompts (instruction + stage phrase)."""
-    from stagejax.sim.tasks import TASKS  # noqa: PLC0415  (sim: JAX-heavy, a lower layer)
-
     tasks = range(len(SUBTASKS)) if tasks is None else tasks
     sets = list(ANNOTATION_SETS) if sets is None else sets
     languages = [t.language for t in TASKS]
@@ -444,8 +444,6 @@ def load_corpus(corpus_dir, norm_stats: NormStats | None = None, horizon: int = 
         by_task.setdefault(int(r["task_id"]), []).append(r)
     episodes = []
     for tid in sorted(by_task):
-        from stagejax.data.dataset import demo_path, read_task_file
-
         data = read_task_file(demo_path(corpus_dir, tid))
         starts, lens = data["episode_start"], data["episode_length"]
         for r in by_task[tid]:

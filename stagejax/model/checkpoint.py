@@ -30,7 +30,13 @@ from safetensors.numpy import load_file, save_file
 
 from stagejax import config as config_lib
 from stagejax._host import building, library_versions, umask_mode
-from stagejax.errors import CheckpointError
+from stagejax.data.dataset import NormStats
+from stagejax.data.stages import K_MAX
+from stagejax.errors import CheckpointError, StagejaxError
+from stagejax.interface_registry import names as interface_names
+from stagejax.model import policy
+from stagejax.model.interfaces import PromptTable
+from stagejax.model.tokenizer import Tokenizer
 
 FORMAT = "stagejax-checkpoint/2"
 OLD_FORMATS = ("stagejax-checkpoint/1",)
@@ -64,9 +70,6 @@ class InterfaceSpec:
 
     @staticmethod
     def from_dict(d, where: str) -> "InterfaceSpec":
-        from stagejax.interface_registry import names as interface_names  # noqa: PLC0415
-        from stagejax.data.stages import K_MAX  # noqa: PLC0415
-
         if not isinstance(d, dict):
             raise CheckpointError(f"{where}: field 'interface' missing or not an object")
         for name in ("name", "k_max", "instructions", "stage_phrases"):
@@ -111,8 +114,6 @@ class Pretrained(NamedTuple):
 
     def prompts(self):
         """The interface's PromptTable (one row per task) under this tokenizer."""
-        from stagejax.model.interfaces import PromptTable  # noqa: PLC0415
-
         return PromptTable.build(self.tokenizer, self.model, list(self.interface.instructions),
                                  [list(p) for p in self.interface.stage_phrases])
 
@@ -189,8 +190,6 @@ def tokenizer_dict(tok) -> dict:
 
 def load_tokenizer(folder):
     """The Tokenizer of a checkpoint folder; CheckpointError naming the file and field."""
-    from stagejax.model.tokenizer import Tokenizer  # noqa: PLC0415
-
     path = pathlib.Path(folder) / TOKENIZER_FILE
     d = _read_json(path, "the tokenizer")
     words = d.get("words") if isinstance(d, dict) else None
@@ -339,8 +338,6 @@ def _load_params(ckpt_dir: pathlib.Path, model_cfg) -> dict:
         flat = load_file(str(pfile))
     except Exception as e:  # noqa: BLE001 - safetensors raises several types
         raise CheckpointError(f"{pfile}: cannot read ({e})") from None
-    from stagejax.model import policy  # noqa: PLC0415
-
     ref = jax.eval_shape(lambda: policy.init(jax.random.PRNGKey(0), model_cfg))
     return restore_into(ref, flat, str(pfile))
 
@@ -387,9 +384,6 @@ def load_pretrained(ckpt_dir) -> Pretrained:
     norm_stats.json; each missing or malformed piece raises CheckpointError naming the file
     and the field. training_state/ is not needed.
     """
-    from stagejax.data.dataset import NormStats  # noqa: PLC0415
-    from stagejax.errors import StagejaxError  # noqa: PLC0415
-
     ckpt_dir = pathlib.Path(ckpt_dir)
     doc = _read_config(ckpt_dir)
     where = str(ckpt_dir / CONFIG_FILE)

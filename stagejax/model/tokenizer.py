@@ -11,35 +11,22 @@ and one built without them agree on every fine-tuning prompt.
 from __future__ import annotations
 
 import hashlib
-import json
-import pathlib
 from dataclasses import dataclass
 
 import numpy as np
 
 from stagejax.data.stages import all_phrases, split_words  # split_words: re-exported
 from stagejax.errors import InputError
+from stagejax.sim.tasks import TASKS
 
 PAD_ID = 0
 UNK_ID = 1
 _SPECIALS = ("<pad>", "<unk>")
-_REFERENCE = pathlib.Path("/work/shared/libero10/reference.json")
 
 
 def task_languages() -> tuple[str, ...]:
-    """The ten LIBERO-10 instructions: from `stagejax.sim.TASKS` when the sim package has them,
-    otherwise from the shared LIBERO reference file (the same strings)."""
-    try:
-        from stagejax.sim.tasks import TASKS  # noqa: PLC0415
-
-        return tuple(t.language for t in TASKS)
-    except (ImportError, AttributeError):
-        pass
-    if not _REFERENCE.exists():
-        raise InputError(f"no task instructions: stagejax.sim.tasks is missing and {_REFERENCE} "
-                         "does not exist")
-    tasks = json.loads(_REFERENCE.read_text())["tasks"]
-    return tuple(t["language"] for t in sorted(tasks, key=lambda t: t["index"]))
+    """The ten LIBERO-10 instructions, in task order (`sim.tasks.TASKS`)."""
+    return tuple(t.language for t in TASKS)
 
 
 @dataclass(frozen=True)

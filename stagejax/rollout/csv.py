@@ -73,16 +73,16 @@ def records_to_rows(records, *, arrangement: str, run: int, train_seed: int,
     instructions, `sim.TASKS[t].language`) fills the `task` column; `goal_names[task_id]`
     (default: LIBERO's goal terms, `sim.tasks.libero_goal_names(t)`) names the columns of
     `records.goal_terms`."""
-    if task_names is None:
-        from stagejax.sim import TASKS
-
-        task_names = [t.language for t in TASKS]
     goal_terms = getattr(records, "goal_terms", None)
     recorded = goal_terms is not None and np.shape(goal_terms)[-1] > 0
-    if recorded and goal_names is None:
-        from stagejax.sim.tasks import libero_goal_names
+    if task_names is None or (recorded and goal_names is None):
+        # keeps this module JAX-free (the report reads CSVs with it); the sim package loads JAX
+        from stagejax.sim import tasks as sim_tasks
 
-        goal_names = [libero_goal_names(t) for t in range(len(task_names))]
+        if task_names is None:
+            task_names = [t.language for t in sim_tasks.TASKS]
+        if recorded and goal_names is None:
+            goal_names = [sim_tasks.libero_goal_names(t) for t in range(len(task_names))]
     name = interface if interface is not None else interface_registry.names()[records.interface]
     rows = []
     for i in range(len(records)):

@@ -34,12 +34,14 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from stagejax import interface_registry
+from stagejax import interface_registry, sim
 from stagejax._host import NUM_INIT_STATES, NUM_TASKS, fmt_seconds, select_devices
-from stagejax.data.stages import K_MAX
+from stagejax.data.stages import ANNOTATION_SETS, K_MAX
 from stagejax.errors import ConfigError, InputError, UnknownTaskError
+from stagejax.model import interfaces, policy, progress
 from stagejax.model.interfaces import interface_code
-from stagejax.rollout import loop
+from stagejax.rollout import loop, oracle
+from stagejax.sim.env import MAX_TERMS
 
 EPISODE_STRIDE = 10_000  # global episode index = task_id * EPISODE_STRIDE + episode
 
@@ -191,8 +193,6 @@ def make_agent(cfg, agent: AgentArrays) -> loop.AgentFns:
     the pointer only through `interfaces.policy_inputs`; the progress estimate is never an
     input.
     """
-    from stagejax.model import interfaces, policy, progress
-
     mcfg, stride, k_max = cfg.model, cfg.rollout.action_stride, cfg.data.k_max
     prompts, norm_stats = agent.prompts, agent.norm_stats
 
@@ -222,9 +222,6 @@ def make_agent(cfg, agent: AgentArrays) -> loop.AgentFns:
 def make_env(scene, cfg, oracle_set: str | None = None) -> loop.EnvFns:
     """The MJX env's loop functions; with `oracle_set` (an annotation set with stage
     predicates, `rollout.oracle.STAGE_CONDITIONS`) also the oracle's `stage_holds`."""
-    from stagejax import sim
-    from stagejax.rollout import oracle
-
     stage_holds = None
     if oracle_set is not None:
         kind, arg = oracle.condition_table(oracle_set)
@@ -249,9 +246,6 @@ def oracle_set_for(cfg, prompts, task_ids) -> str | None:
     The set is `data.annotations`; its stage counts must match the prompt table's for the
     evaluated tasks (a user's annotation file may split tasks differently: then there is no
     oracle). `rollout.pointer = "oracle"` without one is a ConfigError."""
-    from stagejax.data.stages import ANNOTATION_SETS
-    from stagejax.rollout import oracle
-
     name = getattr(cfg.data, "annotations", None)
     why = None
     if name not in oracle.STAGE_CONDITIONS:
@@ -272,8 +266,6 @@ def oracle_set_for(cfg, prompts, task_ids) -> str | None:
 
 def _goal_vector(terms: dict):
     """bool[MAX_TERMS] of `sim.success`'s traced-task form (goal_0.., padded with True)."""
-    from stagejax.sim.env import MAX_TERMS
-
     names = [f"goal_{k}" for k in range(MAX_TERMS)]
     if not all(n in terms for n in names):  # a concrete task id: run under jit / vmap
         raise ConfigError(f"rollout needs sim.success with a traced task id (goal_0..goal_"
@@ -350,8 +342,6 @@ def _mesh(devices):
 
 
 def _init_rows(scene, task_ids, init_idx):
-    from stagejax import sim
-
     per_task = {}
     for t in sorted(set(task_ids.tolist())):
         states = sim.libero_init_states(scene, int(t))

@@ -36,8 +36,10 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from stagejax import config as _config
+from stagejax import sim
 from stagejax.errors import InputError, UnknownTaskError
-from stagejax.sim.tasks import NUM_INIT_STATES
+from stagejax.sim import camera, env, video
+from stagejax.sim.tasks import NUM_INIT_STATES, TASKS
 
 ENV_ID = "stagejax/LIBERO10-Task{}-v0"
 MAX_EPISODE_STEPS = _config.SimConfig().max_episode_steps  # 520: libero_10's horizon
@@ -50,15 +52,11 @@ IMAGE_KEYS = ("stacked", "libero")  # observation layouts (see the module docstr
 @functools.lru_cache(maxsize=4)
 def get_scene(sim_cfg):
     """One scene per SimConfig for the whole process (building it costs seconds)."""
-    from stagejax import sim
-
     return sim.build_scene(sim_cfg)
 
 
 @functools.lru_cache(maxsize=16)
 def _libero_inits(scene, task_id: int):
-    from stagejax import sim
-
     return jax.tree.map(np.asarray, sim.libero_init_states(scene, task_id))
 
 
@@ -66,8 +64,6 @@ def _libero_inits(scene, task_id: int):
 def _programs(scene, resolution: int):
     """jit'd batched reset / step / select for one scene and image size (compiled per batch
     size by jit's own cache). Task ids are traced, so one program serves all ten tasks."""
-    from stagejax.sim import camera, env
-
     geom_type = np.asarray(scene.mj_model.geom_type, np.int32)  # static: specialises the caster
 
     def observe(s):
@@ -112,8 +108,6 @@ def backend(sim_cfg, resolution: int) -> Backend:
 
 def resolve_task(task) -> int:
     """Task id from an int 0..9, a LIBERO task name or its instruction."""
-    from stagejax.sim.tasks import TASKS
-
     if isinstance(task, (int, np.integer)) and not isinstance(task, bool):
         if 0 <= int(task) < len(TASKS):
             return int(task)
@@ -187,8 +181,6 @@ class LiberoVectorEnv(VectorEnv):
         if len(tasks) != num_envs:
             raise InputError(f"task: got {len(tasks)} tasks for num_envs={num_envs}")
         self.task_ids = np.array([resolve_task(t) for t in tasks], np.int32)
-        from stagejax.sim.tasks import TASKS
-
         self.tasks = np.array([TASKS[t].language for t in self.task_ids], object)
         self.num_envs = int(num_envs)
         self.render_mode = render_mode
@@ -289,8 +281,6 @@ class LiberoVectorEnv(VectorEnv):
     def render(self):
         if self.render_mode != "rgb_array" or self._obs is None:
             return None
-        from stagejax.sim import video
-
         return tuple(video.compose_frame(im) for im in self._obs.images)
 
     def close_extras(self, **kwargs):
@@ -353,8 +343,6 @@ def _unbatch(tree):
 
 def register_all() -> list[str]:
     """Register the ten tasks (by index and by LIBERO name); returns the ids."""
-    from stagejax.sim.tasks import TASKS
-
     ids = []
     for t in TASKS:
         for env_id in (ENV_ID.format(t.index), f"stagejax/{t.name}-v0"):

@@ -11,6 +11,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from stagejax import sim as sim_lib
 from stagejax._host import NUM_INIT_STATES, NUM_TASKS
 from stagejax.data.experts.machine import (EXPERT, ExpertParams, ExpertState, PlanTable, init_state,
                                            step_expert)
@@ -110,14 +111,13 @@ def rollout_fn(scene, plans: PlanTable, steps: int, params: ExpertParams = EXPER
     """A function (task_ids i32[B], init InitState[B], keys[B]) -> ExpertRollout, to be jit'd.
 
     params: the experts' pace (`expert_params(cfg.data)`; default the fast tuned pace)."""
-    from stagejax import sim
 
     def one(task_id, init_state_, key):
-        c0 = expert_start(sim, scene, plans, task_id, init_state_, key, params)
+        c0 = expert_start(sim_lib, scene, plans, task_id, init_state_, key, params)
 
         def body(carry: ExpertCarry, _):
-            rs = sim.robot_state(scene, carry.env)
-            nxt, out = expert_step(sim, scene, plans, task_id, carry, rs)
+            rs = sim_lib.robot_state(scene, carry.env)
+            nxt, out = expert_step(sim_lib, scene, plans, task_id, carry, rs)
             return nxt, (out.action, rs, out.stage, out.done, out.success, carry.expert.phase)
 
         _, (a, rs, k, d, ok, ph) = jax.lax.scan(body, c0, None, length=steps)
@@ -132,8 +132,6 @@ def evaluate_experts(scene, cfg, task_ids=range(NUM_TASKS), n: int = NUM_INIT_ST
                      verbose: bool = True) -> dict:
     """Expert success and mean length per task on n sampled training states and on LIBERO's
     first n fixed evaluation states. Success = LIBERO's (goal holds at some step)."""
-    from stagejax import sim
-
     key = jax.random.PRNGKey(cfg.data.demo_seed) if key is None else key
     steps = steps or cfg.data.max_demo_steps
     plans = pack_checked(*task_plans(scene))
@@ -143,9 +141,9 @@ def evaluate_experts(scene, cfg, task_ids=range(NUM_TASKS), n: int = NUM_INIT_ST
         row = {}
         for name in ("sampled", "libero"):
             if name == "sampled":
-                inits = sim.sample_init_states(scene, jax.random.fold_in(key, 1000 + t), t, n)
+                inits = sim_lib.sample_init_states(scene, jax.random.fold_in(key, 1000 + t), t, n)
             else:
-                inits = jax.tree.map(lambda x: x[:n], sim.libero_init_states(scene, t))
+                inits = jax.tree.map(lambda x: x[:n], sim_lib.libero_init_states(scene, t))
             m = jax.tree.leaves(inits)[0].shape[0]
             keys = jax.vmap(lambda i: jax.random.fold_in(jax.random.fold_in(key, t), i))(jnp.arange(m))
             r = run(jnp.full((m,), t, jnp.int32), inits, keys)
