@@ -95,8 +95,8 @@ def main(argv=None) -> int:
     from stagejax.experiment import artifacts as art
     from stagejax.experiment import jobs
     from stagejax.experiment import runner as R
+    from stagejax import _host
     from stagejax.experiment import source_quality
-    from stagejax.experiment.provenance import provenance
     from stagejax.model import train
 
     base = C.override(C.get_preset(args.preset), args.overrides)
@@ -104,7 +104,7 @@ def main(argv=None) -> int:
     plans = [plan_recipe(base, name, assigns, at) for name, assigns in map(parse_recipe, args.recipe)]
     args.out.mkdir(parents=True, exist_ok=True)
     run.enable_compilation_cache(args.out)
-    prov = provenance(C.config_hash(base))
+    prov = _host.provenance(C.config_hash(base))
     dest = args.json or (ROOT / "benchmarks" / "results"
                          / f"learning_curve_{base.name}_{_slug(prov['device_kind'])}.json")
     result = {"preset": base.name, "card": prov["device_kind"], "platform": prov["platform"],

@@ -29,8 +29,14 @@ import numpy as np
 from safetensors.numpy import load_file, save_file
 
 from stagejax import config as config_lib
-from stagejax._host import atomic_write_text, building, library_versions, umask_mode
-from stagejax.errors import CheckpointError
+from stagejax._host import building, library_versions, umask_mode
+from stagejax.data.dataset import NormStats
+from stagejax.data.stages import K_MAX
+from stagejax.errors import CheckpointError, StagejaxError
+from stagejax.interface_registry import names as interface_names
+from stagejax.model import policy
+from stagejax.model.interfaces import PromptTable
+from stagejax.model.tokenizer import Tokenizer
 
 FORMAT = "stagejax-checkpoint/2"
 OLD_FORMATS = ("stagejax-checkpoint/1",)
@@ -64,9 +70,6 @@ class InterfaceSpec:
 
     @staticmethod
     def from_dict(d, where: str) -> "InterfaceSpec":
-        from stagejax.interface_registry import names as interface_names  # noqa: PLC0415
-        from stagejax.data.stages import K_MAX  # noqa: PLC0415
-
         if not isinstance(d, dict):
             raise CheckpointError(f"{where}: field 'interface' missing or not an object")
         for name in ("name", "k_max", "instructions", "stage_phrases"):
@@ -111,8 +114,6 @@ class Pretrained(NamedTuple):
 
     def prompts(self):
         """The interface's PromptTable (one row per task) under this tokenizer."""
-        from stagejax.model.interfaces import PromptTable  # noqa: PLC0415
-
         return PromptTable.build(self.tokenizer, self.model, list(self.interface.instructions),
                                  [list(p) for p in self.interface.stage_phrases])
 
@@ -142,17 +143,6 @@ def flatten(tree) -> dict[str, np.ndarray]:
         a = np.asarray(leaf)  # (np.ascontiguousarray would turn 0-d counts into 1-d)
         flat[_path_str(path)] = a if a.flags.c_contiguous else a.copy()
     return flat
-
-
-def unflatten_params(flat: dict[str, np.ndarray]) -> dict:
-    tree: dict = {}
-    for k in sorted(flat):
-        node = tree
-        *parents, leaf = k.split("/")
-        for p in parents:
-            node = node.setdefault(p, {})
-        node[leaf] = flat[k]
-    return tree
 
 
 def restore_into(template, flat: dict[str, np.ndarray], where: str):
@@ -198,16 +188,8 @@ def tokenizer_dict(tok) -> dict:
     return {"format": TOKENIZER_FORMAT, "words": list(tok.words), "fingerprint": tok.fingerprint}
 
 
-def save_tokenizer(folder, tok) -> None:
-    """tokenizer.json in `folder` (atomic)."""
-    atomic_write_text(pathlib.Path(folder) / TOKENIZER_FILE,
-                      json.dumps(tokenizer_dict(tok), indent=1))
-
-
 def load_tokenizer(folder):
     """The Tokenizer of a checkpoint folder; CheckpointError naming the file and field."""
-    from stagejax.model.tokenizer import Tokenizer  # noqa: PLC0415
-
     path = pathlib.Path(folder) / TOKENIZER_FILE
     d = _read_json(path, "the tokenizer")
     words = d.get("words") if isinstance(d, dict) else None
@@ -356,8 +338,6 @@ def _load_params(ckpt_dir: pathlib.Path, model_cfg) -> dict:
         flat = load_file(str(pfile))
     except Exception as e:  # noqa: BLE001 - safetensors raises several types
         raise CheckpointError(f"{pfile}: cannot read ({e})") from None
-    from stagejax.model import policy  # noqa: PLC0415
-
     ref = jax.eval_shape(lambda: policy.init(jax.random.PRNGKey(0), model_cfg))
     return restore_into(ref, flat, str(pfile))
 
@@ -404,9 +384,6 @@ def load_pretrained(ckpt_dir) -> Pretrained:
     norm_stats.json; each missing or malformed piece raises CheckpointError naming the file
     and the field. training_state/ is not needed.
     """
-    from stagejax.data.dataset import NormStats  # noqa: PLC0415
-    from stagejax.errors import StagejaxError  # noqa: PLC0415
-
     ckpt_dir = pathlib.Path(ckpt_dir)
     doc = _read_config(ckpt_dir)
     where = str(ckpt_dir / CONFIG_FILE)

@@ -9,8 +9,9 @@ depends only on (seed, task, episode), never on `n_envs`, on the batch it landed
 device count or on which other tasks were run.
 
 One jit serves every batch, interface and checkpoint of a process: what is evaluated is one
-`Agent` (policy params, progress params, interface, prompts, norm stats), the traced argument
-of that jit; the scene and the config pick the compiled program and are passed beside it.
+`Agent` (policy params, progress params, interface name, prompts, norm stats); the jit's traced
+argument is its `AgentArrays` (the same with the interface as its code); the scene and the
+config pick the compiled program and are passed beside it.
 With several devices the env batch is sharded along a 1-D `jax.sharding.Mesh`
 (NamedSharding); the per-episode computation is unchanged.
 
@@ -24,7 +25,6 @@ run at another batch width).
 from __future__ import annotations
 
 import dataclasses
-import sys
 import time
 from dataclasses import dataclass
 from typing import Any, NamedTuple, Sequence
@@ -34,35 +34,54 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
-from stagejax import interface_registry
+from stagejax import interface_registry, sim
 from stagejax._host import NUM_INIT_STATES, NUM_TASKS, fmt_seconds, select_devices
-from stagejax.data.stages import K_MAX
+from stagejax.data.stages import ANNOTATION_SETS, K_MAX
 from stagejax.errors import ConfigError, InputError, UnknownTaskError
+from stagejax.model import interfaces, policy, progress
 from stagejax.model.interfaces import interface_code
-from stagejax.rollout import loop
+from stagejax.rollout import loop, oracle
+from stagejax.sim.env import MAX_TERMS
 
 EPISODE_STRIDE = 10_000  # global episode index = task_id * EPISODE_STRIDE + episode
 
 
 class Agent(NamedTuple):
-    """What an evaluation runs: the traced argument of the one jit (`_batch_fn`).
+    """What an evaluation runs: one checkpoint and the interface it is evaluated with.
 
     The scene and the config are not in it: they are static (they pick the compiled program
     and key its cache), while everything here may change between calls of one program. For
     the member functions (`evaluate_many`, `run_episodes_many`) `policy_params` carry a leading
-    member axis (`stack_params`) and `interface` is a sequence of M names or codes; the other
-    fields are shared by the members (`MEMBER_AXES`)."""
+    member axis (`stack_params`) and `interface` is a sequence of M names; the other fields are
+    shared by the members (`MEMBER_AXES`)."""
 
     policy_params: Any  # the VLA's params (`model.policy.init`)
     progress_params: Any  # the progress model's params
-    interface: Any  # name or code (i32 inside the jit); M of them for the member functions
+    interface: Any  # the interface's name (`interface_registry.names()`); M names for members
     prompts: Any  # `model.interfaces.PromptTable`, one row per LIBERO-10 task
     norm_stats: Any  # `data.dataset.NormStats` of the policy's training data
 
 
-# vmap axes of an Agent over members: one checkpoint and interface each, the rest shared
-MEMBER_AXES = Agent(policy_params=0, progress_params=None, interface=0, prompts=None,
-                    norm_stats=None)
+class AgentArrays(NamedTuple):
+    """An `Agent` as the one jit (`_batch_fn`) takes it: its interface as the i32 code (M
+    codes for the member functions), everything else as is."""
+
+    policy_params: Any
+    progress_params: Any
+    interface_code: Any  # i32[] (i32[M] for members)
+    prompts: Any
+    norm_stats: Any
+
+
+# vmap axes of AgentArrays over members: one checkpoint and interface each, the rest shared
+MEMBER_AXES = AgentArrays(policy_params=0, progress_params=None, interface_code=0, prompts=None,
+                          norm_stats=None)
+
+
+def agent_arrays(agent: Agent, codes) -> AgentArrays:
+    """The jit's form of `agent`, with `codes` its interface's code(s) (`_interface_codes`)."""
+    return AgentArrays(agent.policy_params, agent.progress_params, codes, agent.prompts,
+                       agent.norm_stats)
 
 
 @dataclass(frozen=True)
@@ -166,16 +185,14 @@ def binarize_gripper(actions):
     return jnp.concatenate([arm, grip], axis=-1).astype(jnp.float32)
 
 
-def make_agent(cfg, agent: Agent) -> loop.AgentFns:
+def make_agent(cfg, agent: AgentArrays) -> loop.AgentFns:
     """Per-env policy and progress functions (over one `sim.Observation`) of an Agent: the VLA
     and the progress model.
 
-    The agent's fields are traced values (the caller passes them through jit; its interface is
-    a code). The policy sees the pointer only through `interfaces.policy_inputs`; the progress
-    estimate is never an input.
+    The agent's fields are traced values (the caller passes them through jit). The policy sees
+    the pointer only through `interfaces.policy_inputs`; the progress estimate is never an
+    input.
     """
-    from stagejax.model import interfaces, policy, progress
-
     mcfg, stride, k_max = cfg.model, cfg.rollout.action_stride, cfg.data.k_max
     prompts, norm_stats = agent.prompts, agent.norm_stats
 
@@ -186,7 +203,7 @@ def make_agent(cfg, agent: Agent) -> loop.AgentFns:
 
     def act(obs, task_id, k, key):
         images, state8, pid = _one(obs, task_id)
-        tokens, state64 = interfaces.policy_inputs(agent.interface, prompts, prompt_id=pid,
+        tokens, state64 = interfaces.policy_inputs(agent.interface_code, prompts, prompt_id=pid,
                                                    k=jnp.asarray(k)[None], state8=state8,
                                                    k_max=k_max, max_state_dim=mcfg.max_state_dim)
         chunk = policy.sample_actions(agent.policy_params, mcfg, images, tokens, state64, key[None])
@@ -205,9 +222,6 @@ def make_agent(cfg, agent: Agent) -> loop.AgentFns:
 def make_env(scene, cfg, oracle_set: str | None = None) -> loop.EnvFns:
     """The MJX env's loop functions; with `oracle_set` (an annotation set with stage
     predicates, `rollout.oracle.STAGE_CONDITIONS`) also the oracle's `stage_holds`."""
-    from stagejax import sim
-    from stagejax.rollout import oracle
-
     stage_holds = None
     if oracle_set is not None:
         kind, arg = oracle.condition_table(oracle_set)
@@ -232,9 +246,6 @@ def oracle_set_for(cfg, prompts, task_ids) -> str | None:
     The set is `data.annotations`; its stage counts must match the prompt table's for the
     evaluated tasks (a user's annotation file may split tasks differently: then there is no
     oracle). `rollout.pointer = "oracle"` without one is a ConfigError."""
-    from stagejax.data.stages import ANNOTATION_SETS
-    from stagejax.rollout import oracle
-
     name = getattr(cfg.data, "annotations", None)
     why = None
     if name not in oracle.STAGE_CONDITIONS:
@@ -255,8 +266,6 @@ def oracle_set_for(cfg, prompts, task_ids) -> str | None:
 
 def _goal_vector(terms: dict):
     """bool[MAX_TERMS] of `sim.success`'s traced-task form (goal_0.., padded with True)."""
-    from stagejax.sim.env import MAX_TERMS
-
     names = [f"goal_{k}" for k in range(MAX_TERMS)]
     if not all(n in terms for n in names):  # a concrete task id: run under jit / vmap
         raise ConfigError(f"rollout needs sim.success with a traced task id (goal_0..goal_"
@@ -272,25 +281,27 @@ _JIT_CACHE: dict = {}
 def _batch_fn(scene, cfg, spec: loop.LoopSpec, mesh, members: bool = False,
               oracle_set: str | None = None):
     """The one jit'd entry point, cached per (scene, sim/camera/model config, spec, mesh,
-    members). Its arguments are (Agent, task_ids, inits, keys). With `members` the agent's
-    policy params and interface code carry a leading member axis (`MEMBER_AXES`) and the
-    results come back env-major, [B, M, ...], so that the env axis stays the sharded one and
-    the host driver cuts batches along it as before."""
-    key = (id(scene), cfg.sim, cfg.camera, cfg.model, cfg.data.k_max, cfg.rollout.action_stride,
+    members, oracle set): what the traced program closes over. The scene is a key by identity
+    (`sim.scene.Scene` is frozen, so the program built on it stays valid). Its arguments are
+    (AgentArrays, task_ids, inits, keys). With `members` the agent's policy params and
+    interface code carry a leading member axis (`MEMBER_AXES`) and the results come back env-major,
+    [B, M, ...], so that the env axis stays the sharded one and the host driver cuts batches
+    along it as before."""
+    key = (scene, cfg.sim, cfg.camera, cfg.model, cfg.data.k_max, cfg.rollout.action_stride,
            spec, None if mesh is None else tuple(d.id for d in mesh.devices.flat), members,
            oracle_set)
     hit = _JIT_CACHE.get(key)
-    if hit is not None and hit[0] is scene:
-        return hit[1]
+    if hit is not None:
+        return hit
 
-    def run(agent: Agent, task_ids, inits, keys):
+    def run(agent: AgentArrays, task_ids, inits, keys):
         return loop.run_batch(make_env(scene, cfg, oracle_set), make_agent(cfg, agent), spec,
                               agent.prompts.num_stages, task_ids, inits, keys)
 
     if members:
         run = _over_members(run)
     fn = jax.jit(shard_batch(run, mesh, n_consts=1))
-    _JIT_CACHE[key] = (scene, fn)
+    _JIT_CACHE[key] = fn
     return fn
 
 
@@ -331,8 +342,6 @@ def _mesh(devices):
 
 
 def _init_rows(scene, task_ids, init_idx):
-    from stagejax import sim
-
     per_task = {}
     for t in sorted(set(task_ids.tolist())):
         states = sim.libero_init_states(scene, int(t))
@@ -346,15 +355,22 @@ def _init_rows(scene, task_ids, init_idx):
     return jax.tree_util.tree_map(lambda *xs: np.stack(xs), *rows)
 
 
-def _check_agent(agent, where: str, members: bool = False) -> None:
+def _interface_codes(agent, where: str, members: bool = False):
+    """Host: `agent` checked; its interface's code (members: i32[M], one per name)."""
     if not isinstance(agent, Agent):
         raise InputError(f"{where}: pass the evaluated checkpoint as a rollout.evaluation.Agent("
                          f"policy_params, progress_params, interface, prompts, norm_stats), got "
                          f"{type(agent).__name__}")
-    if members and (isinstance(agent.interface, (str, int, np.integer))
-                    or np.ndim(agent.interface) != 1):
-        raise InputError(f"{where}: Agent.interface must be a sequence of M names or codes (one "
-                         f"per stacked checkpoint), got {agent.interface!r}")
+    if members and (isinstance(agent.interface, str) or np.ndim(agent.interface) != 1):
+        raise InputError(f"{where}: Agent.interface must be a sequence of M interface names "
+                         f"(one per stacked checkpoint), got {agent.interface!r}")
+    names = list(agent.interface) if members else [agent.interface]
+    bad = [n for n in names if not isinstance(n, str)]
+    if bad:
+        raise InputError(f"{where}: Agent.interface takes interface names "
+                         f"({', '.join(interface_registry.names())}), got {bad[0]!r}")
+    codes = [interface_code(n) for n in names]
+    return np.asarray(codes, np.int32) if members else codes[0]
 
 
 def run_episodes(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=None, devices=None,
@@ -365,8 +381,7 @@ def run_episodes(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=None, d
     Used by `evaluate` and by the video pass (`record_frames=True`). inits: an InitState with
     one row per pair (e.g. the demos' sampled training states) instead of LIBERO's state
     episodes[i] mod 50; the episode key is unchanged."""
-    _check_agent(agent, "run_episodes")
-    code = interface_code(agent.interface)
+    code = _interface_codes(agent, "run_episodes")
     task_ids = np.asarray(task_ids, np.int32)
     episodes = np.asarray(episodes, np.int32)
     mesh = _mesh(devices)
@@ -382,7 +397,7 @@ def run_episodes(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=None, d
                              f"({len(task_ids)}), got leading axes {sorted(map(str, rows))}")
         inits = jax.tree_util.tree_map(np.asarray, inits)
     keys = episode_keys(cfg.rollout.rollout_seed, task_ids, episodes)
-    consts = (agent._replace(interface=jnp.int32(code)),)
+    consts = (agent_arrays(agent, jnp.int32(code)),)
     return drive(fn, consts, task_ids, inits, keys, n_envs=int(n_envs or cfg.rollout.n_envs),
                  lanes=spec.lanes, mesh=mesh, log=log, label=label)
 
@@ -390,11 +405,10 @@ def run_episodes(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=None, d
 def run_episodes_many(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=None,
                       devices=None, log=None, label=""):
     """`run_episodes` for M members at once: the agent's `policy_params` stacked on a leading
-    axis of M (`stack_params`), its `interface` M names or codes; the episodes, progress
+    axis of M (`stack_params`), its `interface` M names; the episodes, progress
     params, prompts and norm stats are shared. A batch holds `n_envs` episodes of the list for
     every member (M x n_envs envs). Returns ([EpisodeResult as numpy] * M, wall s)."""
-    _check_agent(agent, "evaluate_many", members=True)
-    codes = np.asarray([interface_code(i) for i in agent.interface], np.int32)
+    codes = _interface_codes(agent, "evaluate_many", members=True)
     m = len(codes)
     lead = {np.shape(x)[0] if np.ndim(x) else None
             for x in jax.tree_util.tree_leaves(agent.policy_params)}
@@ -409,7 +423,7 @@ def run_episodes_many(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=No
                    oracle_set=oracle_set_for(cfg, agent.prompts, task_ids))
     inits = _init_rows(scene, task_ids, episodes % NUM_INIT_STATES)
     keys = episode_keys(cfg.rollout.rollout_seed, task_ids, episodes)  # the same for every member
-    consts = (agent._replace(interface=jnp.asarray(codes)),)
+    consts = (agent_arrays(agent, jnp.asarray(codes)),)
     res, wall = drive(fn, consts, task_ids, inits, keys, n_envs=int(n_envs or cfg.rollout.n_envs),
                       lanes=spec.lanes, mesh=mesh, log=log, label=label, members=m)
     return [jax.tree_util.tree_map(lambda a: a[:, j], res) for j in range(m)], wall
@@ -477,7 +491,7 @@ def evaluate(scene, agent: Agent, cfg, tasks=None, episodes=None, *, n_envs=None
     """Closed-loop evaluation of one Agent on tasks x episodes -> EpisodeRecords (host numpy,
     sorted).
 
-    agent: the checkpoint evaluated (`Agent`; its interface a name or code);
+    agent: the checkpoint evaluated (`Agent`; its interface a name);
     tasks: task ids (default cfg.rollout.tasks); episodes: count per task (default
     cfg.rollout.episodes_per_task) or explicit indices;
     n_envs: batch size (default cfg.rollout.n_envs; results do not depend on it);
@@ -486,11 +500,10 @@ def evaluate(scene, agent: Agent, cfg, tasks=None, episodes=None, *, n_envs=None
     """
     tasks = cfg.rollout.tasks if tasks is None else tasks
     episodes = cfg.rollout.episodes_per_task if episodes is None else episodes
-    _check_agent(agent, "evaluate")
-    code = interface_code(agent.interface)
+    code = _interface_codes(agent, "evaluate")
     task_ids, eps = episode_plan(tasks, episodes)
     _check_prompts(agent.prompts, task_ids)
-    res, _ = run_episodes(scene, agent._replace(interface=code), cfg, task_ids, eps,
+    res, _ = run_episodes(scene, agent, cfg, task_ids, eps,
                           n_envs=n_envs, devices=devices, log=log,
                           label=label or interface_registry.names()[code])
     return _records(task_ids, eps, res, code, cfg)
@@ -501,17 +514,16 @@ def evaluate_many(scene, agent: Agent, cfg, tasks=None, episodes=None, *, n_envs
     """`evaluate` of M checkpoints as one program -> one EpisodeRecords per member, in order.
 
     agent: an Agent whose policy_params are the members' params stacked on a leading axis
-    (`stack_params`) and whose interface is M names or codes (member j runs checkpoint j with
+    (`stack_params`) and whose interface is M names (member j runs checkpoint j with
     interface[j]); everything else as in `evaluate`, shared by all members (same episodes,
     init states and keys). n_envs counts episodes per member, so a batch steps M x n_envs
     envs."""
     tasks = cfg.rollout.tasks if tasks is None else tasks
     episodes = cfg.rollout.episodes_per_task if episodes is None else episodes
-    _check_agent(agent, "evaluate_many", members=True)
-    codes = [interface_code(i) for i in agent.interface]
+    codes = [int(c) for c in _interface_codes(agent, "evaluate_many", members=True)]
     task_ids, eps = episode_plan(tasks, episodes)
     _check_prompts(agent.prompts, task_ids)
-    res, _ = run_episodes_many(scene, agent._replace(interface=codes), cfg, task_ids, eps,
+    res, _ = run_episodes_many(scene, agent, cfg, task_ids, eps,
                                n_envs=n_envs, devices=devices, log=log,
                                label=label or f"x{len(codes)}")
     return [_records(task_ids, eps, r, c, cfg) for r, c in zip(res, codes)]
@@ -538,7 +550,3 @@ def _check_prompts(prompts, task_ids):
     bad = [int(t) for t in np.unique(task_ids) if not 1 <= num[t] <= K_MAX]
     if bad:
         raise InputError(f"prompts.num_stages must be in 1..{K_MAX} for evaluated tasks; bad tasks {bad}")
-
-
-def log_to_stderr(line: str) -> None:
-    print(line, file=sys.stderr, flush=True)

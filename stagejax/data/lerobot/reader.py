@@ -18,7 +18,8 @@ import numpy as np
 from stagejax._host import NUM_TASKS
 from stagejax.data import annotations as ann_lib
 from stagejax.data import demos as demos_mod
-from stagejax.data.dataset import ACTION_DIM, STATE_DIM, NormStats, atomic_write_json, demo_path
+from stagejax.data.dataset import (ACTION_DIM, STATE_DIM, NormStats, atomic_write_data_json,
+                                   demo_path)
 from stagejax.data.lerobot.schema import (CHUNKS_SIZE, EXTRA_META, IMAGE_KEYS, STAGE_ANNOTATION,
                                           SUBTASK_INDEX, V3_DATA_PATH, V3_VIDEO_PATH,
                                           V21_DATA_PATH, V21_VIDEO_PATH, pyarrow_modules, pyav)
@@ -455,8 +456,8 @@ def _import(src_dir, demos_dir, cfg, *, image_keys=None, log=print) -> dict:
                            "frames": sum(m["frames"] for m in manifest_tasks.values()),
                            "training_demos_per_task": cfg.data.demos_per_task},
                 "annotations": None}
-    atomic_write_json(demos_dir / "manifest.json", manifest)
-    atomic_write_json(demos_dir / "summary.json", summary)
+    atomic_write_data_json(demos_dir / "manifest.json", manifest)
+    atomic_write_data_json(demos_dir / "summary.json", summary)
     log(f"[demos] imported {manifest['counts']['demos']} demos ({manifest['counts']['frames']} "
         f"frames) of tasks {list(wanted)} from {src.root} (LeRobot {src.version}); stages per "
         f"task: {', '.join(f'{t}: {len(ann.task(t).phrases)}' for t in wanted)}")
