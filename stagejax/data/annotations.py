@@ -30,6 +30,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from stagejax import task_registry
 from stagejax._host import NUM_TASKS, atomic_write_text
 from stagejax.data.stages import K_MAX, AnnotationSet, annotation_set
 from stagejax.errors import AnnotationError
@@ -226,14 +227,8 @@ def load(path: str | os.PathLike, k_max: int = K_MAX) -> Annotations:
 
 
 def _known_instructions() -> tuple[str, ...] | None:
-    # The sim package owns LIBERO's instruction strings. Where it cannot load (no MuJoCo, say)
-    # only the task id range is checked.
-    try:
-        # keeps this module JAX-free until a file is validated; the sim package loads JAX
-        from stagejax.sim.tasks import TASKS
-    except Exception:  # pragma: no cover - depends on the sim package being present
-        return None
-    return tuple(t.language for t in TASKS)
+    # LIBERO's instruction strings, from the task records (JAX-free, like this module)
+    return tuple(t.language for t in task_registry.TASKS)
 
 
 def validate_dict(raw, path: str, k_max: int = K_MAX) -> Annotations:

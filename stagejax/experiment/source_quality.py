@@ -29,6 +29,7 @@ import json
 from collections import Counter
 from pathlib import Path
 
+from stagejax import task_registry
 from stagejax.errors import InputError
 
 FORMAT = "stagejax-source-quality/2"  # /2: + step 0 (Original, full task)
@@ -71,15 +72,13 @@ def step0_config(cfg):
 
 def markdown(result: dict) -> str:
     """A table of the check for the report."""
-    from stagejax.sim.tasks import TASKS  # here: the report prints this table without JAX
-
     lines = [f"Source checkpoint on its own sub-tasks: the first sub-task of each task from "
              f"LIBERO's states, {result['episodes_per_task']} episodes a task, at most "
              f"{result['max_steps']} control steps, prompted in the corpus's words; done when "
              f"the oracle's stage-1 predicate holds. Mean {result['mean_success']:.0%}.", "",
              "| Task id | Task | Corpus prompt | Done |", "|---:|---|---|---:|"]
     for t, row in result["per_task"].items():
-        lines.append(f"| {t} | {TASKS[int(t)].language} | {row['prompt']} | "
+        lines.append(f"| {t} | {task_registry.TASKS[int(t)].language} | {row['prompt']} | "
                      f"{row['successes']}/{row['episodes']} |")
     step0 = result.get("step0")
     if step0:

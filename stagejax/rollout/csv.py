@@ -27,7 +27,7 @@ from typing import Iterable, Mapping
 
 import numpy as np
 
-from stagejax import interface_registry
+from stagejax import interface_registry, task_registry
 from stagejax._host import atomic_write_text, provenance
 from stagejax.config import config_hash
 from stagejax.errors import InputError
@@ -76,12 +76,13 @@ def records_to_rows(records, *, arrangement: str, run: int, train_seed: int,
     goal_terms = getattr(records, "goal_terms", None)
     recorded = goal_terms is not None and np.shape(goal_terms)[-1] > 0
     if task_names is None or (recorded and goal_names is None):
-        # keeps this module JAX-free (the report reads CSVs with it); the sim package loads JAX
-        from stagejax.sim import tasks as sim_tasks
-
         if task_names is None:
-            task_names = [t.language for t in sim_tasks.TASKS]
+            task_names = [t.language for t in task_registry.TASKS]
         if recorded and goal_names is None:
+            # keeps this module JAX-free (the report reads CSVs with it); the sim package,
+            # which maps goal terms to LIBERO's names, loads JAX
+            from stagejax.sim import tasks as sim_tasks
+
             goal_names = [sim_tasks.libero_goal_names(t) for t in range(len(task_names))]
     name = interface if interface is not None else interface_registry.names()[records.interface]
     rows = []
