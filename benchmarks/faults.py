@@ -1,10 +1,12 @@
 """Fault injection on the `smoke` protocol (issue 27, item 1), against one uninterrupted
 reference run (`direct` then `continuation`):
 
-- kills: SIGKILL the run's process group at random times (seeded) while it works, resume with
-  the same command, again and again; a kill is survived when the final `episodes.csv` of both
-  arrangements is byte-identical to the reference and no step that had finished before the
-  kill ran again (its DONE.json is unchanged at the end).
+- kills: SIGKILL the run's process group inside each kind of step in turn (demos, corpus,
+  pretrain, source check, progress, fine-tunes, evaluations, each arrangement's CSV assembly:
+  `KILL_TARGETS`), a seeded random fraction of the step's reference wall after it starts,
+  and resume with the same command each time; a kill is survived when the final
+  `episodes.csv` of both arrangements is byte-identical to the reference and no step that had
+  finished before the kill ran again (its DONE.json is unchanged at the end).
 - corruptions: truncate / flip a byte in / delete one artifact of each kind in a copy of the
   reference, rerun; detected when the step is rebuilt (and the CSV equals the reference) or
   the run stops with one `error:` line naming the file; never a traceback.
@@ -107,46 +109,86 @@ def _phase(log_text: str) -> str:
     return tags[-1] if tags else "startup"
 
 
+# Where the kills land: one point in each kind of step of the run, in its order (the issue's
+# list: demos, corpus, pretrain, the source check, progress, fine-tunes, evaluations, the CSV
+# assembly and table of each arrangement). A target is a log line that starts the step; the
+# kill comes a seeded random fraction of the step's reference wall time after it, so it
+# lands inside the step's work (the assembly: at once, it takes milliseconds).
+KILL_TARGETS = (
+    "demos", "corpus", "pretrain", "source check", "progress",
+    "direct/101/original/train", "direct/101/original/eval", "direct/202/taskctx/train",
+    "assemble direct", "continuation/101/original/train", "continuation/202/stage_state/eval",
+    "assemble continuation",
+)
+
+
+def _trigger(target: str) -> re.Pattern:
+    if target.startswith("assemble "):  # the arrangement's last progress line (n/n cells)
+        return re.compile(rf"^\[{target.split()[1]} (\d+)/\1 \|", re.M)
+    return re.compile(rf"^\[{re.escape(target)}\] building", re.M)
+
+
+def _reference_walls(ref: Path) -> dict:
+    try:
+        steps = json.loads((ref / "timings.json").read_text())["steps"]
+    except (OSError, ValueError, KeyError):
+        return {}
+    return {k: float(v.get("wall_s") or 0) for k, v in steps.items()}
+
+
 def kills(work: Path, ref: Path, n: int, rng: random.Random, ref_wall: float) -> dict:
-    """One folder, killed n times over its run and resumed with the same command each time."""
+    """One folder, killed n times over its run and resumed with the same command each time:
+    kill i lands inside target i (`KILL_TARGETS`, spread evenly when n differs from their
+    number), a seeded fraction of that step's reference wall after the step starts."""
     out = work / "kills"
     shutil.rmtree(out, ignore_errors=True)
     shell = " && ".join(" ".join(f"'{w}'" for w in argv(a, out)) for a in ARRANGEMENTS)
-    seg = max(5.0, ref_wall / n)
+    walls = _reference_walls(ref)
+    idx = [round(i * (len(KILL_TARGETS) - 1) / max(n - 1, 1)) for i in range(n)]
+    plan = [KILL_TARGETS[i] for i in idx]
     records, before = [], []
-    for i in range(n + 50):  # n kills, then the final run to the end
+    p = None
+    for i in range(n + 1):  # n kills, then the final run to the end
         log = work / f"kills-{i}.log"
         with open(log, "w") as f:
             p = subprocess.Popen(["sh", "-c", shell], cwd=ROOT, env=env(work), stdout=f,
                                  stderr=subprocess.STDOUT, start_new_session=True)
-        if len(records) >= n:
+        if i == n:
             p.wait()
             break
-        # kill once real work is under way (a '... building' line), after a random delay
-        while p.poll() is None and "building" not in log.read_text():
-            time.sleep(0.5)
-        delay = rng.uniform(0, seg)
+        target = plan[i]
+        pattern = _trigger(target)
+        while p.poll() is None and not pattern.search(log.read_text()):
+            time.sleep(0.1)
+        if p.poll() is not None:  # the run ended before reaching the target
+            records.append({"kill": i + 1, "target": target, "missed": "run ended first"})
+            break
+        frac = rng.uniform(0.1, 0.9)
+        delay = 0.0 if target.startswith("assemble ") else frac * walls.get(target, 5.0)
         deadline = time.perf_counter() + delay
         while p.poll() is None and time.perf_counter() < deadline:
-            time.sleep(0.2)
-        if p.poll() is not None:  # finished before the kill: the run is over
+            time.sleep(0.05)
+        if p.poll() is not None:
+            records.append({"kill": i + 1, "target": target, "missed": "run ended first"})
             break
         before.append(markers(out))
         os.killpg(p.pid, signal.SIGKILL)
         p.wait()
-        records.append({"kill": len(records) + 1, "after_s": round(delay, 1),
+        records.append({"kill": i + 1, "target": target, "after_s": round(delay, 2),
                         "phase": _phase(log.read_text())})
-        print(f"  kill {len(records)}: {records[-1]['phase']} (+{delay:.0f}s)", flush=True)
-    final_rc = p.returncode
+        print(f"  kill {i + 1}: {target} (+{delay:.1f}s, last line tag "
+              f"{records[-1]['phase']!r})", flush=True)
+    final_rc = p.returncode if p is not None else None
     same = csvs(out) == csvs(ref)
     end = markers(out)
-    for rec, had in zip(records, before):
+    landed = [r for r in records if "missed" not in r]
+    for rec, had in zip(landed, before):
         rerun = sorted(k for k, v in had.items() if end.get(k) != v)
         rec["steps_run_again"] = rerun
         rec["survived"] = bool(same and final_rc == 0 and not rerun)
-    return {"tried": len(records), "survived": sum(r["survived"] for r in records),
-            "final_rc": final_rc, "csv_identical": same, "kills": records,
-            "segment_s": round(seg, 1)}
+    return {"tried": len(landed), "survived": sum(r["survived"] for r in landed),
+            "missed": len(records) - len(landed), "final_rc": final_rc, "csv_identical": same,
+            "kills": records, "targets": plan}
 
 
 # (kind, path under the run folder); the seeds and interfaces are the smoke preset's
