@@ -139,6 +139,10 @@ def _edit_json(path, fn):
     ("config.json", lambda d: d["interface"].pop("stage_phrases"), "interface.stage_phrases"),
     ("config.json", lambda d: d["interface"].update(name="ordinal"), "interface.name"),
     ("config.json", lambda d: d["model"].pop("width"), "model.width"),
+    # found by the fuzz suite: a null or fractional size reached JAX's shape check
+    ("config.json", lambda d: d["model"].update(vocab_size=None), "model.vocab_size"),
+    ("config.json", lambda d: d["model"].update(max_prompt_len=32.5), "model.max_prompt_len"),
+    ("config.json", lambda d: d["model"].update(dit_layers=0), "model.dit_layers"),
     ("config.json", lambda d: d.pop("interface"), "interface"),
     ("config.json", lambda d: d["checkpoint"].update(format="stagejax-checkpoint/9"),
      "checkpoint.format"),

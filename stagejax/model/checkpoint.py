@@ -371,6 +371,13 @@ def _model_config_from(d: dict, where: str):
         raise CheckpointError(f"{where}: unknown field(s) {['model.' + n for n in unknown]}")
     if missing:
         raise CheckpointError(f"{where}: field(s) {['model.' + n for n in missing]} missing")
+    for f in dataclasses.fields(config_lib.ModelConfig):
+        # every model field is an int (a size, > 0) or a str: anything else (null, a float,
+        # a bool) would fail later, deep inside JAX, instead of here naming the field
+        kind, value = type(f.default), d[f.name]
+        if type(value) is not kind or (kind is int and value <= 0):
+            raise CheckpointError(f"{where}: field model.{f.name} is {value!r}; expected "
+                                  f"{'a positive integer' if kind is int else 'a ' + kind.__name__}")
     try:
         return config_lib.ModelConfig(**d)
     except (TypeError, ValueError) as e:
