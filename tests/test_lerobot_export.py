@@ -1,17 +1,25 @@
 """Contract: data.lerobot — export to LeRobot v2.1 (GR00T) / v3, import back as demos.
 
-The fields checked come from the formats' documentation, not from our writer: LeRobot's
-info.json keys and default features (codebase v3.0: `DatasetInfo`, `DEFAULT_FEATURES`,
-meta/episodes columns, tasks/subtasks parquet indexed by their string), GR00T's
-`getting_started/data_preparation.md` (v2.1 layout, tasks.jsonl / episodes.jsonl,
-modality.json start/end slices, annotation columns index tasks.jsonl). Values are checked
-against the demo files and annotations.json read independently. The demos are made by the
-pure-JAX stand-in sim of test_demos (seconds); the real-sim smoke demos are the slow test.
+The fields checked come from the formats' documentation and lerobot 0.7.1's code, not from
+our writer: LeRobot's info.json keys and default features (codebase v3.0: `DatasetInfo`,
+`DEFAULT_FEATURES`, meta/episodes columns, tasks parquet indexed by its string; a shape-[1]
+feature is a scalar column, `get_hf_features_from_features`), its language columns
+(`lerobot.datasets.language`: per-frame `language_persistent` rows {role, content, style,
+timestamp, camera, tool_calls}, the active one `active_at(t)` = the latest timestamp <= t),
+its stats (`DEFAULT_QUANTILES` -> q01 ... q99, numpy quantiles here), its edit tools' clean
+cut (a keyframe at every episode start) and encoder settings (`video.g`, `video.crf`, checked
+against x264's own settings string in the stream); GR00T's `getting_started/data_preparation.md`
+(v2.1 layout, tasks.jsonl / episodes.jsonl, modality.json start/end slices, annotation columns
+index tasks.jsonl) and N1.6's loader (`extract_step_data` stacks a state key's cells with
+np.vstack). Values are checked against the demo files and annotations.json read
+independently. The demos are made by the pure-JAX stand-in sim of test_demos (seconds); the
+real-sim smoke demos are the slow test; the real client is benchmarks/lerobot_roundtrip.py.
 """
 
 import dataclasses
 import json
 import os
+import shutil
 import sys
 
 import numpy as np
@@ -41,6 +49,8 @@ V21_INFO_KEYS = ("codebase_version", "robot_type", "total_episodes", "total_fram
 V3_EPISODE_COLUMNS = ("episode_index", "tasks", "length", "data/chunk_index", "data/file_index",
                       "dataset_from_index", "dataset_to_index", "meta/episodes/chunk_index",
                       "meta/episodes/file_index")
+QUANTILES = {"q01": 0.01, "q10": 0.10, "q50": 0.50, "q90": 0.90, "q99": 0.99}  # LeRobot's defaults
+PERSISTENT_ROW_FIELDS = ("role", "content", "style", "timestamp", "camera", "tool_calls")
 
 
 def _textured(images: np.ndarray) -> np.ndarray:
@@ -99,6 +109,47 @@ def _decode(path):
     return codec, np.stack(frames)
 
 
+def _frame_phrases(stages, n):
+    out = [None] * n
+    for s in stages:
+        out[s.begin:s.end] = [s.phrase] * (s.end - s.begin)
+    return out
+
+
+def _active_at(t, rows, style="subtask"):
+    """LeRobot's documented rule: the row of `style` with the latest timestamp <= t."""
+    live = [r for r in rows if r["style"] == style and r["timestamp"] <= t]
+    return max(live, key=lambda r: r["timestamp"])["content"] if live else None
+
+
+def _scalar_features_are_scalar_columns(feats, table):
+    """LeRobot stores a shape-[1] feature as a scalar (datasets.Value), not a list of one."""
+    for name, f in feats.items():
+        if f["dtype"] in ("video", "image", "language"):
+            continue
+        typ = table.schema.field(name).type
+        if f["shape"] == [1]:
+            assert not pa.types.is_list(typ) and not pa.types.is_fixed_size_list(typ), (name, typ)
+        else:
+            assert pa.types.is_fixed_size_list(typ) or pa.types.is_list(typ), (name, typ)
+
+
+def _x264_settings(path) -> bytes:
+    """The settings string x264 writes into its first SEI ("... keyint=2 ... qp=0")."""
+    raw = open(path, "rb").read()
+    i = raw.find(b"x264 - core")
+    assert i >= 0, f"{path}: no x264 settings in the stream"
+    return raw[i:raw.index(b"\x00", i)]
+
+
+def _keyframe_flags(path):
+    """(is_keyframe per packet in decode order, pts per packet) of an mp4's video stream."""
+    with av.open(str(path)) as c:
+        s = c.streams.video[0]
+        pk = [(p.is_keyframe, p.pts) for p in c.demux(s) if p.size]
+        return [k for k, _ in pk], [int(round(p * s.time_base * FPS)) for _, p in pk]
+
+
 def _per_frame_targets(stages, n):
     """Independent p_t and k from the spans: p = (t - b) / (e - b) inside [b, e)."""
     k, p = np.zeros(n, np.int64), np.zeros(n)
@@ -139,25 +190,52 @@ def test_v3_info_and_layout_follow_lerobot(run):
         assert codec == "h264" and frames.shape == (info["total_frames"], res, res, 3)
     assert feats["observation.state"]["shape"] == [8] and len(feats["observation.state"]["names"]) == 8
     assert feats["action"]["shape"] == [7] and len(feats["action"]["names"]) == 7
-    for name in ("stage_index", "stage_progress", "subtask_index", "observation.stage_state"):
+    for name in ("stage_index", "stage_progress", "stage_canonical_index", "observation.stage_state"):
         assert feats[name]["shape"] == [1]
+    for name in ("language_persistent", "language_events"):  # language_feature_info()
+        assert feats[name] == {"dtype": "language", "shape": [1], "names": None}
     # the data file holds exactly the non-video features, one row per frame
     data = pq.read_table(root / info["data_path"].format(chunk_index=0, file_index=0))
     assert set(data.column_names) == {n for n, f in feats.items() if f["dtype"] != "video"}
     assert data.num_rows == info["total_frames"]
     assert data.column("index").to_pylist() == list(range(info["total_frames"]))
+    _scalar_features_are_scalar_columns(feats, data)
+    assert not (root / "meta/subtasks.parquet").exists()  # lerobot >= 0.6 never reads it
 
 
-def test_v3_frames_episodes_tasks_and_subtasks(run):
+def test_video_settings_are_recorded_and_episodes_start_on_keyframes(run):
+    """LeRobot's edit tools re-encode with info.json's video.* settings (else crf 30) and cut
+    by copying packets only where an episode starts on a keyframe presented in order."""
+    _, _, out = run
+    root = out["lerobot-v3"]
+    info = json.loads((root / "meta/info.json").read_text())
+    episodes = pq.read_table(root / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    for key in ("observation.images.image", "observation.images.wrist_image"):
+        vi = info["features"][key]["info"]
+        video = root / info["video_path"].format(video_key=key, chunk_index=0, file_index=0)
+        x264 = _x264_settings(video)
+        assert f"keyint={vi['video.g']} ".encode() in x264
+        assert vi["video.crf"] == 0 and b"qp=0" in x264  # x264 makes crf 0 lossless constant qp 0
+        assert vi["video.pix_fmt"] == "yuv444p" and vi["video.preset"] in x264.decode() + "medium"
+        for name in ("video.fast_decode", "video.extra_options", "video.video_backend"):
+            assert name in vi
+        flags, frame_of = _keyframe_flags(video)
+        assert frame_of == sorted(frame_of)  # decode order is presentation order (no B-frames)
+        for row in episodes:
+            start = row["dataset_from_index"]
+            assert flags[frame_of.index(start)], f"episode {row['episode_index']} starts at frame " \
+                                                 f"{start}, which is not a keyframe"
+
+
+def test_v3_frames_episodes_tasks_and_stage_language(run):
     cfg, demos_dir, out = run
     root = out["lerobot-v3"]
     data = pq.read_table(root / "data/chunk-000/file-000.parquet").to_pydict()
     episodes = pq.read_table(root / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
     tasks = pq.read_table(root / "meta/tasks.parquet").to_pydict()
-    subtasks = pq.read_table(root / "meta/subtasks.parquet").to_pydict()
-    # tasks/subtasks: the string is the (pandas) index, the integer a column
+    # tasks: the string is the (pandas) index, the integer a column
     task_of = dict(zip(tasks["task_index"], tasks["task"]))
-    phrase_of = dict(zip(subtasks["subtask_index"], subtasks["subtask"]))
+    canonical = {t.task: list(t.phrases) for t in A.load(demos_dir / "annotations.json").tasks}
     frames_image = _decode(root / "videos/observation.images.image/chunk-000/file-000.mp4")[1]
     frames_wrist = _decode(root / "videos/observation.images.wrist_image/chunk-000/file-000.mp4")[1]
     eps = _expected(demos_dir)
@@ -183,27 +261,75 @@ def test_v3_frames_episodes_tasks_and_subtasks(run):
         np.testing.assert_allclose(data["stage_progress"][sl], p, atol=1e-6)
         z = 2 * (k - 1) / (6 - 1) - 1  # the study's z with K_max = 6
         np.testing.assert_allclose(data["observation.stage_state"][sl], z, atol=1e-6)
-        for s in stages:
-            assert {phrase_of[i] for i in data["subtask_index"][a + s.begin:a + s.end]} == {s.phrase}
+        # the stages as LeRobot's language columns: the episode's rows on every frame
+        # (byte-identical), one subtask row per stage at its first frame, no events; the
+        # active row at each frame's timestamp is that frame's stage phrase
+        rows = data["language_persistent"][a]
+        assert all(r == rows for r in data["language_persistent"][sl])
+        assert all(ev == [] for ev in data["language_events"][sl])
+        assert [(r["content"], r["timestamp"]) for r in rows] == \
+            [(s.phrase, pytest.approx(s.begin / FPS, abs=1e-6)) for s in stages]
+        for r in rows:
+            assert tuple(r) == PERSISTENT_ROW_FIELDS and r["style"] == "subtask"
+            assert r["role"] == "assistant" and r["camera"] is None and r["tool_calls"] is None
+        active = [_active_at(t, rows) for t in data["timestamp"][sl]]
+        assert active == _frame_phrases(stages, n)
+        assert data["stage_canonical_index"][sl] == [canonical[task].index(p) + 1 for p in active]
         # videos: the demo's frames, camera 0 -> image, 1 -> wrist (H.264, within rounding)
         assert np.abs(frames_image[sl].astype(int) - arr["images"][:, 0]).max() <= 2
         assert np.abs(frames_wrist[sl].astype(int) - arr["images"][:, 1]).max() <= 2
 
 
-def test_stats_are_min_max_mean_std_of_the_frames(run):
+def _reference_stats(state, action, images):
+    """{feature: {stat: value}} computed here with numpy (float64, linear quantiles)."""
+    out = {}
+    for name, x in (("observation.state", state), ("action", action)):
+        x = np.asarray(x, np.float64)
+        out[name] = {"min": x.min(0), "max": x.max(0), "mean": x.mean(0), "std": x.std(0),
+                     **{k: np.quantile(x, q, axis=0) for k, q in QUANTILES.items()}}
+    for c, key in enumerate(("observation.images.image", "observation.images.wrist_image")):
+        px = np.asarray(images[c], np.float64).reshape(-1, 3) / 255
+        out[key] = {"min": px.min(0), "max": px.max(0), "mean": px.mean(0), "std": px.std(0),
+                    **{k: np.quantile(px, q, axis=0) for k, q in QUANTILES.items()}}
+    return out
+
+
+def _assert_stats(stats, ref, n_frames, where):
+    for name, want in ref.items():
+        for stat, value in want.items():
+            got = np.asarray(stats[name][stat], np.float64)
+            if "image" in name:
+                assert got.shape == (3, 1, 1), (where, name, stat)  # LeRobot's per-channel shape
+            np.testing.assert_allclose(got.ravel(), value, rtol=1e-5, atol=1e-6,
+                                       err_msg=f"{where} {name} {stat}")
+        assert list(np.ravel(stats[name]["count"])) == [n_frames], (where, name)
+
+
+def test_stats_have_lerobots_quantiles_per_dataset_and_per_episode(run):
+    """pi0.5's QUANTILES normalisation needs q01/q99; LeRobot writes q01/q10/q50/q90/q99."""
     _, demos_dir, out = run
     eps = _expected(demos_dir)
-    state = np.concatenate([e[2]["state"] for e in eps]).astype(np.float64)
-    action = np.concatenate([e[2]["action"] for e in eps]).astype(np.float64)
-    img = np.concatenate([e[2]["images"][:, 0] for e in eps]).astype(np.float64) / 255
+    def cat(k, c=None):
+        return np.concatenate([e[2][k] if c is None else e[2][k][:, c] for e in eps])
+
+    ref = _reference_stats(cat("state"), cat("action"), [cat("images", 0), cat("images", 1)])
+    n_all = sum(len(e[2]["state"]) for e in eps)
+    per_episode = [_reference_stats(e[2]["state"], e[2]["action"],
+                                    [e[2]["images"][:, 0], e[2]["images"][:, 1]]) for e in eps]
     for fmt, root in out.items():
-        stats = json.loads((root / "meta/stats.json").read_text())
-        for name, x in (("observation.state", state), ("action", action)):
-            for stat, ref in (("min", x.min(0)), ("max", x.max(0)), ("mean", x.mean(0)), ("std", x.std(0))):
-                np.testing.assert_allclose(stats[name][stat], ref, rtol=1e-5, atol=1e-6, err_msg=f"{fmt} {name} {stat}")
-        im = stats["observation.images.image"]
-        assert np.asarray(im["mean"]).shape == (3, 1, 1)  # LeRobot's per-channel image stats
-        np.testing.assert_allclose(np.asarray(im["mean"]).ravel(), img.reshape(-1, 3).mean(0), rtol=1e-6)
+        _assert_stats(json.loads((root / "meta/stats.json").read_text()), ref, n_all, fmt)
+    v21 = [json.loads(line)["stats"] for line in
+           (out["lerobot-v2.1"] / "meta/episodes_stats.jsonl").read_text().splitlines()]
+    v3_rows = pq.read_table(out["lerobot-v3"] / "meta/episodes/chunk-000/file-000.parquet").to_pylist()
+    for e, (want, ep) in enumerate(zip(per_episode, eps)):
+        n = len(ep[2]["state"])
+        _assert_stats(v21[e], want, n, f"v2.1 episode {e}")
+        v3 = {}
+        for col, value in v3_rows[e].items():
+            if col.startswith("stats/"):
+                feat, stat = col[len("stats/"):].rsplit("/", 1)
+                v3.setdefault(feat, {})[stat] = value
+        _assert_stats(v3, want, n, f"v3 episode {e}")
 
 
 # ----------------------------------------------------------------------------- v2.1 (GR00T)
@@ -238,8 +364,11 @@ def test_v21_layout_and_gr00t_modality(run):
         df = t.to_pydict()
         np.testing.assert_array_equal(np.array(df["observation.state"], np.float32), arr["state"])
         np.testing.assert_array_equal(np.array(df["action"], np.float32), arr["action"])
-        # GR00T stacks a state key's rows into (T, D): z must be a list of one value per frame
-        z = np.stack([np.asarray(v) for v in df[z_key["original_key"]]])
+        # z: a shape-[1] feature, so a scalar column (LeRobot's rule, which its v2.1 -> v3
+        # converter casts to); GR00T N1.6's extract_step_data stacks a state key's cells with
+        # np.vstack([np.array(cell)]) into (T, 1)
+        _scalar_features_are_scalar_columns(info["features"], t)
+        z = np.vstack([np.array(v).astype(np.float32) for v in df[z_key["original_key"]]])
         k, p = _per_frame_targets(stages, n)
         assert z.shape == (n, 1)
         np.testing.assert_allclose(z[:, 0], 2 * (k - 1) / 5 - 1, atol=1e-6)
@@ -275,6 +404,129 @@ def test_round_trip_gives_the_same_demos(run, tmp_path, fmt):
     for f in ("state", "actions", "stage", "phrase_stage", "progress", "task_id", "episode_end"):
         np.testing.assert_array_equal(getattr(ds1, f), getattr(ds0, f), err_msg=f)
     assert n1.to_dict() == n0.to_dict()
+
+
+def _copy(src, dst):
+    shutil.copytree(src, dst)
+    return dst
+
+
+def _rewrite_v3_data(root, fn):
+    """Replace the v3 data file's table by fn(table), and info.json's features to match."""
+    path = root / "data/chunk-000/file-000.parquet"
+    table = fn(pq.read_table(path))
+    pq.write_table(table, path)
+    info = json.loads((root / "meta/info.json").read_text())
+    info["features"] = {k: f for k, f in info["features"].items()
+                        if f["dtype"] == "video" or k in table.column_names}
+    for name in table.column_names:
+        info["features"].setdefault(name, {"dtype": "int64", "shape": [1], "names": None})
+    (root / "meta/info.json").write_text(json.dumps(info))
+
+
+def _assert_same_demos(cfg, demos_dir, imported):
+    before, after = _demo_files(demos_dir), _demo_files(imported)
+    for t in TASKS:
+        np.testing.assert_array_equal(after[t]["action"], before[t]["action"])
+    a0, a1 = A.load(demos_dir / "annotations.json"), A.load(imported / "annotations.json")
+    for t in TASKS:
+        assert a1.task(t).phrases == a0.task(t).phrases
+        assert [d.stages for d in a1.task(t).demos] == [d.stages for d in a0.task(t).demos]
+
+
+def test_import_reads_the_older_v3_layout(run, tmp_path):
+    """What this project wrote before: per-frame `subtask_index` into meta/subtasks.parquet
+    (LeRobot <= 0.5's subtasks), no language columns."""
+    cfg, demos_dir, out = run
+    old = _copy(out["lerobot-v3"], tmp_path / "old")
+    phrases = sorted({p for t in A.load(demos_dir / "annotations.json").tasks for p in t.phrases})
+
+    def to_old(table):
+        rows = table.column("language_persistent").to_pylist()
+        active = [_active_at(t, r) for t, r in zip(table.column("timestamp").to_pylist(), rows)]
+        table = table.drop_columns(["language_persistent", "language_events", "stage_canonical_index"])
+        return table.append_column("subtask_index", pa.array([phrases.index(p) for p in active], pa.int64()))
+
+    _rewrite_v3_data(old, to_old)
+    pq.write_table(pa.table({"subtask_index": pa.array(range(len(phrases)), pa.int64()),
+                             "subtask": phrases}), old / "meta/subtasks.parquet")
+    lerobot.import_lerobot(old, tmp_path / "demos", cfg, log=lambda m: None)
+    _assert_same_demos(cfg, demos_dir, tmp_path / "demos")
+
+
+def test_stage_order_survives_without_stagejax_json(run, tmp_path):
+    """LeRobot's edit tools drop meta/stagejax.json; the canonical phrase order then comes
+    from the per-frame `stage_canonical_index` (here reversed for task 9, which the import
+    must follow), and without that column from first appearance."""
+    cfg, demos_dir, out = run
+    ann = A.load(demos_dir / "annotations.json")
+    edited = _copy(out["lerobot-v3"], tmp_path / "edited")
+    (edited / "meta/stagejax.json").unlink()
+    lerobot.import_lerobot(edited, tmp_path / "a", cfg, log=lambda m: None)
+    _assert_same_demos(cfg, demos_dir, tmp_path / "a")
+
+    k9 = len(ann.task(9).phrases)
+    tasks = pq.read_table(edited / "meta/tasks.parquet").to_pydict()
+    row9 = dict(zip(tasks["task"], tasks["task_index"]))[ann.task(9).task]
+
+    def reverse_task9(table):
+        c = np.asarray(table.column("stage_canonical_index").to_pylist())
+        c = np.where(np.asarray(table.column("task_index").to_pylist()) == row9, k9 + 1 - c, c)
+        i = table.column_names.index("stage_canonical_index")
+        return table.set_column(i, "stage_canonical_index", pa.array(c, pa.int64()))
+
+    _rewrite_v3_data(edited, reverse_task9)
+    lerobot.import_lerobot(edited, tmp_path / "b", cfg, log=lambda m: None)
+    assert A.load(tmp_path / "b/annotations.json").task(9).phrases == ann.task(9).phrases[::-1]
+
+    _rewrite_v3_data(edited, lambda t: t.drop_columns(["stage_canonical_index"]))
+    lerobot.import_lerobot(edited, tmp_path / "c", cfg, log=lambda m: None)
+    for t in TASKS:
+        first_seen = []
+        for d in ann.task(t).demos:
+            first_seen += [s.phrase for s in d.stages if s.phrase not in first_seen]
+        assert list(A.load(tmp_path / "c/annotations.json").task(t).phrases) == first_seen
+
+
+@pytest.mark.parametrize("damage", ["late_first_row", "two_rows_at_once"])
+def test_bad_stage_language_is_an_error_naming_the_file(run, tmp_path, damage):
+    cfg, _, out = run
+    bad = _copy(out["lerobot-v3"], tmp_path / "bad")
+
+    def hurt(table):
+        cells = table.column("language_persistent").to_pylist()
+        for cell in cells:
+            if damage == "late_first_row":  # frame 0 of each episode has no active stage
+                cell[0]["timestamp"] += 0.5 / FPS
+            else:
+                cell[1]["timestamp"] = cell[0]["timestamp"]
+        i = table.column_names.index("language_persistent")
+        typ = _language_type_without_json(table.schema.field(i).type)
+        return table.set_column(i, "language_persistent", pa.array(cells, type=typ))
+
+    _rewrite_v3_data(bad, hurt)
+    match = "before the first 'subtask' row" if damage == "late_first_row" else "ambiguous"
+    with pytest.raises(InputError, match=match) as e:
+        lerobot.import_lerobot(bad, tmp_path / "demos", cfg, log=lambda m: None)
+    assert "file-000.parquet" in str(e.value)
+
+
+def _language_type_without_json(typ):
+    """The language column's type with tool_calls as plain strings (pyarrow cannot convert
+    Python values to its JSON type; these rows' tool_calls are all null)."""
+    row = typ.value_type
+    fields = [pa.field(f.name, pa.list_(pa.string())) if f.name == "tool_calls" else f for f in row]
+    return pa.list_(pa.struct(fields))
+
+
+def test_dataset_records_no_path_of_this_machine(run):
+    _, demos_dir, out = run
+    for root in out.values():
+        extra = json.loads((root / "meta/stagejax.json").read_text())
+        assert "source" not in extra
+        for p in root.rglob("*.json*"):
+            text = p.read_text()
+            assert str(demos_dir.parent) not in text and "/tmp" not in text, p
 
 
 def test_import_checks_rate_tasks_and_counts(run, tmp_path):
@@ -334,25 +586,34 @@ def test_cli_export_and_from_lerobot(run, tmp_path):
 
 
 def test_lerobot_dataset_loads_the_v3_export(run):
+    """Where lerobot (>= 0.6, Python 3.12) is installed: every frame as LeRobotDataset gives
+    it, the stage phrase through lerobot's own active_at. (The fast tests above check the
+    same layout without it; benchmarks/lerobot_roundtrip.py also edits and converts.)"""
     pytest.importorskip("lerobot")
+    pytest.importorskip("lerobot.datasets.language_render")
+    from lerobot.datasets.language_render import active_at
     from lerobot.datasets.lerobot_dataset import LeRobotDataset
 
     cfg, demos_dir, out = run
     eps = _expected(demos_dir)
-    ds = LeRobotDataset("local/stagejax-test", root=out["lerobot-v3"])
+    ds = LeRobotDataset("local/stagejax-test", root=out["lerobot-v3"], video_backend="pyav")
     assert len(ds) == sum(len(e[2]["state"]) for e in eps) and ds.num_episodes == len(eps)
     assert ds.fps == FPS
-    first_len = len(eps[0][2]["state"])
-    item = ds[first_len + 3]  # frame 3 of episode 1
-    tid, task, arr, stages = eps[1]
-    np.testing.assert_allclose(item["observation.state"].numpy(), arr["state"][3], rtol=1e-6)
-    np.testing.assert_allclose(item["action"].numpy(), arr["action"][3], rtol=1e-6)
-    img = item["observation.images.wrist_image"].numpy()  # (3, H, W) in [0, 1]
-    assert np.abs(img.transpose(1, 2, 0) * 255 - arr["images"][3, 1]).max() <= 2.5
-    assert item["task"] == task
-    if "subtask" in item:  # LeRobot versions that read meta/subtasks.parquet
-        k = [s for s in stages if s.begin <= 3 < s.end][0]
-        assert item["subtask"] == k.phrase
+    i = 0
+    for tid, task, arr, stages in eps:
+        phrases = _frame_phrases(stages, len(arr["state"]))
+        for t in range(len(arr["state"])):
+            item = ds[i]
+            i += 1
+            np.testing.assert_array_equal(item["observation.state"].numpy(), arr["state"][t])
+            np.testing.assert_array_equal(item["action"].numpy(), arr["action"][t])
+            for c, key in enumerate(("observation.images.image", "observation.images.wrist_image")):
+                img = item[key].numpy()  # (3, H, W) in [0, 1]
+                assert np.abs(img.transpose(1, 2, 0) * 255 - arr["images"][t, c]).max() <= 2.5
+            assert item["task"] == task
+            row = active_at(float(item["timestamp"]), persistent=item["language_persistent"],
+                            style="subtask")
+            assert row["content"] == phrases[t], (i, t)
 
 
 @pytest.mark.slow

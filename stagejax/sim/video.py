@@ -72,7 +72,8 @@ class Mp4Writer:
     odd ones are padded by repeating the edge. Frame i is stamped at i / fps (LeRobot's
     readers seek by timestamp; the same bytes as the encoder's own numbering with libx264 and
     SVT-AV1). `options` are the encoder's (e.g. libx264's crf); `hint` ends the error a PyAV
-    without `encoder` gets."""
+    without `encoder` gets. `write(rgb, keyframe=True)` makes that frame an I-frame that
+    starts a closed GOP (libx264: an IDR), so that a cut there needs no re-encoding."""
 
     def __init__(self, path, fps: int, width: int, height: int, encoder: str = "libx264", *,
                  pix_fmt: str = "yuv420p", options: dict | None = None, hint: str = VIDEO_HINT):
@@ -97,12 +98,14 @@ class Mp4Writer:
         self._time_base = Fraction(1, fps)
         self._frames = 0
 
-    def write(self, rgb: np.ndarray) -> None:
+    def write(self, rgb: np.ndarray, keyframe: bool = False) -> None:
         if rgb.shape[:2] != (self.height, self.width):
             pad = ((0, self.height - rgb.shape[0]), (0, self.width - rgb.shape[1]), (0, 0))
             rgb = np.pad(rgb, pad, mode="edge")
         frame = self._av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
         frame.pts, frame.time_base = self._frames, self._time_base
+        if keyframe:  # libx264 turns a forced I picture into a keyframe (IDR in a closed GOP)
+            frame.pict_type = self._av.video.frame.PictureType.I
         self._frames += 1
         for packet in self.stream.encode(frame):
             self.container.mux(packet)

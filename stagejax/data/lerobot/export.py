@@ -17,11 +17,13 @@ from stagejax.data import annotations as ann_lib
 from stagejax.data.dataset import ACTION_DIM, STATE_DIM, demo_path, read_task_file, z_value
 from stagejax.data.lerobot.schema import (ACTION_NAMES, CAMERAS, CHUNKS_SIZE, CODEBASE_VERSION,
                                           EXTRA_FORMAT, EXTRA_HINT, EXTRA_META, FORMATS,
-                                          IMAGE_KEYS, PIX_FMTS, ROBOT_TYPE, STAGE_ANNOTATION,
-                                          STAGE_INDEX, STAGE_PROGRESS, STAGE_STATE, STATE_NAMES,
-                                          SUBTASK_INDEX, TASK_ANNOTATION, V3_DATA_PATH,
-                                          V3_VIDEO_PATH, V21_DATA_PATH, V21_VIDEO_PATH,
-                                          pyarrow_modules, pyav)
+                                          IMAGE_KEYS, LANGUAGE_EVENTS, LANGUAGE_PERSISTENT,
+                                          LANGUAGE_ROLE, PIX_FMTS, QUANTILES, ROBOT_TYPE,
+                                          STAGE_ANNOTATION, STAGE_CANONICAL, STAGE_INDEX,
+                                          STAGE_PROGRESS, STAGE_STATE, STATE_NAMES, SUBTASK_STYLE,
+                                          TASK_ANNOTATION, V3_DATA_PATH, V3_VIDEO_PATH,
+                                          V21_DATA_PATH, V21_VIDEO_PATH, VIDEO_CRF, VIDEO_GOP,
+                                          VIDEO_PRESET, pyarrow_modules, pyav)
 from stagejax.data.stages import K_MAX
 from stagejax.errors import InputError
 from stagejax.sim import video as sim_video
@@ -84,31 +86,72 @@ def read_demos(demos_dir, annotations_path=None, k_max: int = K_MAX):
     return ann, episodes
 
 
+def quantile_key(q: float) -> str:
+    """LeRobot's name of a quantile stat: 0.01 -> "q01", 0.5 -> "q50"."""
+    return f"q{int(round(q * 100)):02d}"
+
+
 def _vector_stats(x: np.ndarray) -> dict:
+    """min/max/mean/std and the quantiles of each dimension (numpy's linear quantiles)."""
     x = np.asarray(x, np.float64)
     x = x.reshape(len(x), -1)
-    return {"min": x.min(0).tolist(), "max": x.max(0).tolist(), "mean": x.mean(0).tolist(),
-            "std": x.std(0).tolist(), "count": [int(len(x))]}
-
-
-def _image_stats(frames: np.ndarray) -> dict:
-    """LeRobot's image stats: per channel, pixel values in [0, 1], shape (3, 1, 1)."""
-    x = np.asarray(frames, np.float64).reshape(-1, 3) / 255.0
-    nest = lambda v: [[[float(c)]] for c in v]  # noqa: E731
-    return {"min": nest(x.min(0)), "max": nest(x.max(0)), "mean": nest(x.mean(0)),
-            "std": nest(x.std(0)), "count": [int(len(frames))]}
-
-
-def _frame_stats(cols: dict, images: Sequence[np.ndarray]) -> dict:
-    out = {k: _vector_stats(v) for k, v in cols.items() if np.asarray(v).dtype.kind in "fiu"}
-    for key, frames in zip(IMAGE_KEYS, images):
-        out[key] = _image_stats(frames)
+    out = {"min": x.min(0).tolist(), "max": x.max(0).tolist(), "mean": x.mean(0).tolist(),
+           "std": x.std(0).tolist()}
+    for q in QUANTILES:
+        out[quantile_key(q)] = np.quantile(x, q, axis=0).tolist()
+    out["count"] = [int(len(x))]
     return out
 
 
-def encode_video(path, frames: np.ndarray, fps: int, pix_fmt: str = "yuv444p") -> dict:
-    """Frames u8[T, H, W, 3] as an H.264 mp4 (frame i at i / fps); returns the video info
-    fields LeRobot's info.json records."""
+def image_histogram(frames: np.ndarray) -> np.ndarray:
+    """i64[3, 256]: how many pixels of each channel have each value (u8[..., 3] frames).
+    Exact stats of any set of frames follow from the sum of their histograms."""
+    flat = np.asarray(frames, np.uint8).reshape(-1, 3)
+    return np.stack([np.bincount(flat[:, c], minlength=256) for c in range(3)]).astype(np.int64)
+
+
+def _sorted_value(cum: np.ndarray, i: np.ndarray) -> np.ndarray:
+    """The i-th smallest pixel value (zero-based) of a channel with cumulative counts `cum`."""
+    return np.searchsorted(cum, i, side="right").astype(np.float64)
+
+
+def _image_stats(hist: np.ndarray, n_frames: int) -> dict:
+    """LeRobot's image stats from a histogram: per channel, pixel values in [0, 1], shape
+    (3, 1, 1); quantiles as numpy's linear method gives them on the pixels themselves."""
+    levels = np.arange(256, dtype=np.float64)
+    n = hist.sum(1).astype(np.float64)
+    mean = (hist * levels).sum(1) / n
+    std = np.sqrt((hist * (levels[None] - mean[:, None]) ** 2).sum(1) / n)
+    stats = {"min": np.argmax(hist > 0, axis=1).astype(np.float64),
+             "max": 255.0 - np.argmax(hist[:, ::-1] > 0, axis=1), "mean": mean, "std": std}
+    for q in QUANTILES:
+        vals = []
+        for c in range(3):
+            cum = np.cumsum(hist[c])
+            h = (n[c] - 1) * q
+            lo = np.floor(h)
+            v_lo, v_hi = _sorted_value(cum, lo), _sorted_value(cum, min(lo + 1, n[c] - 1))
+            vals.append(v_lo + (h - lo) * (v_hi - v_lo))
+        stats[quantile_key(q)] = np.asarray(vals)
+    nest = lambda v: [[[float(c) / 255.0]] for c in v]  # noqa: E731
+    out = {k: nest(v) for k, v in stats.items()}
+    out["count"] = [int(n_frames)]
+    return out
+
+
+def _frame_stats(cols: dict, hists: Sequence[np.ndarray], n_frames: int) -> dict:
+    out = {k: _vector_stats(v) for k, v in cols.items() if np.asarray(v).dtype.kind in "fiu"}
+    for key, hist in zip(IMAGE_KEYS, hists):
+        out[key] = _image_stats(hist, n_frames)
+    return out
+
+
+def encode_video(path, frames: np.ndarray, fps: int, pix_fmt: str = "yuv444p",
+                 keyframes: Sequence[int] = (0,)) -> dict:
+    """Frames u8[T, H, W, 3] as an H.264 mp4 (frame i at i / fps), with a keyframe at each
+    of `keyframes` (episode starts: LeRobot's edit tools then cut there by copying packets,
+    losslessly); returns the video info fields LeRobot's info.json records, the encoder
+    settings included (video.g, video.crf, ...: what its tools re-encode with)."""
     pyav()  # the lerobot extra's message
     if pix_fmt not in PIX_FMTS:
         raise InputError(f"video pix_fmt {pix_fmt!r}: choose one of {PIX_FMTS}")
@@ -117,16 +160,20 @@ def encode_video(path, frames: np.ndarray, fps: int, pix_fmt: str = "yuv444p") -
     if pix_fmt == "yuv420p" and (H % 2 or W % 2):
         raise InputError(f"{path}: yuv420p needs even image sizes, got {H}x{W}")
     os.makedirs(os.path.dirname(os.path.abspath(path)), exist_ok=True)
-    # crf 0 + yuv444p: only the RGB<->YUV rounding is lost. g=2 keeps seeking to any frame
-    # cheap, as LeRobot's own encoder settings do.
+    # crf 0 + yuv444p: only the RGB<->YUV rounding is lost. A short GOP keeps seeking to any
+    # frame cheap, as LeRobot's own encoder settings do.
+    crf = VIDEO_CRF[pix_fmt]
     writer = sim_video.Mp4Writer(path, fps, W, H, "libx264", pix_fmt=pix_fmt, hint=EXTRA_HINT,
-                                 options={"crf": "0" if pix_fmt == "yuv444p" else "18", "g": "2",
-                                          "preset": "medium"})
+                                 options={"crf": str(crf), "g": str(VIDEO_GOP),
+                                          "preset": VIDEO_PRESET})
+    starts = set(int(k) for k in keyframes)
     for i in range(T):
-        writer.write(frames[i])
+        writer.write(frames[i], keyframe=i in starts)
     writer.close()
     return {"video.height": H, "video.width": W, "video.codec": "h264", "video.pix_fmt": pix_fmt,
-            "video.is_depth_map": False, "video.fps": fps, "video.channels": 3, "has_audio": False}
+            "video.is_depth_map": False, "video.fps": fps, "video.channels": 3, "has_audio": False,
+            "video.g": VIDEO_GOP, "video.crf": crf, "video.preset": VIDEO_PRESET,
+            "video.fast_decode": 0, "video.extra_options": {}, "video.video_backend": "pyav"}
 
 
 def _features(fmt: str, height: int, width: int, video_info: dict) -> dict:
@@ -136,19 +183,21 @@ def _features(fmt: str, height: int, width: int, video_info: dict) -> dict:
                "info": dict(video_info)} for key in IMAGE_KEYS}
     f["observation.state"] = vec(STATE_DIM, STATE_NAMES)
     f["action"] = vec(ACTION_DIM, ACTION_NAMES)
-    # v2.1: a list of one value, which GR00T's loader needs for a state key (it stacks rows
-    # into (T, D)); v3: LeRobot stores shape-(1,) features as scalars.
-    f[STAGE_STATE] = vec(1, ["z"]) if fmt == "lerobot-v2.1" else scalar("float32")
+    # z is one value per frame: a shape-(1,) feature, which LeRobot stores (and its v2.1 -> v3
+    # converter casts) as a scalar; GR00T N1.6's loader stacks scalar cells into (T, 1)
+    f[STAGE_STATE] = scalar("float32")
     f[STAGE_INDEX] = scalar("int64")
     f[STAGE_PROGRESS] = scalar("float32")
+    f[STAGE_CANONICAL] = scalar("int64")
     if fmt == "lerobot-v2.1":
         f[TASK_ANNOTATION] = scalar("int64")
         f[STAGE_ANNOTATION] = scalar("int64")
-    else:
-        f[SUBTASK_INDEX] = scalar("int64")
     for name, dt in (("timestamp", "float32"), ("frame_index", "int64"), ("episode_index", "int64"),
                      ("index", "int64"), ("task_index", "int64")):
         f[name] = scalar(dt)
+    if fmt == "lerobot-v3":  # LeRobot's language_feature_info()
+        f[LANGUAGE_PERSISTENT] = {"dtype": "language", "shape": [1], "names": None}
+        f[LANGUAGE_EVENTS] = {"dtype": "language", "shape": [1], "names": None}
     return f
 
 
@@ -156,13 +205,17 @@ def _frame_columns(ep: DemoEpisode, episode_index: int, first_index: int, task_i
                    fps: int, k_max: int) -> dict:
     n = ep.length
     k, _ = ann_lib.frame_stages(ep.stages, n)
+    canonical = np.zeros(n, np.int64)
+    for s in ep.stages:
+        canonical[s.begin:s.end] = s.canonical_index
     return {
         "observation.state": ep.state.astype(np.float32),
         "action": ep.action.astype(np.float32),
         STAGE_STATE: np.asarray(z_value(k, k_max), np.float32).reshape(n),
         STAGE_INDEX: k.astype(np.int64),
         STAGE_PROGRESS: ann_lib.progress_targets(ep.stages, n).astype(np.float32),
-        "timestamp": (np.arange(n) / fps).astype(np.float32),
+        STAGE_CANONICAL: canonical,
+        "timestamp": frame_timestamps(n, fps),
         "frame_index": np.arange(n, dtype=np.int64),
         "episode_index": np.full(n, episode_index, np.int64),
         "index": np.arange(first_index, first_index + n, dtype=np.int64),
@@ -170,21 +223,65 @@ def _frame_columns(ep: DemoEpisode, episode_index: int, first_index: int, task_i
     }
 
 
+def frame_timestamps(n: int, fps: int) -> np.ndarray:
+    """f32[n]: frame i at i / fps, as the parquet's `timestamp` column stores it."""
+    return (np.arange(n) / fps).astype(np.float32)
+
+
 def _arrow_table(cols: dict, features: dict):
     pa, _ = pyarrow_modules()
     arrays, names = [], []
     for name, v in cols.items():
         v = np.asarray(v)
-        ft = features[name]
-        typ = pa.float32() if ft["dtype"] == "float32" else pa.int64()
-        if v.ndim == 2 or (name == STAGE_STATE and ft["names"] is not None):  # v2.1 z: list of 1
-            v = v.reshape(len(v), -1)
+        typ = pa.float32() if features[name]["dtype"] == "float32" else pa.int64()
+        if v.ndim == 2:
             flat = pa.array(v.reshape(-1), type=typ)
             arrays.append(pa.FixedSizeListArray.from_arrays(flat, v.shape[1]))
         else:
             arrays.append(pa.array(v, type=typ))
         names.append(name)
     return pa.Table.from_arrays(arrays, names=names)
+
+
+def _language_fields(pa, with_timestamp: bool) -> list:
+    """The row fields of LeRobot's language columns (lerobot.datasets.language): {role,
+    content, style, timestamp (persistent rows only), camera, tool_calls}."""
+    json_t = pa.json_() if hasattr(pa, "json_") else pa.string()
+    fields = [pa.field("role", pa.string(), nullable=False), pa.field("content", pa.string()),
+              pa.field("style", pa.string()), pa.field("timestamp", pa.float32(), nullable=False),
+              pa.field("camera", pa.string()), pa.field("tool_calls", pa.list_(json_t))]
+    return [f for f in fields if with_timestamp or f.name != "timestamp"]
+
+
+def stage_language_rows(stages, fps: int) -> list[dict]:
+    """An episode's `language_persistent` rows: one `subtask` row per stage, stamped with the
+    time of its first frame, so that LeRobot's active_at(t, style="subtask") is the stage
+    phrase of the frame at t. (LeRobot's annotator writes the same, role "assistant".)"""
+    return [{"role": LANGUAGE_ROLE, "content": s.phrase, "style": SUBTASK_STYLE,
+             "timestamp": float(np.float32(s.begin / fps)), "camera": None, "tool_calls": None}
+            for s in stages]
+
+
+def _with_language(table, rows: list[dict]):
+    """`table` plus the two language columns: the episode's persistent rows on every frame
+    (LeRobot broadcasts them so), no events. Built from arrays: pyarrow cannot convert
+    Python values to its JSON type (tool_calls, always null here)."""
+    pa, _ = pyarrow_modules()
+    n, k = table.num_rows, len(rows)
+    fields = _language_fields(pa, with_timestamp=True)
+    values = []
+    for f in fields:
+        if f.name == "tool_calls":
+            values.append(pa.nulls(n * k, type=f.type))
+        else:
+            values.append(pa.array([r[f.name] for r in rows] * n, type=f.type))
+    persistent = pa.ListArray.from_arrays(pa.array(np.arange(n + 1) * k, pa.int32()),
+                                          pa.StructArray.from_arrays(values, fields=fields))
+    event_fields = _language_fields(pa, with_timestamp=False)
+    no_events = pa.StructArray.from_arrays([pa.nulls(0, type=f.type) for f in event_fields],
+                                           fields=event_fields)
+    events = pa.ListArray.from_arrays(pa.array(np.zeros(n + 1), pa.int32()), no_events)
+    return table.append_column(LANGUAGE_PERSISTENT, persistent).append_column(LANGUAGE_EVENTS, events)
 
 
 def _stage_rows(episodes) -> list[str]:
@@ -276,9 +373,11 @@ def export(run_or_demos_dir, out_dir, fmt: str, *, annotations_path=None, k_max:
     with building(out_dir) as tmp:  # the dataset appears whole, or the old one stays
         info = (_export_v21 if fmt == "lerobot-v2.1" else _export_v3)(
             tmp, ann, episodes, fps, H, W, k_max, pix_fmt, log)
+        # no absolute path of this machine in a dataset meant to be shared: the demos are
+        # named by the config hash their manifest records
         _json(tmp / EXTRA_META, {
-            "format": EXTRA_FORMAT, "source": str(Path(demos_dir).resolve()), "k_max": k_max,
-            "annotation_set": ann.set_name, "cameras": list(CAMERAS),
+            "format": EXTRA_FORMAT, "demos_config_hash": _demos_config_hash(demos_dir),
+            "k_max": k_max, "annotation_set": ann.set_name, "cameras": list(CAMERAS),
             "tasks": [{"task_id": t.task_id, "task": t.task, "phrases": list(t.phrases)}
                       for t in ann.tasks]})
     summary = {"format": fmt, "path": str(out_dir), "episodes": len(episodes),
@@ -287,6 +386,15 @@ def export(run_or_demos_dir, out_dir, fmt: str, *, annotations_path=None, k_max:
     log(f"[export] {fmt}: {summary['episodes']} episodes, {summary['frames']} frames of "
         f"{summary['tasks']} tasks ({H}x{W} px, {fps} fps) -> {out_dir}")
     return summary
+
+
+def _demos_config_hash(demos_dir: Path):
+    """The demos' config hash from their manifest.json, or None (no readable manifest)."""
+    try:
+        value = json.loads((Path(demos_dir) / "manifest.json").read_text()).get("config_hash")
+    except (OSError, ValueError, AttributeError):
+        return None
+    return value if isinstance(value, str) else None
 
 
 def _info(fmt, episodes, n_tasks, fps, features) -> dict:
@@ -318,13 +426,16 @@ def _export_v21(root: Path, ann, episodes, fps, H, W, k_max, pix_fmt, log) -> di
     # GR00T: language lives in tasks.jsonl; annotation columns hold its row index
     rows = tasks + [p for p in phrases if p not in tasks]
     row_of = {p: i for i, p in enumerate(rows)}
-    video_info, eps_meta, eps_stats, all_cols, all_frames = None, [], [], [], [[], []]
+    video_info, eps_meta, eps_stats, all_cols = None, [], [], []
+    hists = np.zeros((len(IMAGE_KEYS), 3, 256), np.int64)
     first = 0
     for e, ep in enumerate(episodes):
         chunk = e // CHUNKS_SIZE
+        ep_hists = [image_histogram(ep.images[:, c]) for c in range(len(IMAGE_KEYS))]
         for c, key in enumerate(IMAGE_KEYS):
             vpath = root / V21_VIDEO_PATH.format(episode_chunk=chunk, video_key=key, episode_index=e)
             video_info = encode_video(vpath, ep.images[:, c], fps, pix_fmt)
+            hists[c] += ep_hists[c]
         cols = _frame_columns(ep, e, first, task_row[ep.task_id], fps, k_max)
         n = ep.length
         cols[TASK_ANNOTATION] = cols["task_index"].copy()
@@ -338,11 +449,8 @@ def _export_v21(root: Path, ann, episodes, fps, H, W, k_max, pix_fmt, log) -> di
         dpath.parent.mkdir(parents=True, exist_ok=True)
         pq.write_table(table, dpath)
         eps_meta.append({"episode_index": e, "tasks": [ep.task], "length": n})
-        eps_stats.append({"episode_index": e,
-                          "stats": _frame_stats(cols, [ep.images[:, 0], ep.images[:, 1]])})
+        eps_stats.append({"episode_index": e, "stats": _frame_stats(cols, ep_hists, n)})
         all_cols.append(cols)
-        for c in range(2):
-            all_frames[c].append(ep.images[:, c])
         first += n
     features = _features("lerobot-v2.1", H, W, video_info)
     _json(root / "meta/info.json", _info("lerobot-v2.1", episodes, len(rows), fps, features))
@@ -350,7 +458,7 @@ def _export_v21(root: Path, ann, episodes, fps, H, W, k_max, pix_fmt, log) -> di
     _jsonl(root / "meta/episodes.jsonl", eps_meta)
     _jsonl(root / "meta/episodes_stats.jsonl", eps_stats)
     cat = {k: np.concatenate([c[k] for c in all_cols]) for k in all_cols[0]}
-    _json(root / "meta/stats.json", _frame_stats(cat, [np.concatenate(f) for f in all_frames]))
+    _json(root / "meta/stats.json", _frame_stats(cat, hists, first))
     _json(root / "meta/modality.json", _modality())
     return {}
 
@@ -358,26 +466,22 @@ def _export_v21(root: Path, ann, episodes, fps, H, W, k_max, pix_fmt, log) -> di
 def _export_v3(root: Path, ann, episodes, fps, H, W, k_max, pix_fmt, log) -> dict:
     pa, pq = pyarrow_modules()
     tasks, task_row = _task_table(ann)
-    phrases = _stage_rows(episodes)
-    sub_of = {p: i for i, p in enumerate(phrases)}
+    starts = np.concatenate([[0], np.cumsum([ep.length for ep in episodes])[:-1]])
     video_info = None
     for c, key in enumerate(IMAGE_KEYS):  # all episodes, one after another, in one file
         frames = np.concatenate([ep.images[:, c] for ep in episodes])
         video_info = encode_video(root / V3_VIDEO_PATH.format(video_key=key, chunk_index=0, file_index=0),
-                                  frames, fps, pix_fmt)
+                                  frames, fps, pix_fmt, keyframes=starts)
     features = _features("lerobot-v3", H, W, video_info)
     dpath = root / V3_DATA_PATH.format(chunk_index=0, file_index=0)
     dpath.parent.mkdir(parents=True, exist_ok=True)
     writer, first, t0, ep_rows, all_cols = None, 0, 0.0, [], []
+    hists = np.zeros((len(IMAGE_KEYS), 3, 256), np.int64)
     try:
         for e, ep in enumerate(episodes):
             n = ep.length
             cols = _frame_columns(ep, e, first, task_row[ep.task_id], fps, k_max)
-            sub = np.empty(n, np.int64)
-            for s in ep.stages:
-                sub[s.begin:s.end] = sub_of[s.phrase]
-            cols[SUBTASK_INDEX] = sub
-            table = _arrow_table(cols, features)
+            table = _with_language(_arrow_table(cols, features), stage_language_rows(ep.stages, fps))
             if writer is None:
                 writer = pq.ParquetWriter(dpath, table.schema)
             writer.write_table(table)  # one row group per episode, as LeRobot writes them
@@ -388,10 +492,11 @@ def _export_v3(root: Path, ann, episodes, fps, H, W, k_max, pix_fmt, log) -> dic
                 row.update({f"videos/{key}/chunk_index": 0, f"videos/{key}/file_index": 0,
                             f"videos/{key}/from_timestamp": t0, f"videos/{key}/to_timestamp": t0 + n / fps})
             row.update({"meta/episodes/chunk_index": 0, "meta/episodes/file_index": 0})
-            stats = _frame_stats(cols, [ep.images[:, 0], ep.images[:, 1]])
-            for feat, st in stats.items():
-                for name, v in st.items():
-                    row[f"stats/{feat}/{name}"] = np.asarray(v, np.float64).reshape(-1).tolist()
+            ep_hists = [image_histogram(ep.images[:, c]) for c in range(len(IMAGE_KEYS))]
+            hists += np.stack(ep_hists)
+            for feat, st in _frame_stats(cols, ep_hists, n).items():
+                for name, v in st.items():  # image stats stay (3, 1, 1), as LeRobot writes them
+                    row[f"stats/{feat}/{name}"] = v
             ep_rows.append(row)
             all_cols.append(cols)
             first += n
@@ -403,9 +508,7 @@ def _export_v3(root: Path, ann, episodes, fps, H, W, k_max, pix_fmt, log) -> dic
     epath.parent.mkdir(parents=True, exist_ok=True)
     pq.write_table(pa.Table.from_pylist(ep_rows), epath)
     _write_index_table(str(root / "meta/tasks.parquet"), "task", "task_index", tasks)
-    _write_index_table(str(root / "meta/subtasks.parquet"), "subtask", SUBTASK_INDEX, phrases)
     _json(root / "meta/info.json", _info("lerobot-v3", episodes, len(tasks), fps, features))
     cat = {k: np.concatenate([c[k] for c in all_cols]) for k in all_cols[0]}
-    frames = [np.concatenate([ep.images[:, c] for ep in episodes]) for c in range(2)]
-    _json(root / "meta/stats.json", _frame_stats(cat, frames))
+    _json(root / "meta/stats.json", _frame_stats(cat, hists, first))
     return {}

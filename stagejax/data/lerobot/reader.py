@@ -20,9 +20,11 @@ from stagejax.data import annotations as ann_lib
 from stagejax.data import demos as demos_mod
 from stagejax.data.dataset import (ACTION_DIM, STATE_DIM, NormStats, atomic_write_data_json,
                                    demo_path)
-from stagejax.data.lerobot.schema import (CHUNKS_SIZE, EXTRA_META, IMAGE_KEYS, STAGE_ANNOTATION,
-                                          SUBTASK_INDEX, V3_DATA_PATH, V3_VIDEO_PATH,
-                                          V21_DATA_PATH, V21_VIDEO_PATH, pyarrow_modules, pyav)
+from stagejax.data.lerobot.schema import (CHUNKS_SIZE, EXTRA_META, IMAGE_KEYS,
+                                          LANGUAGE_PERSISTENT, STAGE_ANNOTATION, STAGE_CANONICAL,
+                                          SUBTASK_INDEX, SUBTASK_STYLE, SUBTASKS_PATH,
+                                          V3_DATA_PATH, V3_VIDEO_PATH, V21_DATA_PATH,
+                                          V21_VIDEO_PATH, pyarrow_modules, pyav)
 from stagejax.errors import InputError, StagejaxError, UnknownTaskError
 from stagejax.sim import TASKS
 
@@ -306,22 +308,101 @@ def _resize(images: np.ndarray, size: int) -> np.ndarray:
     return np.clip(np.rint(np.asarray(out)), 0, 255).astype(np.uint8)
 
 
-def _stage_phrases_per_frame(src: _Source, table, where) -> list[str]:
+def _frame_times(table, fps, where) -> np.ndarray:
+    """f32[n]: each frame's `timestamp` (frame_index / fps where the column is missing)."""
+    if "timestamp" in table.column_names:
+        return _column(table, "timestamp", where).astype(np.float32)
+    return (np.arange(table.num_rows) / fps).astype(np.float32)
+
+
+def _active_subtasks(table, fps, where) -> list[str] | None:
+    """Each frame's active `subtask` phrase from LeRobot's `language_persistent` column (the
+    row of style "subtask" with the latest timestamp <= the frame's, as LeRobot's
+    active_at(t, style="subtask") picks it), or None when the episode has no subtask rows."""
+    cells = table.column(LANGUAGE_PERSISTENT).to_pylist()
+    times = _frame_times(table, fps, where)
+    resolved: dict[tuple, tuple[np.ndarray, list[str]]] = {}
+    out = []
+    for i, cell in enumerate(cells):
+        rows = tuple((float(r["timestamp"]), str(r["content"])) for r in (cell or [])
+                     if isinstance(r, dict) and r.get("style") == SUBTASK_STYLE
+                     and r.get("timestamp") is not None and r.get("content") is not None)
+        if not rows:
+            if out:
+                raise InputError(f"{where}: frame {i} has no {SUBTASK_STYLE!r} rows in "
+                                 f"{LANGUAGE_PERSISTENT!r}, earlier frames have")
+            continue
+        if rows not in resolved:
+            order = sorted(rows)
+            stamps = np.asarray([t for t, _ in order], np.float32)
+            if len(set(stamps.tolist())) != len(stamps):
+                raise InputError(f"{where}: {LANGUAGE_PERSISTENT!r} has two {SUBTASK_STYLE!r} "
+                                 f"rows at one timestamp (which is active is ambiguous)")
+            resolved[rows] = (stamps, [p for _, p in order])
+        stamps, phrases = resolved[rows]
+        j = int(np.searchsorted(stamps, times[i], side="right")) - 1
+        if j < 0:
+            raise InputError(f"{where}: frame {i} (t = {float(times[i]):.4f} s) is before the first "
+                             f"{SUBTASK_STYLE!r} row of {LANGUAGE_PERSISTENT!r} "
+                             f"(t = {float(stamps[0]):.4f} s): it has no stage")
+        out.append(phrases[j])
+    if not out:
+        return None
+    if len(out) != len(cells):
+        raise InputError(f"{where}: only {len(out)} of {len(cells)} frames have {SUBTASK_STYLE!r} "
+                         f"rows in {LANGUAGE_PERSISTENT!r}")
+    return out
+
+
+def _stage_phrases_per_frame(src: _Source, table, fps, where) -> list[str]:
+    """The stage phrase of every frame, from (in this order) LeRobot's language columns,
+    the older `subtask_index` + meta/subtasks.parquet, or GR00T's stage annotation column."""
     cols = table.column_names
-    if SUBTASK_INDEX in cols and (src.root / "meta/subtasks.parquet").is_file():
-        names = _read_index_table(src.root / "meta/subtasks.parquet", "subtask", SUBTASK_INDEX)
-        idx, what = _column(table, SUBTASK_INDEX, where), "meta/subtasks.parquet"
+    if LANGUAGE_PERSISTENT in cols:
+        phrases = _active_subtasks(table, fps, where)
+        if phrases is not None:
+            return phrases
+    if SUBTASK_INDEX in cols and (src.root / SUBTASKS_PATH).is_file():
+        names = _read_index_table(src.root / SUBTASKS_PATH, "subtask", SUBTASK_INDEX)
+        idx, what = _column(table, SUBTASK_INDEX, where), SUBTASKS_PATH
     elif STAGE_ANNOTATION in cols:
-        names, idx, what = src.tasks, _column(table, STAGE_ANNOTATION, where), "meta/tasks.jsonl"
+        what = "meta/tasks.jsonl" if src.version.startswith("v2") else "meta/tasks.parquet"
+        names, idx = src.tasks, _column(table, STAGE_ANNOTATION, where)
     else:
         raise InputError(f"{where}: no stage annotation: the study needs a per-frame stage phrase, "
-                         f"as a {SUBTASK_INDEX!r} column with meta/subtasks.parquet (LeRobot v3) "
-                         f"or a {STAGE_ANNOTATION!r} column into meta/tasks.jsonl (GR00T v2.1)")
+                         f"as {SUBTASK_STYLE!r} rows of a {LANGUAGE_PERSISTENT!r} column (LeRobot "
+                         f"v3), a {SUBTASK_INDEX!r} column with {SUBTASKS_PATH} (older LeRobot v3) "
+                         f"or a {STAGE_ANNOTATION!r} column into meta/tasks (GR00T v2.1)")
     idx = np.asarray(idx, np.int64)
     if idx.min() < 0 or idx.max() >= len(names) or any(names[i] is None for i in set(idx.tolist())):
         raise InputError(f"{where}: stage index {int(idx.max())} has no phrase in {what} "
                          f"({len(names)} rows)")
     return [names[i] for i in idx]
+
+
+def _canonical_order(extra_phrases, sequences, canonical, where) -> list[str]:
+    """A task's canonical phrases: meta/stagejax.json's when given; else ordered by the
+    `stage_canonical_index` column (which survives LeRobot's edits); phrases neither names
+    follow in order of first appearance."""
+    phrases = list(extra_phrases)
+    if not phrases and canonical:
+        index_of: dict[str, int] = {}
+        for seq, idx in zip(sequences, canonical):
+            for p, c in zip(seq, idx.tolist()):
+                if index_of.setdefault(p, c) != c:
+                    raise InputError(f"{where}: column {STAGE_CANONICAL!r} gives the phrase {p!r} "
+                                     f"two indices ({index_of[p]} and {c})")
+        by_index: dict[int, str] = {}
+        for p, c in index_of.items():
+            if by_index.setdefault(c, p) != p:
+                raise InputError(f"{where}: column {STAGE_CANONICAL!r} gives index {c} to two "
+                                 f"phrases ({by_index[c]!r} and {p!r})")
+        phrases = [by_index[c] for c in sorted(by_index)]
+    for seq in sequences:
+        for p in seq:
+            if p not in phrases:
+                phrases.append(p)
+    return phrases
 
 
 def _libero_task_ids() -> dict[str, int]:
@@ -394,11 +475,13 @@ def _import(src_dir, demos_dir, cfg, *, image_keys=None, log=print) -> dict:
         imgs = [_resize(_episode_images(src, ep, table, k, fps, videos[c], where), res)
                 for c, k in enumerate(keys)]
         rec = per_task.setdefault(tid, {"task": instruction, "images": [], "state": [],
-                                        "action": [], "phrases": []})
+                                        "action": [], "phrases": [], "canonical": []})
         rec["images"].append(np.stack(imgs, axis=1))
         rec["state"].append(_vectors(table, "observation.state", STATE_DIM, where))
         rec["action"].append(_vectors(table, "action", ACTION_DIM, where))
-        rec["phrases"].append(_stage_phrases_per_frame(src, table, where))
+        rec["phrases"].append(_stage_phrases_per_frame(src, table, fps, where))
+        if STAGE_CANONICAL in table.column_names:
+            rec["canonical"].append(_column(table, STAGE_CANONICAL, where).astype(np.int64))
     if unknown:
         log(f"[demos] skipped episodes of {len(unknown)} instruction(s) that are not LIBERO-10 "
             f"tasks: {sorted(unknown)[:3]}")
@@ -418,11 +501,9 @@ def _import(src_dir, demos_dir, cfg, *, image_keys=None, log=print) -> dict:
     ann_in, states, actions, manifest_tasks, summary = {}, [], [], {}, []
     for tid in wanted:
         rec = per_task[tid]
-        phrases = list(extra.get(rec["task"], []))
-        for seq in rec["phrases"]:  # canonical order: meta/stagejax.json, else first appearance
-            for p in seq:
-                if p not in phrases:
-                    phrases.append(p)
+        canonical = rec["canonical"] if len(rec["canonical"]) == len(rec["phrases"]) else []
+        phrases = _canonical_order(extra.get(rec["task"], []), rec["phrases"], canonical,
+                                   f"{src.root} (task {tid})")
         canon = [np.asarray([phrases.index(p) + 1 for p in seq], np.int32) for seq in rec["phrases"]]
         lengths = np.array([len(s) for s in rec["state"]], np.int64)
         demos_mod.atomic_savez(demo_path(demos_dir, tid),

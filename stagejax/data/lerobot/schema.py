@@ -17,7 +17,14 @@ ACTION_NAMES = ("delta_eef_pos_x", "delta_eef_pos_y", "delta_eef_pos_z", "delta_
 STAGE_STATE = "observation.stage_state"
 STAGE_INDEX = "stage_index"
 STAGE_PROGRESS = "stage_progress"
-SUBTASK_INDEX = "subtask_index"  # v3
+STAGE_CANONICAL = "stage_canonical_index"  # one-based index of the frame's phrase in its task's
+# canonical phrases: a column, so that the order survives LeRobot's edits (which drop meta/stagejax.json)
+LANGUAGE_PERSISTENT = "language_persistent"  # v3: LeRobot's (0.6+) per-frame language columns
+LANGUAGE_EVENTS = "language_events"
+SUBTASK_STYLE = "subtask"  # the style of a stage's row; the active one is LeRobot's active_at(t)
+LANGUAGE_ROLE = "assistant"  # the role LeRobot's annotator gives subtask rows
+SUBTASK_INDEX = "subtask_index"  # the older v3 layout (read only): index into meta/subtasks.parquet
+SUBTASKS_PATH = "meta/subtasks.parquet"
 TASK_ANNOTATION = "annotation.human.action.task_description"  # v2.1 (GR00T)
 STAGE_ANNOTATION = "annotation.human.action.stage_description"  # v2.1 (GR00T)
 EXTRA_META = "meta/stagejax.json"
@@ -29,6 +36,14 @@ V21_VIDEO_PATH = "videos/chunk-{episode_chunk:03d}/{video_key}/episode_{episode_
 V3_DATA_PATH = "data/chunk-{chunk_index:03d}/file-{file_index:03d}.parquet"
 V3_VIDEO_PATH = "videos/{video_key}/chunk-{chunk_index:03d}/file-{file_index:03d}.mp4"
 PIX_FMTS = ("yuv444p", "yuv420p")
+# LeRobot's DEFAULT_QUANTILES, written as q01 ... q99 beside min/max/mean/std (pi0.5's QUANTILES
+# normalisation needs q01/q99)
+QUANTILES = (0.01, 0.10, 0.50, 0.90, 0.99)
+VIDEO_GOP = 2  # frames between keyframes (LeRobot's default g), plus one at every episode start
+# The encoder settings per pix_fmt; info.json records them as video.<name>, which LeRobot's edit
+# tools read back when they must re-encode (without them they fall back to crf 30).
+VIDEO_CRF = {"yuv444p": 0, "yuv420p": 18}
+VIDEO_PRESET = "medium"
 EXTRA_HINT = "pip install 'stagejax[lerobot]'"
 
 
