@@ -352,12 +352,16 @@ def main(argv=None) -> int:
         _run(cli + ["export", "--preset", args.preset, "--out", str(args.run), "--format", fmt,
                     "--dest", str(dest)], env, work / f"logs/export-{fmt}.log")
         info = json.loads((dest / "meta/info.json").read_text())
-        here = [str(p) for p in (args.run.resolve(), Path.home(), work)]
-        leaks = [f"{f.relative_to(dest)}: {h}" for f in sorted((dest / "meta").rglob("*.json*"))
-                 for h in here if h in f.read_text()]
-        _need(not leaks, f"paths of this machine in the dataset: {leaks}")
         return {"codebase_version": info["codebase_version"], "episodes": info["total_episodes"],
-                "frames": info["total_frames"], "paths_of_this_machine_in_meta": 0}
+                "frames": info["total_frames"]}
+
+    def no_machine_paths():
+        here = [str(p) for p in (args.run.resolve(), Path.home(), work)]
+        leaks = [f"{name}/{f.relative_to(ds_dirs[name])}: {h}" for name in ("v3", "v2.1")
+                 for f in sorted((ds_dirs[name] / "meta").rglob("*.json*"))
+                 for h in here if h in f.read_text()]
+        _need(not leaks, f"paths of this machine in the datasets: {leaks}")
+        return {"files_checked": "meta/*.json*", "paths_searched": len(here), "found": 0}
 
     def load(name, export_ref=None):
         def fn():
@@ -409,6 +413,7 @@ def main(argv=None) -> int:
     step("export lerobot-v3 (stagejax.run export)", lambda: export("lerobot-v3", ds_dirs["v3"]))
     step("export lerobot-v2.1 (stagejax.run export)", lambda: export("lerobot-v2.1", ds_dirs["v2.1"]))
     e3, e21 = "export lerobot-v3 (stagejax.run export)", "export lerobot-v2.1 (stagejax.run export)"
+    step("no path of this machine in the exports' meta", no_machine_paths, needs=[e3, e21])
     step("load v3 (LeRobotDataset, video_backend=pyav)", load("v3"), needs=[e3])
     step("encoder settings lerobot reads from info.json", lambda: check_encoder_info(v3()), needs=[e3])
     step("QUANTILES normalisation (pi0.5) from stats.json",
