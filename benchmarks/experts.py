@@ -5,8 +5,7 @@
 Runs every requested task through one compiled, batched rollout (task id traced) at the
 preset's expert pace (`data.expert_*`), prints a table and writes
 benchmarks/results/experts.json: per task and set the success, the mean and longest demo
-length (steps until the expert is done) and the longest first stage (what
-`rollout.source_check_steps` must cover). `--trace` also prints, for failed episodes, the phase
+length (steps until the expert is done) and the longest first stage. `--trace` also prints, for failed episodes, the phase
 sequence, which is how the plans were tuned.
 """
 
@@ -94,7 +93,7 @@ def main(argv=None):
     ok = np.asarray(r.ever_success)
     final_ok = np.asarray(r.success)[np.arange(B), np.minimum(np.asarray(r.length), steps) - 1]
     length = np.asarray(r.length)
-    # steps of the first (fine) stage: the expert's first sub-task, the source check's unit
+    # steps of the first (fine) stage: the expert's first sub-task
     stage1 = (np.asarray(r.stage) == 1).sum(1)
     rows = []
     print(f"{'task':>4} {'sampled':>8} {'libero':>7} {'final_s':>8} {'final_l':>8} {'len_s':>6} {'len_l':>6} "

@@ -2,7 +2,7 @@
 reference run (`direct` then `continuation`):
 
 - kills: SIGKILL the run's process group inside each kind of step in turn (demos, corpus,
-  pretrain, source check, progress, fine-tunes, evaluations, each arrangement's CSV assembly:
+  pretrain, progress, source check, fine-tunes, evaluations, each arrangement's CSV assembly:
   `KILL_TARGETS`), a seeded random fraction of the step's reference wall after it starts,
   and resume with the same command each time; a kill is survived when the final
   `episodes.csv` of both arrangements is byte-identical to the reference and no step that had
@@ -110,12 +110,12 @@ def _phase(log_text: str) -> str:
 
 
 # Where the kills land: one point in each kind of step of the run, in its order (the issue's
-# list: demos, corpus, pretrain, the source check, progress, fine-tunes, evaluations, the CSV
+# list: demos, corpus, pretrain, progress, the source check, fine-tunes, evaluations, the CSV
 # assembly and table of each arrangement). A target is a log line that starts the step; the
 # kill comes a seeded random fraction of the step's reference wall time after it, so it
 # lands inside the step's work (the assembly: at once, it takes milliseconds).
 KILL_TARGETS = (
-    "demos", "corpus", "pretrain", "source check", "progress",
+    "demos", "corpus", "pretrain", "progress", "source check",
     "direct/101/original/train", "direct/101/original/eval", "direct/202/taskctx/train",
     "assemble direct", "continuation/101/original/train", "continuation/202/stage_state/eval",
     "assemble continuation",

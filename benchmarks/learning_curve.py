@@ -84,7 +84,8 @@ def main(argv=None) -> int:
                    metavar="SECTION.FIELD=VALUE", help="override for every recipe")
     p.add_argument("--json", type=Path, default=None)
     p.add_argument("--no-source-check", action="store_true",
-                   help="skip the source checkpoint's own sub-task check")
+                   help="skip the source check (step 0 with every interface; it trains the "
+                        "progress model, which drives its pointer)")
     p.add_argument("--eval-batch", type=int, default=0,
                    help="checkpoints evaluated together in one vmapped batch (0: all of a "
                         "recipe); results are saved after each batch")
@@ -126,12 +127,10 @@ def main(argv=None) -> int:
     source = shared.pretrain()
     result["shared_wall_s"] = round(time.perf_counter() - t0, 1)
     save()
-    if not args.no_source_check:  # the source's own sub-task success (issue 15, item 2)
+    if not args.no_source_check:  # step 0 of the direct fine-tune, every interface (issue 31)
         t0 = time.perf_counter()
         quality = source_quality.load(shared.source_quality() / source_quality.FILE)
-        result["source_quality"] = {"mean_success": quality["mean_success"],
-                                    "per_task": {t: v["success_rate"]
-                                                 for t, v in quality["per_task"].items()},
+        result["source_quality"] = {"results": quality["results"],
                                     "episodes_per_task": quality["episodes_per_task"],
                                     "max_steps": quality["max_steps"],
                                     "wall_s": round(time.perf_counter() - t0, 1)}

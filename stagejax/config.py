@@ -209,11 +209,11 @@ class RolloutConfig:
     # "oracle" (the simulator's stage predicates, rollout/oracle.py: same min_stage_frames and
     # progress_stride). Learned runs also record the oracle's stage beside each request.
     pointer: str = "learned"
-    # The source checkpoint's own check (experiment/source_quality.py): the first sub-task of
-    # each task from LIBERO's first states, prompted in the corpus's words, this many
-    # episodes a task and control steps an episode (the experts' first sub-task takes < 120).
-    source_check_episodes: int = 10
-    source_check_steps: int = 160
+    # The source check (experiment/source_quality.py): the source checkpoint as the direct
+    # fine-tune's step 0, every interface, whole task and first subgoal, with this run's
+    # evaluation settings from LIBERO's first this-many states of each task (0: skipped).
+    # The cells' batch is padded to n_envs, so up to n_envs / len(tasks) costs one batch.
+    source_check_episodes: int = 50
 
     def __post_init__(self):
         if self.eval_group not in EVAL_GROUPS:
@@ -287,9 +287,9 @@ def _cpu() -> StudyConfig:
             continuation_steps=240, log_every=50,
         ),
         # Both tasks' episodes side by side in one vmapped lane group of 10. The source
-        # check is skipped (0 episodes): its own compile would cost minutes of the budget.
+        # check runs the cells' program on the same 10 episodes (one batch per interface).
         rollout=RolloutConfig(episodes_per_task=5, n_envs=10, lanes=10, tasks=(2, 5),
-                              source_check_episodes=0),
+                              source_check_episodes=5),
     )
 
 
@@ -306,7 +306,7 @@ def _smoke() -> StudyConfig:
         train=TrainConfig(batch_size=8, pretrain_steps=6, progress_steps=4, direct_steps=4,
                           continuation_steps=2, seeds=(101, 202), log_every=2),
         rollout=RolloutConfig(episodes_per_task=2, n_envs=4, max_steps=48, tasks=(0, 2), lanes=1,
-                              source_check_episodes=1, source_check_steps=48),
+                              source_check_episodes=2),
     )
 
 
@@ -354,8 +354,14 @@ def config_hash(cfg) -> str:
     return hashlib.sha256(blob).hexdigest()[:12]
 
 
+# Fields that older code wrote and this code no longer has: dropped when a config is read,
+# so that the checkpoints and run folders written before their removal still load.
+RETIRED_FIELDS = {"rollout": ("source_check_steps",)}  # the old sub-task check's budget
+
+
 def from_dict(d: dict) -> StudyConfig:
-    """Inverse of `to_dict` for a whole StudyConfig (tuples restored)."""
+    """Inverse of `to_dict` for a whole StudyConfig (tuples restored; `RETIRED_FIELDS`
+    dropped)."""
     sections = {
         "sim": SimConfig, "camera": CameraConfig, "data": DataConfig,
         "model": ModelConfig, "train": TrainConfig, "rollout": RolloutConfig,
@@ -365,6 +371,8 @@ def from_dict(d: dict) -> StudyConfig:
         if key in sections:
             cls = sections[key]
             names = {f.name for f in dataclasses.fields(cls)}
+            if isinstance(value, dict):
+                value = {k: v for k, v in value.items() if k not in RETIRED_FIELDS.get(key, ())}
             unknown = set(value) - names
             if unknown:
                 raise ConfigError(f"config section {key!r} has unknown field(s) {sorted(unknown)}")

@@ -260,6 +260,8 @@ def grouped_runner(tmp_path, monkeypatch):
     monkeypatch.setattr(Runner, "finetune",
                         lambda self, a, s, i: (self.folder(a, s, i, "ckpt"), None))
     monkeypatch.setattr(Runner, "progress_model", lambda self: self.folder("progress"))
+    # the source check (an evaluation too, run before the cells) has its own tests
+    monkeypatch.setattr(Runner, "source_quality", lambda self: self.folder("source_quality"))
     cfg = _with_group(C.get_preset("smoke"), "seed")
 
     def make(**kw):

@@ -100,6 +100,25 @@ def test_goal_terms_are_those_of_the_success_step_or_of_the_last_step():
     assert plain.goal_terms.tolist() == [[True], [False]]
 
 
+def test_goal_terms_ever_count_executed_steps_only():
+    """Task 1 at full speed (x = 0.1 t, never successful), four terms: x >= 100 (never),
+    x <= 0.65 (held until t = 6, not at the end of 40 steps), x <= 0.05 (only before the
+    first executed step: at reset and in the wait steps) and x >= 0.7 (from t = 7, which a
+    5-step episode reaches only if the steps past max_steps of its last chunk counted)."""
+    env = _toy_env()._replace(goal_terms=lambda s: jnp.stack(
+        [s["x"] >= 100.0, s["x"] <= 0.65 + 1e-6, s["x"] <= 0.05, s["x"] >= 0.7 - 1e-6]))
+    agent = _toy_agent(lambda obs, k: jnp.float32(0.0))
+    got = {}
+    for max_steps in (5, 40):
+        spec = loop.LoopSpec(max_steps=max_steps, wait_steps=3, k_max=6)
+        fn = jax.jit(lambda t, i, k: loop.run_batch(env, agent, spec, jnp.array([3, 3]), t, i, k))
+        got[max_steps] = jax.tree_util.tree_map(
+            np.asarray, fn(jnp.array([1], jnp.int32), jnp.zeros(1, jnp.float32), _keys(1)))
+    assert got[5].goal_terms_ever.tolist() == [[False, True, False, False]]
+    assert got[40].goal_terms_ever.tolist() == [[False, True, False, True]]
+    assert got[40].goal_terms.tolist() == [[False, False, False, True]]  # the end only
+
+
 def test_wait_steps_hold_still_with_gripper_open_and_do_not_count():
     spec = loop.LoopSpec(max_steps=16, wait_steps=10, k_max=6, record_frames=True)
     # The progress model here reports the gripper command seen in its first observation,

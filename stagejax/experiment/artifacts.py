@@ -131,13 +131,13 @@ _SHARED_SPECS = {
     "eval": {"sim": None, "camera": None, "model": None,
              # eval_group enters as the group's members (step_key), as train.group does
              "rollout": [f.name for f in dataclasses.fields(config_mod.RolloutConfig)
-                         if f.name not in ("n_envs", "eval_group", "source_check_episodes",
-                                           "source_check_steps")]},
-    "source_quality": {"sim": None, "camera": None, "model": None,
-                       "data": ["tasks", "horizon"],
-                       "rollout": ["action_stride", "progress_stride", "min_stage_frames",
-                                   "rollout_seed", "lanes", "source_check_episodes",
-                                   "source_check_steps", "tasks", "max_steps"]},
+                         if f.name not in ("n_envs", "eval_group", "source_check_episodes")]},
+    # the cells' evaluation settings at the check's own episodes, always the learned pointer
+    # (source_quality.check_config); its programs enter as a group does (step_key)
+    "source_quality": {"sim": None, "camera": None, "model": None, "interfaces": None,
+                       "rollout": [f.name for f in dataclasses.fields(config_mod.RolloutConfig)
+                                   if f.name not in ("n_envs", "eval_group", "pointer",
+                                                     "episodes_per_task")]},
 }
 
 
@@ -185,11 +185,6 @@ def step_key(cfg: StudyConfig, step: str, *, arrangement: str | None = None,
         # The format names the code's version of the artifact, so a folder made by older
         # code (another keep rule, other prompts) is rebuilt, not silently reused.
         return artifact_key(cfg, SPECS[step], format=fmt[step])
-    if step == "source_quality":
-        # step 0 reads the demos' norm stats too
-        return artifact_key(cfg, SPECS[step], {"pretrain": hash_key(key("pretrain")),
-                                               "demos": hash_key(key("demos"))},
-                            format=fmt["source_quality"])
     if step == "pretrain":
         return artifact_key(cfg, SPECS[step], {"corpus": hash_key(key("corpus"))},
                             format=fmt["checkpoint"])
@@ -201,6 +196,15 @@ def step_key(cfg: StudyConfig, step: str, *, arrangement: str | None = None,
     up["pretrain"] = hash_key(key("pretrain"))
     if step == "progress":
         return artifact_key(cfg, SPECS[step], up, format=fmt["checkpoint"])
+    if step == "source_quality":
+        # the source, the demos' norm stats and prompts (demos, their source, a user's
+        # annotation: `up`), the progress model that drives the pointer; the programs as a
+        # group's members (float rounding differs with the vmapped width)
+        up["progress"] = hash_key(key("progress"))
+        programs = source_quality.check_programs(cfg)
+        more = {"programs": [list(m) for m in programs]} if any(len(m) > 1 for m in programs) \
+            else {}
+        return artifact_key(cfg, SPECS[step], up, format=fmt["source_quality"], **more)
     if step in ARRANGEMENTS:
         init = ARRANGEMENTS[step].init  # another arrangement's cell of the seed: its hash
         if init is not None:

@@ -1,7 +1,9 @@
 """The study's arrangements as resumable steps over cached artifacts.
 
 `Runner(cfg, opts).run_arrangement(name)` makes, where missing: the demos, the pretraining
-corpus and the source checkpoint, the shared progress model, then for every cell (seed,
+corpus and the source checkpoint, the shared progress model, the source check (step 0 of the
+direct fine-tune with every interface, whose pointer the progress model drives), then for
+every cell (seed,
 interface) of the arrangement (`experiment.arrangements`: where each fine-tune starts, its
 step budget, its interfaces) a checkpoint and its evaluation. `train.group_size` /
 `train.eval_group_size` cap the vmapped groups (`groups.split_group`). Each (seed, interface)
@@ -218,11 +220,14 @@ class Runner:
         return folder
 
     def source_quality(self) -> Path:
-        """OUT/pretrain/quality: the source checkpoint on its own first sub-tasks."""
-        corpus_dir, source = self.corpus(), self.pretrain()
+        """OUT/pretrain/quality: the source checkpoint as the direct fine-tune's step 0, with
+        every interface (`experiment.source_quality`); after the progress model, which drives
+        the pointer."""
+        source, progress_ckpt = self.pretrain(), self.progress_model()
 
         def build(tmp):
-            return jobs.check_source(self._sources(), source, corpus_dir, tmp, log=self.log)
+            return jobs.check_source(self._sources(), source, progress_ckpt, tmp, log=self.log,
+                                     devices=self.opts.devices)
 
         folder, _ = self._step("source check", self.folder("source_quality"),
                                self.key("source_quality"), build)
@@ -385,14 +390,15 @@ class Runner:
         per_cell = 1 if self.opts.only else 2
         prog = Progress(arrangement, total=len(cells) * per_cell, stream=self.stream)
         prog.line(f"{len(cells)} (seed, interface) cells, preset {self.cfg.name}, out {self.out}")
-        # Shared prerequisites first, so the ETA counts only per-cell work.
+        # Shared prerequisites first, so the ETA counts only per-cell work. The source check
+        # is an evaluation (the progress model drives its pointer), so it comes with them.
         if self.opts.only != "eval":
             self.demos()
             self.pretrain()
-            if self.cfg.rollout.source_check_episodes > 0:
-                self.source_quality()
         if self.opts.only != "train":
             self.progress_model()
+            if self.cfg.rollout.source_check_episodes > 0:
+                self.source_quality()
         for seed, interface in cells:
             label = config_mod.INTERFACE_LABELS[interface]
             if self.opts.only != "eval":

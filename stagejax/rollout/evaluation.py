@@ -110,10 +110,15 @@ class EpisodeRecords:
     true_stage: np.ndarray | None = None
     true_advance_steps: np.ndarray | None = None  # i32[N, K_MAX - 1] the oracle's, -1 padded
     pointer: str = "learned"  # the pointer that conditioned the interfaces: learned | oracle
+    # bool[N, G] each goal term held after some executed control step (the order and padding
+    # of `goal_terms`); None (records made before it) becomes bool[N, 0]: not recorded.
+    goal_terms_ever: np.ndarray | None = None
 
     def __post_init__(self):
         if self.goal_terms is None:
             object.__setattr__(self, "goal_terms", np.ones((len(self), 0), bool))
+        if self.goal_terms_ever is None:
+            object.__setattr__(self, "goal_terms_ever", np.ones((len(self), 0), bool))
         if self.true_stage is None:
             object.__setattr__(self, "true_stage", np.full(np.shape(self.stage), -1, np.int32))
         if self.true_advance_steps is None:
@@ -537,6 +542,7 @@ def _records(task_ids, eps, res, code: int, cfg) -> EpisodeRecords:
         advance_steps=res.advance_steps.astype(np.int32), progress=res.progress,
         stage=res.stage.astype(np.int32), interface=code,
         rollout_seed=int(cfg.rollout.rollout_seed), goal_terms=res.goal_terms.astype(bool),
+        goal_terms_ever=res.goal_terms_ever.astype(bool),
         true_stage=res.true_stage.astype(np.int32),
         true_advance_steps=res.true_advance_steps.astype(np.int32),
         pointer=cfg.rollout.pointer)

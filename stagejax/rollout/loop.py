@@ -20,7 +20,9 @@ the pointer diagnostics) and never reaches the policy; with "oracle" it *is* the
 interfaces see, and the progress model is not run.
 
 The goal's terms (LIBERO's `In(...)`, `On(...)`, ...) are carried too: at the end of an
-episode they are those of its success step, or of its last step for a failure.
+episode they are those of its success step, or of its last step for a failure; beside them,
+whether each term held after some executed control step (`goal_terms_ever`: a subgoal done
+and later undone still counts, as the source check's first-subgoal success needs).
 
 Progress never reaches the policy: `act` sees only the pointer. The pointer used at t + s is
 the one updated from o_t (the study's pipeline: progress runs while the chunk executes).
@@ -123,6 +125,7 @@ class EpisodeCarry:
     success: jax.Array  # bool[]
     steps: jax.Array  # i32[] control steps used (the success step, or t at the end)
     goal_terms: jax.Array  # bool[G] goal terms after the last executed step
+    goal_terms_ever: jax.Array  # bool[G] each term held after some executed step
     advance_steps: jax.Array  # i32[k_max - 1] t of each pointer advance, -1 padded
     num_advances: jax.Array  # i32[]
     true_k: jax.Array  # i32[] the oracle's pointer (equals k when it is the pointer)
@@ -142,6 +145,7 @@ class EpisodeResult:
     final_stage: jax.Array  # i32[]
     num_stages: jax.Array  # i32[] K_tau
     goal_terms: jax.Array  # bool[G] terms at the success step, or at the last step
+    goal_terms_ever: jax.Array  # bool[G] each term held after some executed control step
     advance_steps: jax.Array  # i32[k_max - 1]
     progress: jax.Array  # f32[num_requests] p_hat per request (nan where not queried/done)
     stage: jax.Array  # i32[num_requests] pointer that conditioned each request
@@ -176,10 +180,11 @@ def run_episode(env: EnvFns, agent: AgentFns, spec: LoopSpec, num_stages, task_i
     if spec.wait_steps:
         state, _ = jax.lax.scan(lambda s, _: (env.step(s, wait_action), None), state, None,
                                 length=spec.wait_steps)
+    first_terms = _goal(env, state)[1]  # replaced at the first step (max_steps >= 1)
     carry = EpisodeCarry(
         env=state, k=jnp.int32(1), frames_in_stage=jnp.int32(0), t=jnp.int32(0),
         done=jnp.bool_(False), success=jnp.bool_(False), steps=jnp.int32(0),
-        goal_terms=_goal(env, state)[1],  # replaced at the first step (max_steps >= 1)
+        goal_terms=first_terms, goal_terms_ever=jnp.zeros_like(first_terms),
         advance_steps=jnp.full((spec.k_max - 1,), -1, jnp.int32), num_advances=jnp.int32(0),
         true_k=jnp.int32(1), true_frames=jnp.int32(0),
         true_advance_steps=jnp.full((spec.k_max - 1,), -1, jnp.int32),
@@ -199,6 +204,7 @@ def run_episode(env: EnvFns, agent: AgentFns, spec: LoopSpec, num_stages, task_i
             success=c.success | reached,
             steps=jnp.where(active, c.t + 1, c.steps),
             goal_terms=jnp.where(active, terms, c.goal_terms),
+            goal_terms_ever=c.goal_terms_ever | (active & terms),
             advance_steps=c.advance_steps, num_advances=c.num_advances,
             true_k=c.true_k, true_frames=c.true_frames + active.astype(jnp.int32),
             true_advance_steps=c.true_advance_steps, true_num_advances=c.true_num_advances,
@@ -238,6 +244,7 @@ def run_episode(env: EnvFns, agent: AgentFns, spec: LoopSpec, num_stages, task_i
             k=jnp.where(advanced, new_k, c.k),
             frames_in_stage=jnp.where(advanced, new_frames, c.frames_in_stage),
             t=c.t, done=c.done, success=c.success, steps=c.steps, goal_terms=c.goal_terms,
+            goal_terms_ever=c.goal_terms_ever,
             advance_steps=jnp.where(
                 advanced, c.advance_steps.at[c.num_advances].set(c.t, mode="drop"),
                 c.advance_steps),
@@ -262,7 +269,8 @@ def run_episode(env: EnvFns, agent: AgentFns, spec: LoopSpec, num_stages, task_i
         request, carry, jnp.arange(spec.num_requests, dtype=jnp.int32))
     return EpisodeResult(
         success=final.success, steps=final.steps, final_stage=final.k, num_stages=k_tau,
-        goal_terms=final.goal_terms, advance_steps=final.advance_steps, progress=p_trace,
+        goal_terms=final.goal_terms, goal_terms_ever=final.goal_terms_ever,
+        advance_steps=final.advance_steps, progress=p_trace,
         stage=k_trace, true_stage=true_trace, true_advance_steps=final.true_advance_steps,
         frames=frames)
 

@@ -8,6 +8,7 @@ from pathlib import Path
 
 from stagejax.config import INTERFACE_LABELS
 from stagejax.errors import InputError
+from stagejax.experiment import arrangements
 from stagejax.experiment.report.figures import arrangement_figures, write_summary_figures
 from stagejax.experiment.report.loading import (Results, annotation_note, load_rows,
                                                 preset_name, preset_note, section_names,
@@ -73,9 +74,12 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
              *([f"{preset}\n\n"] if preset else []),
              *([f"{target}\n\n"] if target else []),
              *([f"{ann_note}\n\n"] if ann_note else []), table_markdown(res)]
-    quality = source_quality_md(d.parent)
+    # step 0 of an arrangement whose fine-tunes start at the source (direct, matched)
+    starts_at_source = arrangement in section_names() and \
+        arrangements.get(arrangement).init is arrangements.SOURCE
+    quality = source_quality_md(d.parent) if starts_at_source else ""
     if quality:
-        parts += ["\n## Source checkpoint\n\n", quality]
+        parts += ["\n## Step 0: the source checkpoint\n\n", quality]
     if arrangement in PUBLISHED:
         parts += ["\n## The study's published table\n\n", published_table(arrangement)]
     if diffs:  # (none with one interface, e.g. the matched arrangement's Original)

@@ -110,10 +110,11 @@ def learning_target_note(res: Results, preset: str | None = "paper") -> str:
                "level say little."))
 
 
-def source_quality_md(run_dir) -> str:
-    """The source checkpoint's own check (OUT/pretrain/quality), '' when absent."""
+def source_quality_md(run_dir, *, per_task: bool = True) -> str:
+    """The source check's "Step 0" table (OUT/pretrain/quality/source_quality.json: every
+    interface, whole task and first subgoal; with `per_task`, per task too), '' when absent."""
     result = source_quality.load(Path(run_dir) / "pretrain" / "quality" / source_quality.FILE)
-    return source_quality.markdown(result) if result else ""
+    return source_quality.markdown(result, per_task=per_task) if result else ""
 
 
 def published_table(arrangement: str) -> str:
