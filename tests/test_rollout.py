@@ -71,6 +71,16 @@ def test_success_ends_episode_at_first_goal_step_and_masks_the_rest():
     np.testing.assert_allclose(x[0, 6:], x[0, 5])
 
 
+def _run_with_terms(env, task_ids, max_steps):
+    """The toy agent at full speed on `env` (one with goal terms) from x = 0, 3 wait steps."""
+    agent = _toy_agent(lambda obs, k: jnp.float32(0.0))
+    spec = loop.LoopSpec(max_steps=max_steps, wait_steps=3, k_max=6)
+    fn = jax.jit(lambda t, i, k: loop.run_batch(env, agent, spec, jnp.array([3, 3]), t, i, k))
+    n = len(task_ids)
+    return jax.tree_util.tree_map(
+        np.asarray, fn(jnp.array(task_ids, jnp.int32), jnp.zeros(n, jnp.float32), _keys(n)))
+
+
 def test_goal_terms_are_those_of_the_success_step_or_of_the_last_step():
     """Two terms, x >= LOW[task] and x <= 0.65, at full speed (x = 0.1 t). Task 0 reaches
     both at t = 6 (x = 0.6) and would leave the window at t = 7, so only a loop that keeps
@@ -83,20 +93,14 @@ def test_goal_terms_are_those_of_the_success_step_or_of_the_last_step():
         return jnp.stack([s["x"] >= low[s["task"]] - 1e-6, s["x"] <= 0.65 + 1e-6])
 
     env = base._replace(success=lambda s: jnp.bool_(False), goal_terms=terms)  # success unused
-    agent = _toy_agent(lambda obs, k: jnp.float32(0.0))
-    got = {}
-    for max_steps in (5, 40):
-        spec = loop.LoopSpec(max_steps=max_steps, wait_steps=3, k_max=6)
-        fn = jax.jit(lambda t, i, k: loop.run_batch(env, agent, spec, jnp.array([3, 3]), t, i, k))
-        got[max_steps] = jax.tree_util.tree_map(
-            np.asarray, fn(jnp.array([0, 1], jnp.int32), jnp.zeros(2, jnp.float32), _keys(2)))
+    got = {m: _run_with_terms(env, [0, 1], m) for m in (5, 40)}
     r = got[40]
     assert r.success.tolist() == [True, False] and r.steps.tolist() == [6, 40]
     assert r.goal_terms.tolist() == [[True, True], [False, False]]
     assert got[5].goal_terms.tolist() == [[False, True], [False, True]]
     assert got[5].success.tolist() == [False, False]
     # Without goal_terms the one recorded term is success itself.
-    plain = _run(spec, [0, 1], [0.0, 0.0], _keys(2))
+    plain = _run(loop.LoopSpec(max_steps=40, wait_steps=3, k_max=6), [0, 1], [0.0, 0.0], _keys(2))
     assert plain.goal_terms.tolist() == [[True], [False]]
 
 
@@ -107,13 +111,7 @@ def test_goal_terms_ever_count_executed_steps_only():
     5-step episode reaches only if the steps past max_steps of its last chunk counted)."""
     env = _toy_env()._replace(goal_terms=lambda s: jnp.stack(
         [s["x"] >= 100.0, s["x"] <= 0.65 + 1e-6, s["x"] <= 0.05, s["x"] >= 0.7 - 1e-6]))
-    agent = _toy_agent(lambda obs, k: jnp.float32(0.0))
-    got = {}
-    for max_steps in (5, 40):
-        spec = loop.LoopSpec(max_steps=max_steps, wait_steps=3, k_max=6)
-        fn = jax.jit(lambda t, i, k: loop.run_batch(env, agent, spec, jnp.array([3, 3]), t, i, k))
-        got[max_steps] = jax.tree_util.tree_map(
-            np.asarray, fn(jnp.array([1], jnp.int32), jnp.zeros(1, jnp.float32), _keys(1)))
+    got = {m: _run_with_terms(env, [1], m) for m in (5, 40)}
     assert got[5].goal_terms_ever.tolist() == [[False, True, False, False]]
     assert got[40].goal_terms_ever.tolist() == [[False, True, False, True]]
     assert got[40].goal_terms.tolist() == [[False, False, False, True]]  # the end only

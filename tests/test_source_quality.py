@@ -378,3 +378,77 @@ def test_arrangement_order_puts_the_check_between_progress_and_the_cells(tmp_pat
     off = C.override(cfg, ["rollout.source_check_episodes=0"])
     Runner(off, RunOptions(out=tmp_path, report=False), stream=devnull).run_arrangement("direct")
     assert "check" not in calls
+
+
+# ----------------------------------------------------------------------------- the job
+
+
+def _records(code, whole, first):
+    """Records of tasks 2 and 5, one episode each: `whole` / `first` per episode (task 2's
+    first subgoal is term 0, task 5's term 0 too)."""
+    from stagejax.rollout.evaluation import EpisodeRecords
+
+    n = len(whole)
+    ever = np.ones((n, 3), bool)
+    ever[:, 0] = first
+    return EpisodeRecords(
+        task_id=np.array([2, 5][:n], np.int32), episode=np.zeros(n, np.int32),
+        init_state=np.zeros(n, np.int32), success=np.asarray(whole, bool),
+        steps=np.full(n, 9, np.int32), final_stage=np.ones(n, np.int32),
+        num_stages=np.full(n, 3, np.int32), advance_steps=np.full((n, 5), -1, np.int32),
+        progress=np.zeros((n, 2), np.float32), stage=np.ones((n, 2), np.int32), interface=code,
+        rollout_seed=7001, goal_terms_ever=ever)
+
+
+@pytest.mark.parametrize("group", ["cell", "all"])
+def test_job_runs_each_program_once_and_logs_a_line_per_interface(tmp_path, monkeypatch, group):
+    from stagejax import rollout
+    from stagejax.experiment.jobs import source_check
+    from stagejax.model.interfaces import interface_code
+
+    cfg = C.override(C.get_preset("cpu"), [f"rollout.eval_group={group}",
+                                           "rollout.source_check_episodes=1"])
+    calls = []
+
+    def evaluate(scene, agent, ecfg, tasks, episodes, **kw):
+        calls.append((agent.interface, episodes, ecfg.rollout.pointer))
+        first = [True, agent.interface == "stage_state"]
+        return _records(interface_code(agent.interface), [agent.interface == "taskctx", False],
+                        first)
+
+    def evaluate_many(scene, agent, ecfg, tasks, episodes, **kw):
+        calls.append((tuple(agent.interface), episodes, ecfg.rollout.pointer))
+        # a duplicate member (the second seed's) must not overwrite the first one's records
+        return [_records(interface_code(i), [j < 3, False], [j < 3, False])
+                for j, i in enumerate(agent.interface)]
+
+    class Inputs:
+        params, progress_params, prompts, norm_stats = {"w": np.zeros(2)}, {}, None, None
+
+        def agent(self, interface):
+            return rollout.Agent({}, {}, interface, None, None)
+
+    monkeypatch.setattr(rollout, "evaluate", evaluate)
+    monkeypatch.setattr(rollout, "evaluate_many", evaluate_many)
+    monkeypatch.setattr(source_check, "run_inputs", lambda src, s, p: Inputs())
+    lines = []
+    src = jobs.Sources(cfg, tmp_path / "demos")
+    monkeypatch.setattr(jobs.Sources, "scene", lambda self: "scene")
+    info = source_check.check_source(src, tmp_path / "src", tmp_path / "prog", tmp_path,
+                                     log=lines.append)
+    res = source_quality.load(tmp_path / source_quality.FILE)
+    o, t, s = C.INTERFACES
+    if group == "cell":
+        assert calls == [(o, 1, "learned"), (t, 1, "learned"), (s, 1, "learned")]
+        assert res["results"][t]["whole_task"] == {"successes": 1, "episodes": 2}
+        assert res["results"][s]["first_subgoal"] == {"successes": 2, "episodes": 2}
+        assert res["results"][o]["per_task"]["5"] == {"episodes": 1, "whole_task": 0,
+                                                       "first_subgoal": 0}
+    else:  # the cells' one program of 3 seeds x 3 interfaces, run once
+        assert calls == [((o, t, s) * 3, 1, "learned")]
+        assert [res["results"][i]["whole_task"]["successes"] for i in (o, t, s)] == [1, 1, 1]
+    assert info["programs"] == [list(m) for m in source_quality.check_programs(cfg)]
+    per_interface = [x for x in lines if x.startswith("[source check]")]
+    assert len(per_interface) == 3 and "1/3 step 0, Original: whole task" in per_interface[0]
+    assert "| Interface | Whole task | First subgoal |" in lines[-1]
+    assert (tmp_path / source_quality.MARKDOWN).read_text() == source_quality.markdown(res)

@@ -166,9 +166,9 @@ def markdown(res: dict, *, per_task: bool = True) -> str:
     lines = [f"Step 0 of the direct fine-tune: the source checkpoint's weights with each "
              f"interface's inputs (the study's prompts under the source's tokenizer, the demos' "
              f"norm stats, the {res['pointer']} pointer from the shared progress model), from "
-             f"LIBERO's first {res['episodes_per_task']} states of each of tasks "
-             f"{', '.join(str(t) for t in tasks)}, {res['max_steps']} control steps, rollout "
-             f"seed {res['rollout_seed']} (preset `{res['preset']}`). Whole task: LIBERO's "
+             f"LIBERO's first {res['episodes_per_task']} states of each task (tasks "
+             f"{', '.join(str(t) for t in tasks)}), at most {res['max_steps']} control steps, "
+             f"rollout seed {res['rollout_seed']} (preset `{res['preset']}`). Whole task: LIBERO's "
              f"goal. First subgoal: the goal term of the task's first subgoal held after some "
              f"control step ({firsts}).", "",
              "| Interface | Whole task | First subgoal |", "|---|---:|---:|"]

@@ -31,8 +31,9 @@ def check_source(src: Sources, source: Path, progress_ckpt: Path, dest: Path, *,
     wanted = source_quality.check_interfaces(cfg)
     programs = source_quality.check_programs(cfg)
     kwargs = {"n_envs": cfg.rollout.n_envs, "devices": select_devices(devices), "log": log}
-    per_interface, t0 = {}, time.perf_counter()
+    per_interface, t0, seconds = {}, time.perf_counter(), []
     for j, members in enumerate(programs):
+        t_program = time.perf_counter()
         if len(members) == 1:
             recs = [rollout.evaluate(scene, inputs.agent(members[0]), cfg, cfg.rollout.tasks,
                                      cfg.rollout.episodes_per_task,
@@ -45,8 +46,10 @@ def check_source(src: Sources, source: Path, progress_ckpt: Path, dest: Path, *,
             recs = rollout.evaluate_many(scene, agent, cfg, cfg.rollout.tasks,
                                          cfg.rollout.episodes_per_task,
                                          label=f"source check x{len(members)}", **kwargs)
-        elapsed = time.perf_counter() - t0
-        eta = elapsed / (j + 1) * (len(programs) - j - 1)
+        seconds.append(time.perf_counter() - t_program)
+        elapsed, left = time.perf_counter() - t0, len(programs) - j - 1
+        # the first program carries the compile: the rate starts after it (as `drive`'s)
+        eta = 0.0 if not left else (sum(seconds[1:]) / j * left if j else None)
         for name, rec in zip(members, recs):
             if name in per_interface or name not in wanted:
                 continue  # a duplicate member of a grouped program
