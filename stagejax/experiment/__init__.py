@@ -2,5 +2,5 @@
 artifacts), `arrangements` (one record per arrangement: start, budget, interfaces, CLI help,
 report section), `artifacts` (keys, folders, atomic writes, DONE markers, resume), `groups`
 (the cells and how they are batched), `jobs` (the work itself: data, training, evaluation,
-assembly), `files` (names of the run-folder files the report reads), `progress` (ETA lines, timings), `source_quality` (the source check's
-file), `stats` (Wilson intervals) and `report` (tables and plots from CSVs)."""
+assembly), `files` (names of the run-folder files the report reads), `progress` (ETA lines, timings), `source_quality` (the source check,
+step 0 of direct with every interface: its config, programs, JSON, table), `stats` (Wilson intervals) and `report` (tables and plots from CSVs)."""
