@@ -125,7 +125,9 @@ def publish_dir(tmp_dir, final_dir) -> Path:
 _PID = re.compile(r"\.(?:building|old)\.(\d+)\.")
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether process `pid` is running (this one is; a zombie, ended but not yet reaped by
+    its parent, is not)."""
     if pid == os.getpid():
         return True
     try:
@@ -134,7 +136,10 @@ def _alive(pid: int) -> bool:
         return False
     except PermissionError:
         return True
-    return True
+    try:  # Linux: the state letter after the command name
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[-1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
 
 
 def clean_stale_temps(folder) -> None:
@@ -147,7 +152,7 @@ def clean_stale_temps(folder) -> None:
     for p in folder.iterdir():
         n = p.name
         m = _PID.search(n)
-        if n.startswith(".") and m and not _alive(int(m.group(1))):
+        if n.startswith(".") and m and not pid_alive(int(m.group(1))):
             if p.is_dir():
                 shutil.rmtree(p, ignore_errors=True)
             else:

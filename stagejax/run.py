@@ -1,7 +1,8 @@
 """The stagejax command line: `python -m stagejax.run COMMAND [options]`.
 
 Commands: scenes, demos, pretrain, progress, one per arrangement (direct, continuation,
-matched: `experiment.arrangements`), eval, report, export.
+matched: `experiment.arrangements`), unit (one seed's direct and continuation cells and their
+bundle: `experiment.units`), eval, report (`--units DIR`: from unit bundles), export.
 Every command caches its results under `--out` (default `runs/<preset>`), so a rerun reuses
 finished steps and a killed run picks up where it stopped, and appends what it prints (stdout
 and stderr) to `OUT/logs/<command>.log`. User errors (unknown preset, task,
@@ -16,6 +17,7 @@ import contextlib
 import dataclasses
 import difflib
 import errno
+import json
 import os
 import sys
 import time
@@ -28,14 +30,14 @@ from stagejax._host import NUM_INIT_STATES, NUM_TASKS, folder_lock, select_devic
 from stagejax.data import annotations
 from stagejax.data.stages import ANNOTATION_SETS, DEFAULT_ANNOTATION_SET, annotation_set
 from stagejax.errors import ConfigError, StagejaxError, UnknownTaskError
-from stagejax.experiment import arrangements
+from stagejax.experiment import arrangements, units, units_merge
 from stagejax.experiment import report as report_mod
 
 
 def commands() -> tuple[str, ...]:
     """The CLI's commands: one per registered arrangement among the fixed ones."""
-    return ("scenes", "demos", "pretrain", "progress", *arrangements.names(), "eval", "report",
-            "export")
+    return ("scenes", "demos", "pretrain", "progress", *arrangements.names(), "unit", "eval",
+            "report", "export")
 
 
 EXIT_USER_ERROR = 2
@@ -355,6 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
                             help="skip assembling episodes.csv and table.md")
             add_tensorboard(sp)
 
+    units.add_arguments(add("unit", units.UNIT_HELP))
     sp = add("export", "Write the run's demos (OUT/demos) as a LeRobot dataset.")
     sp.add_argument("--format", required=True, choices=("lerobot-v2.1", "lerobot-v3"),
                     help="lerobot-v2.1: the layout GR00T's loader reads (with meta/modality.json); "
@@ -374,6 +377,9 @@ def build_parser() -> argparse.ArgumentParser:
     sp.add_argument("--check", action="store_true",
                     help="with --readme: change nothing; exit 1 if the README's tables differ "
                          "from the ones rebuilt from the CSVs")
+    sp.add_argument("--units", type=Path, default=None, metavar="DIR",
+                    help="first merge the unit bundles in DIR's subfolders into --out "
+                         "(experiment/units_merge.py): one config, one bundle per seed")
     return p
 
 
@@ -472,10 +478,16 @@ def command_log(out: Path, command: str, words):
 
 
 def _dispatch(args, start_log=lambda out: None) -> int:
+    started = time.perf_counter()
     if args.command == "report":
         out = args.out or Path("runs") / _preset_name(args.preset)
+        if args.units is not None:  # bundles that cannot merge are refused before OUT exists
+            units_merge.check_command(args.units, compare_only=args.check)
+            Path(out).mkdir(parents=True, exist_ok=True)
         if Path(out).is_dir():  # (a mistyped --out is an error, not a new folder)
             start_log(out, lock=not args.check)  # --check only reads
+        if args.units is not None:
+            units_merge.merge(args.units, out)
         if args.check:
             if args.readme is None:
                 raise ConfigError("--check compares against a README: add --readme README.md")
@@ -495,7 +507,15 @@ def _dispatch(args, start_log=lambda out: None) -> int:
         if len(args.interface) != 1:
             raise ConfigError("--interface takes exactly one interface")
         args.interface = args.interface[0]
+    if args.command == "unit" and args.pack_only:  # reads --out, writes only the bundle
+        return units.pack_command(args, parse_seeds, lambda: resolve_config(args))
     cfg = resolve_config(args)
+    if args.command == "unit":  # the study's config -> the unit's: one seed, its own --out
+        study_seeds, cfg, args.out = units.unit_of(cfg, args.seed, args.out, default_out(cfg),
+                                                   plan=args.plan)
+        if args.plan:  # for drivers (benchmarks/lease.py): what a unit of this config is
+            print(json.dumps(units.plan(cfg, study_seeds, args.out)))
+            return 0
     annotation_file = None
     if getattr(args, "annotations", None) is not None:
         _, annotation_file = parse_annotations(args.annotations)
@@ -538,6 +558,9 @@ def _dispatch(args, start_log=lambda out: None) -> int:
         r.progress_model()
     elif args.command in arrangements.ARRANGEMENTS:
         r.run_arrangement(args.command)
+    elif args.command == "unit":
+        units.run_unit(r, study_seeds, args.bundle, started=started, shared_from=args.shared_from,
+                       log_path=command_log_path(out, "unit"))
     elif args.command == "eval":
         r.eval_checkpoint(args.ckpt, args.interface, dest=args.dest,
                           arrangement=args.arrangement, progress_ckpt=args.progress_ckpt,

@@ -3,4 +3,6 @@ artifacts), `arrangements` (one record per arrangement: start, budget, interface
 report section), `artifacts` (keys, folders, atomic writes, DONE markers, resume), `groups`
 (the cells and how they are batched), `jobs` (the work itself: data, training, evaluation,
 assembly), `files` (names of the run-folder files the report reads), `progress` (ETA lines, timings), `source_quality` (the source check's
-file), `stats` (Wilson intervals) and `report` (tables and plots from CSVs)."""
+file), `stats` (Wilson intervals), `report` (tables and plots from CSVs), `units` (one seed's
+unit and its bundle: packing, digests, reading), `units_merge` (bundles into the folder the
+report reads) and `cluster` (units as submitit jobs)."""

@@ -41,6 +41,11 @@
                          (Original trained directly for the same steps), paired by (train
                          seed, task, episode) over the seeds both have; report.md's
                          "Continuation against the matched budget"
+In a folder merged from unit bundles (`report --units`, `experiment.units_merge`), each
+table's note and report.md say which of the study's seeds the units hold and which card and
+commit made each (`units_note`, from OUT/units.json), report.md lists their shared-step
+digests ("Units"), and the README block is headed by the same note with any digests that
+differ between units (`run_header`).
 `build_report(out_dir)` does that for `out_dir/direct`, `out_dir/continuation` and
 `out_dir/matched` and writes `out_dir/README_tables.md` = `readme_block(out_dir)`, the
 README's results section.
@@ -60,7 +65,8 @@ from stagejax.experiment.report.build import build, build_report
 from stagejax.experiment.report.figures import (
     FOREST_FIGURE, HEADLINE_FIGURE, arrangement_figures, write_summary_figures)
 from stagejax.experiment.report.loading import (
-    Results, annotation_note, load_rows, preset_note, section_names, study_names)
+    Results, annotation_note, load_rows, preset_note, section_names, study_names, units_info,
+    units_note, units_table)
 from stagejax.experiment.report.matched import (
     MATCHED, MATCHED_ORIGINAL, matched_labels, matched_md, matched_pairs, matched_results,
     matched_rows, write_matched)
@@ -83,7 +89,8 @@ from stagejax.experiment.stats import wilson_interval
 
 __all__ = ["InputError", "build", "build_report", "FOREST_FIGURE", "HEADLINE_FIGURE",
            "arrangement_figures", "write_summary_figures", "section_names", "study_names", "Results",
-           "annotation_note", "load_rows", "preset_note", "MATCHED", "MATCHED_ORIGINAL",
+           "annotation_note", "load_rows", "preset_note", "units_info", "units_note",
+           "units_table", "MATCHED", "MATCHED_ORIGINAL",
            "matched_labels", "matched_md", "matched_pairs", "matched_results", "matched_rows",
            "write_matched", "POINTER_DIAGNOSTICS_HEADER", "load_pointer_records",
            "pointer_diagnostics_md", "pointer_diagnostics_rows", "pointer_source_md",

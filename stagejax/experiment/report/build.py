@@ -11,7 +11,7 @@ from stagejax.errors import InputError
 from stagejax.experiment.report.figures import arrangement_figures, write_summary_figures
 from stagejax.experiment.report.loading import (Results, annotation_note, load_rows,
                                                 preset_name, preset_note, section_names,
-                                                study_names)
+                                                study_names, units_note, units_table)
 from stagejax.experiment.report.matched import MATCHED, matched_md, write_matched
 from stagejax.experiment.report.pointers import (POINTER_DIAGNOSTICS_HEADER,
                                                  load_pointer_records, pointer_diagnostics_md,
@@ -43,7 +43,8 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
     written = {}
     header, md, csv_rows = main_table(res)
     ann_note = annotation_note(d)
-    table_note = " ".join(x for x in (preset_note(d), ann_note) if x)
+    units = units_note(d.parent)
+    table_note = " ".join(x for x in (preset_note(d), ann_note, units) if x)
     written["table.md"] = write_file(d / "table.md", table_markdown(res, table_note))
     written["table.csv"] = write_file(d / "table.csv", csv_text(csv_rows[0], csv_rows[1:]))
     diffs = difference_rows(res, resamples=resamples, seed=seed)
@@ -72,7 +73,9 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
     parts = [f"# {arrangement}: success rates from `{csv_path.name}`\n\n",
              *([f"{preset}\n\n"] if preset else []),
              *([f"{target}\n\n"] if target else []),
-             *([f"{ann_note}\n\n"] if ann_note else []), table_markdown(res)]
+             *([f"{ann_note}\n\n"] if ann_note else []),
+             *([f"{units_note(d.parent, digests=True)}\n\n"] if units else []),
+             table_markdown(res)]
     quality = source_quality_md(d.parent)
     if quality:
         parts += ["\n## Source checkpoint\n\n", quality]
@@ -95,6 +98,11 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
         if matched_text:
             written.update(write_matched(d.parent, d, resamples=resamples, seed=seed))
             parts += ["\n## Continuation against the matched budget\n\n", matched_text]
+    unit_rows = units_table(d.parent)
+    if unit_rows:
+        parts += ["\n## Units\n\nThe unit bundles merged here, with the digests of their "
+                  "shared steps (`stagejax.experiment.units`):\n\n",
+                  md_table(unit_rows[0], unit_rows[1:])]
     parts += ["\n## Success counts with Wilson 95% intervals\n\n",
               md_table(["Method", "Run", "Train seed", "k/n", "Rate", "Wilson 95%"],
                        [[c[0], c[2], c[3], f"{c[4]}/{c[5]}", c[6], f"[{c[7]}, {c[8]}]"]

@@ -1,7 +1,7 @@
 """What the report reads from a run folder: the episodes CSVs (`load_rows`, indexed as
 `Results`) and the JSON files beside them (the resolved config's preset, the stage annotation
-the run used), and which arrangements have sections of their own (`section_names`, from
-`experiment.arrangements`)."""
+the run used, the unit bundles a merged folder came from: `units_note`), and which
+arrangements have sections of their own (`section_names`, from `experiment.arrangements`)."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ from stagejax import interface_registry as registry
 from stagejax.config import POINTERS, PRESET_ABOUT
 from stagejax.errors import InputError
 from stagejax.experiment import arrangements
-from stagejax.experiment.files import ANNOTATION_INFO
+from stagejax.experiment.files import ANNOTATION_INFO, UNITS_INFO
 from stagejax.rollout.csv import read_rows  # the CSV module imports no JAX
 
 
@@ -133,3 +133,66 @@ def preset_note(arrangement_dir) -> str:
         return ""
     about = PRESET_ABOUT.get(name, "a preset of its own, not the study's protocol")
     return f"Preset `{name}`: {about}."
+
+
+_UNITS_FIELDS = ("preset", "config_hash", "study_seeds", "seeds", "missing", "units",
+                 "digests_differ")
+
+
+def units_info(out_dir) -> dict | None:
+    """OUT/units.json of a folder merged from unit bundles (`experiment.units_merge`), or
+    None for a run's own folder."""
+    path = Path(out_dir) / UNITS_INFO
+    info = optional_json(path)
+    if info is None:
+        return None
+    missing = ([k for k in _UNITS_FIELDS if k not in info] if isinstance(info, dict)
+               else ["(object)"])
+    if missing:
+        raise InputError(f"{path}: missing field(s) {', '.join(missing)}")
+    return info
+
+
+def _commit(commit) -> str:
+    if not commit:
+        return "commit unknown"
+    head, _, dirty = str(commit).partition("+")
+    return f"commit `{head[:7]}{'+' + dirty if dirty else ''}`"
+
+
+def units_note(out_dir, digests: bool = False) -> str:
+    """One sentence on the units a merged folder holds ('' for a run's own folder): how many
+    of the study's seeds, which card and commit made each, and whether their shared steps
+    differ (with `digests`, the differing digests, 12 hex each)."""
+    info = units_info(out_dir)
+    if info is None:
+        return ""
+    per = ", ".join(f"{u['seed']} ({u.get('card') or 'card unknown'}, {_commit(u.get('commit'))})"
+                    for u in info["units"])
+    text = (f"Units: {len(info['seeds'])} of {len(info['study_seeds'])} seeds: {per}"
+            + (f"; not yet {', '.join(str(s) for s in info['missing'])}" if info["missing"]
+               else "") + f" (preset `{info['preset']}`, config `{info['config_hash']}`).")
+    differ = info["digests_differ"]
+    if differ and digests:
+        text += " Shared steps differ between units: " + "; ".join(
+            f"{step} " + ", ".join(f"`{d[:12]}` ({', '.join(str(s) for s in seeds)})"
+                                   for d, seeds in groups.items())
+            for step, groups in differ.items()) + "."
+    elif differ:
+        text += f" Shared steps differ between units ({', '.join(differ)}): see `{UNITS_INFO}`."
+    return text
+
+
+def units_table(out_dir) -> list[list[str]]:
+    """Rows (seed, card, commit, one column per shared-step digest, 12 hex) of a merged
+    folder's units; [] for a run's own folder."""
+    info = units_info(out_dir)
+    if info is None:
+        return []
+    steps = list((info["units"][0].get("digests") or {}) if info["units"] else [])
+    rows = [["Seed", "Card", "Commit", *steps]]
+    for u in info["units"]:
+        d = u.get("digests") or {}
+        rows.append([str(u["seed"]), str(u.get("card") or "?"), f"`{u.get('commit') or '?'}`",
+                     *[f"`{d[k][:12]}`" if d.get(k) else "?" for k in steps]])
+    return rows

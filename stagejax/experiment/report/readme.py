@@ -12,7 +12,7 @@ from stagejax.experiment import arrangements
 from stagejax.experiment.report.figures import FOREST_FIGURE, HEADLINE_FIGURE
 from stagejax.experiment.report.loading import (Results, annotation_note, load_rows,
                                                 optional_json, preset_note, section_names,
-                                                study_names)
+                                                study_names, units_note)
 from stagejax.experiment.report.matched import MATCHED, matched_md
 from stagejax.experiment.report.statistics import (BOOTSTRAP_RESAMPLES, BOOTSTRAP_SEED,
                                                    difference_rows, precision_rows, study_wins)
@@ -54,7 +54,12 @@ def _minutes(seconds: float) -> str:
 
 
 def run_header(out_dir) -> str:
-    """When, where and how fast the CSVs were made, from `out_dir/run.json` ('' if absent)."""
+    """When, where and how fast the CSVs were made, from `out_dir/run.json` ('' if absent);
+    for a folder merged from unit bundles, their seeds, cards, commits and differing
+    shared-step digests (`units_note`; its units.json wins over a run.json)."""
+    units = units_note(out_dir, digests=True)
+    if units:
+        return units
     path = Path(out_dir) / RUN_INFO
     info = optional_json(path)
     if info is None:
@@ -99,7 +104,8 @@ def readme_block(out_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = B
         title = arrangements.get(arrangement).title
         parts += [f"### {title} ({arrangement})\n\n", "Ours. ",
                   table_markdown(res, " ".join(x for x in (preset_note(out / arrangement),
-                                                           annotation_note(out / arrangement))
+                                                           annotation_note(out / arrangement),
+                                                           units_note(out))
                                                if x)),
                   "\nThe study's published table:\n\n", published_table(arrangement),
                   "\nPaired differences (points) with paired bootstrap and paired t 95% "
