@@ -65,7 +65,7 @@ UNIT_FILE = "unit.json"
 KINDS = ("demos", "corpus", "pretrain", "source check", "progress", "direct train",
          "direct eval", "continuation train", "continuation eval")
 # One `paper` unit on one H100, seconds, compile included: the upper figures of the estimate
-# in benchmarks/RESULTS.md ("Estimate: one paper unit on one H100"; not measured). Only an ETA
+# in benchmarks/RESULTS.md ("Estimate: one `paper` unit on one H100"; not measured). Only an ETA
 # until a bundle of the same config brings measured timings.
 PAPER_H100 = {"demos": 160, "corpus": 35, "pretrain": 196, "source check": 86,
               "progress": 172, "direct train": 264, "direct eval": 245,

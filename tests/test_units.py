@@ -92,7 +92,8 @@ def test_bundles_are_small_flat_and_say_what_made_them(faked):
         assert all(info["digests"].values())
         assert info["episodes"] == {"direct": 12, "continuation": 12}
         assert any(n.startswith(f"direct/{seed}/") for n in info["steps"])
-        assert not any(f"/{303 - seed}/" in n for n in info["steps"])  # not the other seed's
+        other = {101: 202, 202: 101}[seed]
+        assert not any(f"/{other}/" in n for n in info["steps"])  # not the other seed's steps
     one, two = (json.loads((bundles / f"smoke-{s}" / "unit.json").read_text()) for s in (101, 202))
     assert one["config_hash"] == two["config_hash"]
     assert one["digests"] == two["digests"]  # the same shared steps (the second reused them)
@@ -151,16 +152,22 @@ def test_pack_only_bundles_a_finished_read_only_run_folder(faked, tmp_path):
     assert info["pack_only"] and info["config_hash"] == unit["config_hash"]
     assert info["digests"] == unit["digests"] and info["provenance_from"] == "timings.json"
     assert info["wall_s"] is None
-    # a listing fills in digests of files the folder lacks
+    # What benchmarks/gpu_slot.py brings back (the CSVs, timings.json, run.json, no config),
+    # the command line's config and a listing for the digests of files it lacks.
     bare = tmp_path / "bare"
-    for rel in (*CSVS, "direct/config.json", "timings.json"):
+    for rel in (*CSVS, "timings.json"):
         (bare / rel).parent.mkdir(parents=True, exist_ok=True)
         shutil.copy(full / rel, bare / rel)
+    (bare / "run.json").write_text(json.dumps({"card": "NVIDIA H100 80GB HBM3",
+                                               "git_commit": "abc1234", "platform": "gpu"}))
     listing = tmp_path / "listing.txt"
     listing.write_text("".join(f"{h}  ./{rel}\n" for rel, h in units.folder_entries(full).items()))
-    assert _main("unit", "--pack-only", "--out", bare, "--seed", 101, "--listing", listing,
-                 "--bundle", tmp_path / "b101") == 0
-    assert json.loads((tmp_path / "b101" / "unit.json").read_text())["digests"] == unit["digests"]
+    assert _main("unit", "--pack-only", "--preset", "smoke", "--out", bare, "--seed", 101,
+                 "--listing", listing, "--bundle", tmp_path / "b101") == 0
+    got = json.loads((tmp_path / "b101" / "unit.json").read_text())
+    assert got["digests"] == unit["digests"] and got["config_hash"] == unit["config_hash"]
+    assert got["card"] == "NVIDIA H100 80GB HBM3" and got["provenance_from"] == "run.json"
+    assert got["study_seeds"] == [101, 202] and got["seed"] == 101
 
 
 def test_pack_only_refuses_seeds_that_trained_together(tmp_path):

@@ -230,13 +230,18 @@ def digests(entries: dict[str, str]) -> dict[str, str | None]:
 
 
 def _read_csv(path: Path) -> list[dict]:
+    """An episodes CSV's rows as text; one written before the goal-term or pointer columns
+    existed gets them as its reader reads them (no terms, the learned pointer)."""
     try:
         with open(path, newline="") as f:
             reader = csv.DictReader(f)
-            if tuple(reader.fieldnames or ()) != rollout_csv.COLUMNS:
+            header = tuple(reader.fieldnames or ())
+            if header not in (rollout_csv.COLUMNS, rollout_csv.GOAL_COLUMNS,
+                              rollout_csv.LEGACY_COLUMNS):
                 raise InputError(f"{path}: columns {reader.fieldnames}, expected "
                                  f"{list(rollout_csv.COLUMNS)}")
-            return list(reader)
+            fill = {"goal_terms": "", "failed_terms": "", "pointer": "learned"}
+            return [{**fill, **row} for row in reader]
     except FileNotFoundError:
         raise InputError(f"{path}: missing (the arrangement's episodes.csv)") from None
 
@@ -293,7 +298,8 @@ def pack(run_dir, seed: int, bundle_dir, *, config: dict, study_seeds, provenanc
             files[name] = src.read_bytes()
     if log_path is not None and Path(log_path).is_file():
         data = Path(log_path).read_bytes()
-        files[LOG_FILE] = data[-LOG_TAIL_BYTES:]
+        start = data.rfind(b" python -m stagejax.run unit ")  # this command's header line
+        files[LOG_FILE] = data[data.rfind(b"\n", 0, max(start, 0)) + 1:][-LOG_TAIL_BYTES:]
     entries = {**(listing or {}), **folder_entries(run_dir)}
     steps = seed_steps(_json(run_dir / TIMINGS_FILE), seed)
     if built is not None:
@@ -507,11 +513,13 @@ def pack_only(out, seed: int | None, bundle, *, study_seeds=None, flags_config=N
     if bundle is None:
         raise ConfigError("--pack-only: name the bundle folder with --bundle DIR")
     config = _json(out / ARRANGEMENTS[0] / "config.json")
-    if config is None:
+    if config is None:  # (files brought back without it): the run's seeds are its CSV's
         if flags_config is None:
             raise ConfigError(f"{out / ARRANGEMENTS[0] / 'config.json'}: missing; give the "
                               "run's --preset (and --set) explicitly")
         config = to_dict(flags_config())
+        rows = _read_csv(out / ARRANGEMENTS[0] / "episodes.csv")
+        config["train"]["seeds"] = sorted({int(r["train_seed"]) for r in rows})
     seeds = [int(s) for s in config["train"]["seeds"]]
     if seed is None:
         if len(seeds) != 1:
