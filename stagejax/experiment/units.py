@@ -10,7 +10,8 @@ so that it comes back from any remote job cheaply:
                           (`run` = 1, every other column as the run wrote it)
     source_quality.json   OUT/pretrain/quality/source_quality.json, copied as a file
     timings.json          OUT/timings.json, copied as a file
-    unit.log              the last `LOG_TAIL_BYTES` of OUT/logs/unit.log
+    unit.log              this command's part of OUT/logs/unit.log (its last
+                          `LOG_TAIL_BYTES`)
     unit.json             what the bundle is (fields below)
 
 unit.json: `format`, `preset`, `seed`, `study_seeds` (the seed list the unit belongs to),
@@ -21,7 +22,8 @@ timings.json record, with `reused` true when this unit found it made}), `wall_s`
 command from start to bundle; null when packed afterwards), `compile_s` (the sum over the steps
 it built), `digests` ({demos, corpus, source, progress: sha256 hex or null}, `digest_rule`),
 `episodes` (rows per arrangement), `annotation_set` (the run's annotation_set.json),
-`files` ({bundle file: sha256}, checked when the bundle is read), `packed` (time), `pack_only`.
+`files` ({bundle file: sha256}, checked when the bundle is read), `packed` (time), `pack_only`,
+`shared_from` (the run folder `--shared-from` copied shared steps from, or null).
 
 **Config hash.** `unit_config(cfg)` is `config.to_dict(cfg)` (the resolved config: preset,
 `--set`, flags) with `train.seeds` deleted; `unit_config_hash` is the first 12 hex of the
@@ -41,7 +43,8 @@ the files that differ between two identical runs or between a unit and a full ru
 its time; config.json: the whole config, seed list included; the demos' manifest.json: seconds
 per task); for the source and progress models only `model.safetensors` (the weights).
 
-JAX-free: the report, the lease driver and the cluster launcher read bundles with it.
+JAX-free: the report and the cluster launcher read bundles with it (benchmarks/lease.py reads
+unit.json's `seed` and `config_hash` on its own, with the standard library).
 """
 
 from __future__ import annotations
@@ -266,7 +269,7 @@ def seed_steps(timings: dict | None, seed: int) -> dict:
 def pack(run_dir, seed: int, bundle_dir, *, config: dict, study_seeds, provenance: dict,
          provenance_from: str | None = None, listing: dict | None = None,
          built: set | None = None, wall_s: float | None = None, log_path=None,
-         pack_only: bool = False) -> Path:
+         pack_only: bool = False, shared_from=None) -> Path:
     """Write the bundle of `seed` from the run folder (module doc) into `bundle_dir`
     (published whole). `config`: the run's resolved config (to_dict); `study_seeds`: the
     seed list the unit belongs to; `listing`: digest
@@ -321,6 +324,7 @@ def pack(run_dir, seed: int, bundle_dir, *, config: dict, study_seeds, provenanc
         "annotation_set": _json(run_dir / ARRANGEMENTS[0] / ANNOTATION_INFO),
         "files": {n: hashlib.sha256(b).hexdigest() for n, b in sorted(files.items())},
         "packed": time.strftime("%Y-%m-%dT%H:%M:%S%z"), "pack_only": bool(pack_only),
+        "shared_from": None if shared_from is None else str(shared_from),
     }
     files[UNIT_FILE] = (json.dumps(info, indent=2, sort_keys=True) + "\n").encode()
     big = [n for n, b in files.items() if len(b) > MAX_FILE_BYTES]
@@ -470,7 +474,7 @@ def run_unit(runner, study_seeds, bundle=None, *, started: float, log_path=None,
     config = to_dict(cfg)
     pack(out, seed, bundle, config=config, study_seeds=study_seeds,
          provenance=provenance(unit_config_hash(config)), built=built,
-         wall_s=time.perf_counter() - started, log_path=log_path)
+         wall_s=time.perf_counter() - started, log_path=log_path, shared_from=shared_from)
     runner.log(f"[unit] seed {seed}: bundle {bundle}")
     return bundle
 

@@ -180,6 +180,10 @@ def units_note(out_dir, digests: bool = False) -> str:
             for step, groups in differ.items()) + "."
     elif differ:
         text += f" Shared steps differ between units ({', '.join(differ)}): see `{UNITS_INFO}`."
+    unknown = info.get("digests_unknown") or {}
+    if unknown and digests:  # (a bundle packed from a run folder without those files)
+        text += " Digests not recorded: " + "; ".join(
+            f"{step} ({', '.join(str(s) for s in seeds)})" for step, seeds in unknown.items()) + "."
     return text
 
 
