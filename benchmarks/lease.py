@@ -380,10 +380,11 @@ class Lease:
 
 
 def parse(argv):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0], allow_abbrev=False,
+    p = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()),
+                                allow_abbrev=False,
                                 epilog="Other arguments (--set SECTION.FIELD=VALUE, --seeds, "
                                        "--devices N) go to the unit command.")
-    p.add_argument("verb", choices=("start", "wait", "loop", "status", "_job"))
+    p.add_argument("verb", choices=("start", "wait", "loop", "status"))
     p.add_argument("dest", type=Path, nargs="?", default=None,
                    help="where finished bundles are copied (a lease's $OUT; `wait`, `loop`)")
     p.add_argument("--preset", default="paper")

@@ -4,7 +4,6 @@
 bundle copied out (at most 8 files, one folder down), the exit codes, a failing unit."""
 
 import json
-import os
 import shutil
 import sys
 import textwrap
