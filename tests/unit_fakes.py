@@ -20,6 +20,8 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -69,17 +71,18 @@ def install(monkeypatch=None) -> None:
         _write(Path(dest) / "model.safetensors", _digest("source", corpus, cfg_key(cfg, "model")))
         return {"train_steps_per_s": 1.0}
 
-    def check_source(src, source, corpus_dir, dest, *, log):
-        tasks = src.cfg.data.tasks
-        res = {"format": source_quality.FORMAT, "mean_success": 0.0,
-               "episodes_per_task": src.cfg.rollout.source_check_episodes,
-               "max_steps": src.cfg.rollout.source_check_steps,
-               "per_task": {str(t): {"prompt": "pick it up", "successes": 0,
-                                     "episodes": src.cfg.rollout.source_check_episodes}
-                            for t in tasks},
-               "weights": _digest(_weights(source))}
+    def check_source(src, source, progress_ckpt, dest, *, log, devices=None):
+        # the real check's schema (source_quality.result) on no successes: one episode of
+        # each task per interface, plus the source's digest so a changed source shows
+        cfg = source_quality.check_config(src.cfg)
+        tasks = list(cfg.rollout.tasks)
+        zeros = np.zeros(len(tasks), bool)
+        res = source_quality.result(
+            cfg, {i: (np.asarray(tasks), zeros, zeros) for i in source_quality.check_interfaces(cfg)},
+            {t: ["goal_0", "goal_1", "goal_2"] for t in tasks})
+        res["weights"] = _digest(_weights(source))
         _write(Path(dest) / source_quality.FILE, json.dumps(res, indent=1))
-        return {"mean_success": 0.0}
+        return {}
 
     def train_progress(src, source, dest, *, snapshot, logs):
         _write(Path(dest) / "model.safetensors", _digest("progress", _weights(source)))
