@@ -1,6 +1,12 @@
 """Scripted-expert success per task on sampled training states and LIBERO's fixed states.
 
     python benchmarks/experts.py [--n 50] [--tasks 0,1,...] [--preset paper] [--trace] [--phases] [--set sim.physics_dt=0.01]
+    python benchmarks/experts.py --corpus [--tasks NAME,...] [--sets sampled]   # the corpus's sub-tasks
+
+`--corpus` measures the pretraining corpus's sub-tasks (`stagejax.corpus_registry`, sim task
+ids 10, 11, ...; `--tasks` then takes their names, default all) in their own scenes, judged by
+their own goal terms, and writes benchmarks/results/corpus_experts.json (per sub-task its
+scene, its (object, target) pair from its goal, and the figures below).
 
 Runs every requested task through one compiled, batched rollout (task id traced) at the
 preset's expert pace (`data.expert_*`), prints a table and writes
@@ -28,7 +34,11 @@ import numpy as np  # noqa: E402
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=50)
-    ap.add_argument("--tasks", default="0,1,2,3,4,5,6,7,8,9")
+    ap.add_argument("--tasks", default="", help="task ids (default 0..9), or corpus sub-task "
+                    "names with --corpus (default all of them)")
+    ap.add_argument("--corpus", action="store_true", help="the pretraining corpus's sub-tasks")
+    ap.add_argument("--sets", default="sampled,libero",
+                    help="init-state sets: sampled (training draws), libero (LIBERO's fixed)")
     ap.add_argument("--preset", default="auto")
     ap.add_argument("--steps", type=int, default=0)
     ap.add_argument("--trace", action="store_true")
@@ -39,16 +49,23 @@ def main(argv=None):
                          "batched LAPACK Cholesky (MJX implicitfast) can deadlock XLA's CPU pool")
     ap.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                     help="config override, e.g. --set sim.physics_dt=0.01 (repeatable)")
-    ap.add_argument("--out", default=os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
-                                                  "experts.json"))
+    ap.add_argument("--out", default="")
     args = ap.parse_args(argv)
 
-    from stagejax import sim
+    from stagejax import corpus_registry, sim
     from stagejax.config import get_preset, override, to_dict
     from stagejax.data import experts as X
+    from stagejax.sim import tasks as sim_tasks
 
     cfg = override(get_preset(args.preset), args.set)
-    tasks = [int(t) for t in args.tasks.split(",")]
+    if args.corpus:
+        chosen = [n for n in args.tasks.split(",") if n]
+        tasks = [sim_tasks.corpus_task_id(t.name) for t in corpus_registry.by_name(chosen)]
+    else:
+        tasks = [int(t) for t in (args.tasks or "0,1,2,3,4,5,6,7,8,9").split(",")]
+    set_names = [s for s in args.sets.split(",") if s]
+    out_path = args.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
+                                        "corpus_experts.json" if args.corpus else "experts.json")
     steps = args.steps or cfg.data.max_demo_steps
     t0 = time.perf_counter()
     scene = sim.build_scene(cfg.sim)
@@ -58,7 +75,7 @@ def main(argv=None):
     # one batch over all tasks and both sets: one compile
     tids, inits, keys, sets = [], [], [], []
     for t in tasks:
-        for name in ("sampled", "libero"):
+        for name in set_names:
             if name == "sampled":
                 init = sim.sample_init_states(scene, jax.random.fold_in(key, 1000 + t), t, args.n)
             else:
@@ -97,11 +114,18 @@ def main(argv=None):
     # steps of the first (fine) stage: the expert's first sub-task, the source check's unit
     stage1 = (np.asarray(r.stage) == 1).sum(1)
     rows = []
+    def fmt(row, key, spec):
+        return format(row[key], spec) if key in row else format("-", spec.rstrip(".0f2"))
+
     print(f"{'task':>4} {'sampled':>8} {'libero':>7} {'final_s':>8} {'final_l':>8} {'len_s':>6} {'len_l':>6} "
-          f"{'max_len':>7} {'max_st1':>7} {'swap%':>6}")
+          f"{'max_len':>7} {'max_st1':>7} {'swap%':>6}" + ("  sub-task" if args.corpus else ""))
     for t in tasks:
-        row = {"task_id": t, "task": sim.TASKS[t].language}
-        for name in ("sampled", "libero"):
+        task = scene.tasks[t]
+        row = {"task_id": t, "task": task.language}
+        if args.corpus:
+            row.update(name=task.name, layout=task.layout, scene=sim_tasks.SCENE_ROWS[task.layout].name,
+                       pairs=sorted(map(list, corpus_registry.goal_pairs(task.spec))))
+        for name in set_names:
             m = (tids_np == t) & (sets == name)
             row[f"success_{name}"] = float(ok[m].mean())
             row[f"final_success_{name}"] = float(final_ok[m].mean())
@@ -112,17 +136,19 @@ def main(argv=None):
             row[f"n_{name}"] = int(m.sum())
         row["swapped_fraction"] = float(np.asarray(r.variant)[tids_np == t].mean())
         rows.append(row)
-        print(f"{t:>4} {row['success_sampled']:>8.2f} {row['success_libero']:>7.2f} "
-              f"{row['final_success_sampled']:>8.2f} {row['final_success_libero']:>8.2f} "
-              f"{row['mean_length_sampled']:>6.0f} {row['mean_length_libero']:>6.0f} "
-              f"{max(row['max_length_sampled'], row['max_length_libero']):>7} "
-              f"{max(row['max_stage1_length_sampled'], row['max_stage1_length_libero']):>7} "
-              f"{100 * row['swapped_fraction']:>5.0f}%", flush=True)
+        print(f"{t:>4} {fmt(row, 'success_sampled', '>8.2f')} {fmt(row, 'success_libero', '>7.2f')} "
+              f"{fmt(row, 'final_success_sampled', '>8.2f')} {fmt(row, 'final_success_libero', '>8.2f')} "
+              f"{fmt(row, 'mean_length_sampled', '>6.0f')} {fmt(row, 'mean_length_libero', '>6.0f')} "
+              f"{max(row.get(f'max_length_{n}', 0) for n in set_names):>7} "
+              f"{max(row.get(f'max_stage1_length_{n}', 0) for n in set_names):>7} "
+              f"{100 * row['swapped_fraction']:>5.0f}%" + (f"  {task.name}" if args.corpus else ""),
+              flush=True)
     # the tasks' mean length, each task weighted alike (LIBERO-10: 50 demos a task)
     mean_length = {name: float(np.mean([row[f"mean_length_{name}"] for row in rows]))
-                   for name in ("sampled", "libero")}
-    print(f"mean length over tasks {','.join(map(str, tasks))}: sampled {mean_length['sampled']:.1f}, "
-          f"libero {mean_length['libero']:.1f}; longest {int(length.max())}", flush=True)
+                   for name in set_names}
+    print(f"mean length over tasks {','.join(map(str, tasks))}: "
+          + ", ".join(f"{n} {v:.1f}" for n, v in mean_length.items())
+          + f"; longest {int(length.max())}", flush=True)
     if args.phases:
         ph = np.asarray(r.phase)
         for t in tasks:
@@ -143,16 +169,17 @@ def main(argv=None):
                     prev = ph[b, s]
                     seq.append(f"{s}:{names[t][prev]}")
             print(f"FAIL task {t} {sets[b]} ep {b}: ever {ok[b]} len {r.length[b]} :: " + " ".join(seq))
-    os.makedirs(os.path.dirname(args.out), exist_ok=True)
-    tmp = args.out + ".tmp"
+    os.makedirs(os.path.dirname(out_path), exist_ok=True)
+    tmp = out_path + ".tmp"
     with open(tmp, "w") as f:
         json.dump({"preset": cfg.name, "n": args.n, "steps": steps, "device": str(jax.devices()[0]),
+                   "sets": set_names, "corpus": bool(args.corpus),
                    "seconds": t2 - t0, "set": args.set,
                    "expert": {"speed_range": list(params.speed_range), "rot_speed": params.rot_speed,
                               "dwell_scale": params.dwell_scale, "timeout_scale": params.timeout_scale},
                    "mean_length": mean_length, "max_length": int(length.max()),
                    "sim": to_dict(cfg.sim), "tasks": rows}, f, indent=1)
-    os.replace(tmp, args.out)
+    os.replace(tmp, out_path)
     return rows
 
 

@@ -14,7 +14,7 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 
-from stagejax import interface_registry
+from stagejax import corpus_registry, interface_registry
 from stagejax._host import NUM_TASKS
 from stagejax.errors import ConfigError
 
@@ -105,8 +105,21 @@ class DataConfig:
     expert_speed_range: tuple[float, ...] = (0.22, 0.37)  # per-demo scale of the phase speeds
     expert_rot_speed: float = 0.3  # max |rotation action|
     expert_dwell_scale: float = 3.0  # x the grasp and release phases' waits
+    # The source checkpoint's pretraining corpus (data.pretrain_corpus): "disjoint" (issue 31:
+    # the corpus_registry's pick-and-place sub-tasks, whose (object, target) pairs are in no
+    # study sub-task, so the source has never done one, as GR00T N1.6 had not) or
+    # "in_domain" (the study's own tasks' demos cut into their stages, the corpus before).
+    corpus: str = "disjoint"
+    # The disjoint corpus's sub-tasks by name (corpus_registry.CORPUS_TASKS); () is all.
+    corpus_tasks: tuple[str, ...] = ()
 
     def __post_init__(self):
+        if self.corpus not in ("disjoint", "in_domain"):
+            raise ConfigError(f"data.corpus {self.corpus!r}: choose disjoint or in_domain")
+        unknown = sorted(set(self.corpus_tasks) - set(corpus_registry.names()))
+        if unknown:
+            raise ConfigError(f"data.corpus_tasks: unknown corpus sub-task(s) {unknown}; "
+                              f"known: {', '.join(corpus_registry.names())}")
         lo_hi = self.expert_speed_range
         if len(lo_hi) != 2 or not 0.0 < lo_hi[0] <= lo_hi[1]:
             raise ConfigError(f"data.expert_speed_range {lo_hi!r}: expected two values lo,hi "
@@ -280,7 +293,11 @@ def _cpu() -> StudyConfig:
         name="cpu",
         camera=CameraConfig(resolution=32),
         data=DataConfig(demos_generated=12, demos_per_task=10, pretrain_demos_per_stage=4,
-                        tasks=(2, 5), tasks_per_batch=1, expert_eval_episodes=12, **FAST_EXPERT_PACE),
+                        tasks=(2, 5), tasks_per_batch=1, expert_eval_episodes=12, **FAST_EXPERT_PACE,
+                        # the corpus's sub-tasks in the fine-tuning tasks' two scenes: 12
+                        # demos share one 24-env batch of the demos' recorder (one round)
+                        corpus_tasks=("s2_frying_pan_on_stove", "s5_book_in_right_compartment",
+                                      "s5_mug_in_left_compartment")),
         model=ModelConfig(width=64, heads=4, encoder_layers=1, dit_layers=4, patch=8),
         train=TrainConfig(
             batch_size=32, lr=3e-4, pretrain_steps=3000, progress_steps=200, direct_steps=1200,
@@ -300,7 +317,8 @@ def _smoke() -> StudyConfig:
         sim=SimConfig(max_episode_steps=48),
         camera=CameraConfig(resolution=16),
         data=DataConfig(demos_generated=2, demos_per_task=2, pretrain_demos_per_stage=1, tasks=(0, 2),
-                        tasks_per_batch=1, expert_eval_episodes=2, **FAST_EXPERT_PACE),
+                        tasks_per_batch=1, expert_eval_episodes=2, **FAST_EXPERT_PACE,
+                        corpus_tasks=("s0_ketchup_in_basket", "s2_frying_pan_on_stove")),
         model=ModelConfig(width=32, heads=2, encoder_layers=1, top_layers=4, dit_layers=4,
                           patch=8, max_prompt_len=32),
         train=TrainConfig(batch_size=8, pretrain_steps=6, progress_steps=4, direct_steps=4,

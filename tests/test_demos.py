@@ -336,11 +336,11 @@ def test_pretrain_corpus_is_single_stage_subtasks(generated, tmp_path):
     per = {}
     for r in meta["episodes"]:
         per[(r["task_id"], r["stage"])] = per.get((r["task_id"], r["stage"]), 0) + 1
-        sub = P.SUBTASKS[r["task_id"]][r["stage"] - 1]
-        # the template's sentence, alone or before a context clause
-        sentence = P.subtask_prompts(sub)[r["template"]]
-        assert instr[r["instruction_id"]] in (sentence, *[
-            p for p in P.corpus_prompts([r["task_id"]]) if p.startswith(sentence + ". ")])
+        # the template's sentence, alone or with a context clause before or after it
+        sentence = P.stage_sentences(r["task_id"], r["stage"])[r["template"]]
+        text = instr[r["instruction_id"]]
+        assert text == sentence or text.startswith(sentence + ". ") or text.endswith(". " + sentence)
+        assert r["layout"] == r["task_id"] and r["name"] == f"study task {r['task_id']}"
         assert instr[r["instruction_id"]] == P.episode_prompts(
             cfg.data.corpus_seed, r["task_id"], [r["source_demo"]], [r["stage"]])[0]
     assert any("book" in i for i in instr) and any("microwave door" in i for i in instr)
@@ -389,7 +389,7 @@ def test_runner_gives_the_demos_and_the_corpus_one_recorder(tmp_path, monkeypatc
     monkeypatch.setattr(demos, "generate_demos",
                         lambda cfg, folder, tasks, log, recorder: seen.append(recorder))
     monkeypatch.setattr(P, "build_corpus",
-                        lambda cfg, tmp, tasks, log, recorder: seen.append(recorder) or {})
+                        lambda cfg, tmp, log, recorder: seen.append(recorder) or {})
     r = runner.Runner(get_preset("smoke"), runner.RunOptions(out=tmp_path))
     r.demos()
     r.corpus()

@@ -58,10 +58,11 @@ def _blocks(stages):
     return out
 
 
-def test_every_phase_belongs_to_exactly_one_stage(phase_lists):
+def test_every_phase_belongs_to_exactly_one_stage(scene, phase_lists):
     plans, swappable = phase_lists
+    assert len(plans) == len(scene.tasks) > 10  # the study's ten, then the corpus's sub-tasks
     for t, variants in enumerate(plans):
-        k = NUM_STAGES[t]
+        k = NUM_STAGES[t] if t < 10 else len(scene.tasks[t].spec.fine_stages)
         for v, phases in enumerate(variants):
             stages = [p.stage for p in phases]
             assert all(1 <= s <= k for s in stages), (t, v, stages)

@@ -95,8 +95,9 @@ def test_determinism_and_batch_invariance(scene, fns):
 
 def test_bad_input_errors(scene):
     init = jax.tree_util.tree_map(lambda x: x[0], sim.libero_init_states(scene, 0))
-    with pytest.raises(UnknownTaskError, match="12"):
-        sim.libero_init_states(scene, 12)
+    bad = len(scene.tasks)  # one past the scene's task table (the study's, then the corpus's)
+    with pytest.raises(UnknownTaskError, match=f"{bad}; the scene's task ids are 0..{bad - 1}"):
+        sim.libero_init_states(scene, bad)
     with pytest.raises(UnknownTaskError, match="-1"):
         sim.reset(scene, -1, init)
     with pytest.raises(InputError, match="slot_pos"):

@@ -24,8 +24,16 @@ def test_first_subtask_prompt_is_the_most_frequent_stage_one_instruction():
             ]}
     assert source_quality.first_subtask_prompts(meta, [5, 0]) == {
         5: "take hold of the book", 0: "reach for the soup"}
+    # the disjoint corpus has no episode of a study task: a sub-task in its scene, else any
+    disjoint = {"instructions": ["grasp the ketchup", "lower the milk", "grasp the milk"],
+                "episodes": [{"task_id": 10, "layout": 0, "stage": 1, "instruction_id": 0},
+                             {"task_id": 11, "layout": 1, "stage": 1, "instruction_id": 2},
+                             {"task_id": 11, "layout": 1, "stage": 2, "instruction_id": 1},
+                             {"task_id": 11, "layout": 1, "stage": 2, "instruction_id": 1}]}
+    assert source_quality.first_subtask_prompts(disjoint, [0, 1, 3]) == {
+        0: "grasp the ketchup", 1: "grasp the milk", 3: "grasp the ketchup"}
     with pytest.raises(InputError, match="task 3"):
-        source_quality.first_subtask_prompts(meta, [3])
+        source_quality.first_subtask_prompts({"instructions": [], "episodes": []}, [3])
 
 
 def test_check_config_uses_the_fine_oracle_and_its_own_budget():

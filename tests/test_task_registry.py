@@ -1,12 +1,14 @@
 """Contract: a task is one record (`stagejax.task_registry.TaskSpec`) and every per-task table
 derives from it; an eleventh task, written as one record, reaches the annotation sets, the
-oracle's stage predicates and the scripted expert.
+oracle's stage predicates, the simulator (its own row of the scene's task table, set in its
+LIBERO scene's row, judged by its own goal) and the scripted expert.
 
 The eleventh task is a variant of LIBERO-10's task 2 scene (KITCHEN_SCENE3: stove, moka pot,
 frying pan): "put the moka pot on the stove" without the stove's button. Its expected values
 come from facts independent of the derivation: LIBERO's files (the instructions in benchmark
 order), task 2's own record and plan (the variant is task 2 without its first stage), and
 the simulator's goal term (slow test: the pot ends on the burner by LIBERO's On predicate).
+The sim keeps one scene row per LIBERO scene: the variant adds no row, only its task.
 """
 
 import dataclasses
@@ -63,6 +65,27 @@ def test_the_variant_is_placed_in_task_2s_scene():
     assert (v.objects, v.slots, v.fixtures, v.scene) == (two.objects, two.slots, two.fixtures, two.scene)
     assert v.goal == (two.goal[1],)  # LIBERO's On(moka_pot_1, flat_stove_1_cook_region)
     assert sim_tasks.libero_goal_name(v, v.goal[0]) == "On(moka_pot_1,flat_stove_1_cook_region)"
+    # one scene row per LIBERO-10 scene, whatever the tasks: the variant adds none
+    libero = json.loads(LIBERO.read_text())["tasks"]
+    assert [r.name for r in sim_tasks.SCENE_ROWS] == [t["name"] for t in libero]
+    assert sim_tasks.SCENE_ROWS[2].objects == two.objects
+
+
+def test_the_sim_task_table_maps_each_task_to_its_scene_row_and_goal():
+    """The default table is the study's ten (ids 0..9, each in its own LIBERO scene) then the
+    corpus's sub-tasks; the goal rows are each task's own terms (LIBERO's predicates by kind:
+    In 1, OnObj 2, OnRegion 3, Close 5, TurnOn 6)."""
+    table = sim_tasks.ALL_TASKS
+    assert [t.index for t in table] == list(range(len(table)))
+    assert [t.layout for t in table[:10]] == list(range(10))
+    assert len(table) > 10 and all(t.spec.name for t in table[10:])
+    rows = sim_tasks.goal_table(ELEVEN)
+    regions = sim_tasks.REGIONS
+    moka = sim_tasks.TASKS[2].slot_of(MOKA)
+    assert rows[2].tolist() == [[6, 3, 0], [3, moka, regions.index("stove_cook")], [0, 0, 0]]
+    assert rows[10].tolist() == [[3, moka, regions.index("stove_cook")], [0, 0, 0], [0, 0, 0]]
+    bowl = sim_tasks.TASKS[3].slot_of("akita_black_bowl_1")
+    assert rows[3].tolist() == [[5, 2, 0], [1, bowl, regions.index("cabinet_bottom")], [0, 0, 0]]
 
 
 def test_a_record_that_names_what_its_scene_lacks_fails_on_the_host():
@@ -142,10 +165,32 @@ def test_the_variant_reaches_the_oracle():
 
 @pytest.fixture(scope="module")
 def scene():
+    """The sim built for the eleven tasks: the variant is task 10 of its table."""
     from stagejax import sim
     from stagejax.config import get_preset
 
-    return sim.build_scene(get_preset("smoke").sim)
+    return sim.build_scene(get_preset("smoke").sim, tasks=ELEVEN)
+
+
+def test_the_variant_runs_as_its_own_task_in_task_2s_scene_row(scene):
+    """Task 10 of the scene's table is set in scene row 2 (its model and numbers are row 2's,
+    the same as task 2's), and the sim judges it by its own goal (one term), not task 2's."""
+    from stagejax.sim import scene as scene_mod
+
+    assert scene.tasks == ELEVEN and scene.task_layout.tolist() == list(range(10)) + [2]
+    for a, b in zip(jax.tree.leaves(scene_mod.model_for_task(scene, 10)),
+                    jax.tree.leaves(scene_mod.model_for_task(scene, 2))):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    traced = jax.jit(lambda t: scene_mod.task_params_for(scene, t).fixture_pos)
+    np.testing.assert_array_equal(traced(10), traced(2))
+    assert not np.array_equal(traced(10), traced(3))
+    assert scene.goal_table[10].tolist() == sim_tasks.goal_table(ELEVEN)[10].tolist()
+    from stagejax import sim
+
+    init = jax.tree.map(lambda x: x[0], sim.libero_init_states(scene, 10))
+    np.testing.assert_array_equal(init.slot_pos, sim.libero_init_states(scene, 2).slot_pos[0])
+    with pytest.raises(UnknownTaskError, match="0..10"):
+        sim.libero_init_states(scene, 11)
 
 
 def test_the_variants_plan_is_task_2s_without_the_button(scene):
@@ -169,10 +214,10 @@ def test_the_variants_plan_is_task_2s_without_the_button(scene):
 
 @pytest.mark.slow
 def test_one_expert_episode_of_the_variant_puts_the_pot_on_the_stove(scene):
-    """The variant's plan (row 10 of an eleven-task plan table) in task 2's scene row (the sim
-    builds one row per LIBERO-10 scene): the pot ends on the burner (the sim's goal term of
-    task 2 that is the variant's goal), the expert tags its stages 1, 2, 3 in order, and the
-    oracle walks them."""
+    """The variant as task 10 of the sim's eleven-task table, in task 2's scene row (the sim
+    keeps one row per LIBERO-10 scene): the pot ends on the burner (the sim's traced success
+    is the variant's own goal, one term), the expert tags its stages 1, 2, 3 in order, and
+    the oracle walks them."""
     from stagejax import sim
     from stagejax.config import get_preset
     from stagejax.data import experts as X
@@ -181,14 +226,14 @@ def test_one_expert_episode_of_the_variant_puts_the_pot_on_the_stove(scene):
     from test_oracle_pointer import _oracle_walk
 
     cfg = get_preset("smoke")
-    plans = P.pack_checked(*P.task_plans(scene, ELEVEN), ELEVEN)
+    plans = X.build_plans(scene)  # the scene's table: the eleven tasks
     kind, arg = oracle.condition_table("fine", ELEVEN)
-    task, layout = 10, ELEVEN[10].layout
-    terms = [sim_tasks.TASKS[layout].goal.index(g) for g in ELEVEN[10].goal]  # in the layout's goal
+    task = 10
+    terms = [0]  # the variant's own goal: one term
     steps = 240
 
     def episode(init, key):
-        s0 = sim.reset(scene, layout, init)
+        s0 = sim.reset(scene, task, init)
         e0 = X.init(plans, task, key, sim.privileged(scene, s0), X.expert_params(cfg.data))
 
         def body(c, _):
@@ -202,7 +247,7 @@ def test_one_expert_episode_of_the_variant_puts_the_pot_on_the_stove(scene):
 
         return jax.lax.scan(body, (s0, e0), None, length=steps)[1]
 
-    init = jax.tree.map(lambda x: x[0], sim.libero_init_states(scene, layout))
+    init = jax.tree.map(lambda x: x[0], sim.libero_init_states(scene, task))
     holds, fine_k, ok, done = map(np.asarray, jax.jit(episode)(init, jax.random.key(0)))
     assert done.any() and ok[-1], (done.any(), ok[-5:])
     length = int(np.argmax(done)) + 1

@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from stagejax import config as config_mod
+from stagejax import corpus_registry
 from stagejax import sim as sim_lib
 from stagejax._host import NUM_TASKS, atomic_writer, fmt_seconds, library_versions
 from stagejax._optional import available
@@ -187,17 +188,21 @@ def episode_outcomes(done: np.ndarray, success: np.ndarray, max_steps: int):
 
 
 def stage_sequence_ok(stage: np.ndarray, task_id: int) -> bool:
-    """Each of the task's fine stages appears, as one contiguous run, and so does every
-    stage of every annotation set (checked for all sets, so which demos are kept never
-    depends on the set selected)."""
+    """Each of the task's fine stages appears, as one contiguous run, and, for a study task,
+    so does every stage of every annotation set (checked for all sets, so which demos are
+    kept never depends on the set selected). A corpus sub-task (id >= 10,
+    `corpus_registry.TASK_TABLE`) has fine stages only."""
+    study = 0 <= task_id < NUM_TASKS
+    labels = (STAGE_PHRASES[task_id] if study else
+              tuple(s.phrase for s in corpus_registry.TASK_TABLE[task_id].fine_stages))
     try:
-        spans = ann_lib.spans_from_sequence(stage, STAGE_PHRASES[task_id])
-        for stage_set in ANNOTATION_SETS.values():
+        spans = ann_lib.spans_from_sequence(stage, labels)
+        for stage_set in ANNOTATION_SETS.values() if study else ():
             ann_lib.spans_from_sequence(stage_set.stage_sequence(task_id, stage),
                                         stage_set.phrases[task_id])
     except StagejaxError:
         return False
-    return sorted(s.canonical_index for s in spans) == list(range(1, NUM_STAGES[task_id] + 1))
+    return sorted(s.canonical_index for s in spans) == list(range(1, len(labels) + 1))
 
 
 # ----------------------------------------------------------------------------- per task
@@ -252,7 +257,7 @@ class _TaskTally:
 
 def run_tasks(rec: Recorder, task_ids, n_keep: int, n_eval: int, base_key, *,
               libero_eval: bool = True, max_rounds: int = 4, log=print, label: str = "demos",
-              slots_per_task: int | None = None) -> list[TaskRun]:
+              slots_per_task: int | None = None, batch: int | None = None) -> list[TaskRun]:
     """Record `n_keep` successful demos per task from sampled init states (regenerating
     failures), and measure expert success on the first `n_eval` sampled and LIBERO states.
 
@@ -261,10 +266,12 @@ def run_tasks(rec: Recorder, task_ids, n_keep: int, n_eval: int, base_key, *,
     rounds share the same slots among the tasks that still need demos, so the batch shape and
     its compile never change. Episode i of a task always has the same init state and expert
     key, and demos are kept in index order, so the kept demos are the first `n_keep` successes
-    whatever the batch size. slots_per_task: envs per task (default `batch_size(cfg)`)."""
+    whatever the batch size. slots_per_task: envs per task (default `batch_size(cfg)`);
+    batch: the batch's envs in all (instead), shared among the tasks (a round with more
+    tasks than envs runs the first ones)."""
     cfg = rec.cfg
     B = slots_per_task or batch_size(cfg)
-    slots = B * len(task_ids)
+    slots = batch or B * len(task_ids)
     max_steps = cfg.data.max_demo_steps
     t0 = time.perf_counter()
     tallies = [_TaskTally(int(t), _task_key(base_key, int(t)),
@@ -278,6 +285,7 @@ def run_tasks(rec: Recorder, task_ids, n_keep: int, n_eval: int, base_key, *,
         active = [t for t in tallies if t.needs(n_keep, n_eval) or (libero_eval and t.libero_ok is None)]
         if not active:
             break
+        active = active[:slots]
         share = [slots // len(active) + (j < slots % len(active)) for j in range(len(active))]
         parts, plan = [], []  # plan: (tally, first sampled index, n sampled, n libero)
         for t, n_slots in zip(active, share):

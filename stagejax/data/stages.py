@@ -78,18 +78,28 @@ from stagejax.task_registry import RETRACT, TASKS, Stage, TaskSpec
 K_MAX = 6
 
 
-_WORD = re.compile(r"[a-z0-9]+|[^\sa-z0-9]")  # words, and each punctuation mark on its own
+_NOT_WORD = re.compile(r"[^\w\s]")
+
+
+def formalize_language(text: str) -> str:
+    """A prompt as GR00T N1.6 reads it (its `formalize_language`): lowercased, then every
+    character that is neither a word character nor whitespace removed (`[^\\w\\s]` -> "").
+    Every prompt the models read goes through it (`split_words`, hence the tokenizer and
+    the corpus's word counts): the instructions, the TaskCtx / progress prompts and the
+    corpus's prompts, so "." and "," are never tokens."""
+    return _NOT_WORD.sub("", text.lower())
 
 
 def stage_prompt(task: str, phrase: str) -> str:
-    """TaskCtx / progress text: the task instruction followed by the active phrase."""
+    """TaskCtx / progress text: the task instruction followed by the active phrase (the
+    ". " between them is for people; the models read `formalize_language` of it)."""
     return f"{task}. {phrase}"
 
 
 def split_words(text: str) -> list[str]:
-    """Lowercase, then split into words and single punctuation marks: the tokenizer's words
-    (`model.tokenizer` encodes them); here so that the data layer can count words too."""
-    return _WORD.findall(text.lower())
+    """The words a model reads of `text`: `formalize_language`, split at whitespace (the
+    tokenizer's words, `model.tokenizer`; here so that the data layer can count words too)."""
+    return formalize_language(text).split()
 
 # The experts' fine stages (also the "fine" annotation set). `stage_k` of `data.experts` is
 # a one-based index into these; a demo may do two independent subgoals in the other order

@@ -38,14 +38,19 @@ ORACLE_SET = "fine"  # its stage 1 is each task's first expert sub-task, as in t
 
 
 def first_subtask_prompts(corpus_meta: dict, tasks) -> dict[int, str]:
-    """task -> the corpus's most frequent instruction of its stage-1 episodes.
+    """task -> the corpus's most frequent instruction of its stage-1 episodes: the task's
+    own (the in_domain corpus), else those of corpus sub-tasks in the task's scene (the
+    disjoint corpus's rows name their `layout`), else of the whole corpus.
 
     corpus_meta: corpus.json's contents (`pretrain_corpus.build_corpus`)."""
     instructions = corpus_meta["instructions"]
+    firsts = [row for row in corpus_meta["episodes"] if row["stage"] == 1]
     out = {}
     for t in tasks:
-        ids = Counter(row["instruction_id"] for row in corpus_meta["episodes"]
-                      if row["task_id"] == t and row["stage"] == 1)
+        layout = task_registry.TASKS[int(t)].layout
+        ids = (Counter(r["instruction_id"] for r in firsts if r["task_id"] == t)
+               or Counter(r["instruction_id"] for r in firsts if r.get("layout") == layout)
+               or Counter(r["instruction_id"] for r in firsts))
         if not ids:
             raise InputError(f"corpus.json: no stage-1 episode of task {t}")
         best = min(ids, key=lambda i: (-ids[i], i))  # most frequent, then lowest id

@@ -1,11 +1,16 @@
 """Deterministic word-level tokenizer over the project's own vocabulary (nothing downloaded).
 
+Text is read as GR00T N1.6 reads it (`stages.formalize_language`: lowercase, punctuation
+removed), then split at whitespace (`split_words`), so "." and "," are not tokens.
 Ids: 0 = pad, 1 = unk, then the base vocabulary (every word of the ten LIBERO-10 instructions
 and of every annotation set's stage phrases, `stages.all_phrases()`, sorted), then words that
 only occur in extra corpus strings (sorted). One vocabulary for every set, so a tokenizer
 never depends on which set a run uses.
 Base ids never depend on the corpus, so a tokenizer built with the pretraining instructions
 and one built without them agree on every fine-tuning prompt.
+A word list with "." in it is a tokenizer built before prompts were formalised (issue 31:
+its base vocabulary always held "." and ","): it keeps reading text as it was trained to,
+each punctuation mark a token (`legacy`), so older checkpoints evaluate as they trained.
 """
 
 from __future__ import annotations
@@ -15,6 +20,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+import re
+
 from stagejax.data.stages import all_phrases, split_words  # split_words: re-exported
 from stagejax.errors import InputError
 from stagejax.sim.tasks import TASKS
@@ -22,6 +29,7 @@ from stagejax.sim.tasks import TASKS
 PAD_ID = 0
 UNK_ID = 1
 _SPECIALS = ("<pad>", "<unk>")
+_LEGACY_WORD = re.compile(r"[a-z0-9]+|[^\sa-z0-9]")  # before issue 31: punctuation marks as tokens
 
 
 def task_languages() -> tuple[str, ...]:
@@ -37,14 +45,22 @@ class Tokenizer:
     def build(cls, corpus: tuple[str, ...] | list[str] = ()) -> "Tokenizer":
         """Vocabulary from the LIBERO-10 instructions + every set's stage phrases, plus `corpus`."""
         base_text = list(task_languages()) + list(all_phrases())
-        # "." joins task and phrase in TaskCtx / progress prompts
-        base = sorted({w for s in base_text for w in split_words(s)} | {".", ","})
+        base = sorted({w for s in base_text for w in split_words(s)})
         extra = sorted({w for s in corpus for w in split_words(s)} - set(base))
         return cls(words=_SPECIALS + tuple(base) + tuple(extra))
 
     @property
     def vocab_size(self) -> int:
         return len(self.words)
+
+    @property
+    def legacy(self) -> bool:
+        """Built before prompts were formalised: punctuation marks are its tokens."""
+        return "." in self.words
+
+    def words_of(self, text: str) -> list[str]:
+        """The word sequence this tokenizer encodes `text` as."""
+        return _LEGACY_WORD.findall(text.lower()) if self.legacy else split_words(text)
 
     @property
     def fingerprint(self) -> str:
@@ -61,7 +77,7 @@ class Tokenizer:
     def encode(self, text: str, max_len: int) -> np.ndarray:
         """int32[max_len] ids, right-padded with 0. Raises InputError if the text is too long."""
         idx = self._index()
-        ids = [idx.get(w, UNK_ID) for w in split_words(text)]
+        ids = [idx.get(w, UNK_ID) for w in self.words_of(text)]
         if len(ids) > max_len:
             raise InputError(f"prompt {text!r} has {len(ids)} tokens > model.max_prompt_len="
                              f"{max_len}; raise max_prompt_len in the model config")

@@ -1,9 +1,13 @@
-"""LIBERO-10 on MJX. Public API: `build_scene`, `reset`, `step`, `robot_state`, `privileged`,
-`success`, `render_inputs`, `observe`, `libero_init_states`, `sample_init_states`, `TASKS`,
-`EnvState`, `InitState`, `Privileged`, `Observation` (what `observe` returns: images, state),
-`write_scene_images(out_dir, cfg)` (host: writes out_dir/scenes/taskN.png). Besides
-`build_scene` and `write_scene_images` they are pure and jit/vmap-able: their input checks
-run on the host and skip traced values."""
+"""LIBERO-10 on MJX. Public API: `build_scene(cfg, tasks=None)`, `reset`, `step`,
+`robot_state`, `privileged`, `success`, `render_inputs`, `observe`, `libero_init_states`,
+`layout_init_states`, `sample_init_states`, `TASKS` (the study's ten, ids 0..9),
+`ALL_TASKS` (those, then the pretraining corpus's sub-tasks: the default scene's task
+table), `SCENE_ROWS` (one per LIBERO-10 scene: objects, slots, fixtures), `EnvState`,
+`InitState`, `Privileged`, `Observation` (what `observe` returns: images, state),
+`write_scene_images(out_dir, cfg)` (host: writes out_dir/scenes/taskN.png). A task id
+indexes the scene's task table (`scene.tasks`), which names the task's scene row and goal.
+Besides `build_scene` and `write_scene_images` they are pure and jit/vmap-able: their input
+checks run on the host and skip traced values."""
 
 from __future__ import annotations
 
@@ -17,16 +21,17 @@ from stagejax.sim import initstates as _init
 from stagejax.sim.env import EnvState, InitState, Observation, Privileged
 from stagejax.sim.images import write_scene_images  # noqa: F401 (public API)
 from stagejax.sim.scene import Scene, build_scene
-from stagejax.sim.tasks import FIXTURE_JOINTS, FIXTURES, N_SLOTS, REGIONS, TASKS, Task, check_task_id
+from stagejax.sim.tasks import (ALL_TASKS, FIXTURE_JOINTS, FIXTURES, N_SLOTS, REGIONS,  # noqa: F401
+                                SCENE_ROWS, TASKS, Task, check_task_id)
 
 
 def _concrete(x):
     return not isinstance(x, jax.core.Tracer)
 
 
-def _check_task(task_id):
+def _check_task(scene, task_id):
     if _concrete(task_id) and np.ndim(task_id) == 0:
-        check_task_id(task_id if not hasattr(task_id, "item") else task_id.item())
+        check_task_id(task_id if not hasattr(task_id, "item") else task_id.item(), len(scene.tasks))
 
 
 def _check_init(init):
@@ -43,7 +48,7 @@ def _check_init(init):
 
 def reset(scene: Scene, task_id, init: InitState) -> EnvState:
     """Pure. Robot at home, objects/fixtures from `init`, then cfg.settle_steps zero-action steps."""
-    _check_task(task_id)
+    _check_task(scene, task_id)
     _check_init(init)
     return _env.reset(scene, task_id, init)
 
@@ -77,13 +82,19 @@ def render_inputs(scene: Scene, state: EnvState):
 
 
 def libero_init_states(scene: Scene, task_id) -> InitState:
-    return _init.libero_init_states(scene, check_task_id(task_id))
+    """LIBERO's 50 fixed states of the task's scene row."""
+    return _init.libero_init_states(scene, check_task_id(task_id, len(scene.tasks)))
+
+
+def layout_init_states(scene: Scene, layout) -> InitState:
+    """LIBERO's 50 fixed states of scene row `layout` (0..9)."""
+    return _init.layout_init_states(scene, check_task_id(layout, len(SCENE_ROWS)))
 
 
 def sample_init_states(scene: Scene, key, task_id, n) -> InitState:
     if int(n) != n or n < 1:
         raise InputError(f"n must be a positive int, got {n!r}")
-    return _init.sample_init_states(scene, key, check_task_id(task_id), int(n))
+    return _init.sample_init_states(scene, key, check_task_id(task_id, len(scene.tasks)), int(n))
 
 
 def observe(scene, state, cam_cfg) -> Observation:

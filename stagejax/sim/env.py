@@ -2,7 +2,8 @@
 and what the cameras see (render_inputs -> `camera.render`; observe -> `Observation`: images +
 robot state).
 
-Everything here is pure and works under jit and vmap (task_id may be traced). The public
+Everything here is pure and works under jit and vmap (task_id may be traced; it indexes the
+scene's task table, which names each task's scene row and goal). The public
 wrappers in `stagejax.sim` check inputs on the host and then call these.
 
 Grasping uses a documented assist: MJX has no noslip, and a kinematic hand moving up to 5 cm
@@ -28,8 +29,7 @@ from stagejax.errors import InputError
 from stagejax.sim import camera, robot
 from stagejax.sim.scene import (FINGER_OPEN, Scene, TaskParams, model_for_task, park_pose,
                                 task_params_for)
-from stagejax.sim.tasks import (BASKET_SLOT, FIXTURE_JOINTS, FIXTURES, N_SLOTS, NUM_TASKS, REGIONS,
-                                TASKS)
+from stagejax.sim.tasks import FIXTURE_JOINTS, GOAL_CODES, MAX_TERMS, N_SLOTS, REGIONS
 
 PAD_MARGIN = 0.01  # m; a pad "touches" a box when its centre is within the box grown by this
 CONTACT_TOL = 0.002  # m; contact distance counted as touching (LIBERO: any MuJoCo contact)
@@ -397,35 +397,43 @@ def pred_joint(kind, joint, q):
     return q >= STOVE_ON  # TurnOn(stove)
 
 
-def _task_success(scene, state, ti):
+def goal_values(scene, state, terms) -> jax.Array:
+    """bool[M]: each goal term of `terms` (i32[M, 3] rows of `sim.tasks.goal_table`, static
+    or traced) evaluated with LIBERO's predicates on the task's scene row; a padded row
+    (kind 0) holds. Every kind is computed for every row and the row's kind selects."""
     d = state.data
-    tp = task_params_for(scene, ti)
+    tp = task_params_for(scene, state.task_id)
     ids = scene.ids
     qi, _ = _slot_indices(scene)
     sq = d.qpos[qi]
     c, ext, site_r = _regions(scene, d, tp)
-    terms = {}
-    for term in TASKS[ti].goal:
-        kind = term[0]
-        key = _term_key(term)
-        if kind == "In":
-            r = REGIONS.index(term[2])
-            terms[key] = pred_in(sq[term[1], :3], c[r], ext[r])
-        elif kind == "OnObj":
-            a = jnp.asarray(ids.geom_slot == term[1])
-            b = jnp.asarray(ids.geom_slot == term[2])
-            terms[key] = pred_on_object(sq[term[1], :3], sq[term[2], :3], touching(scene, d, a, b))
-        elif kind == "OnRegion":
-            r = REGIONS.index(term[2])
-            a = jnp.asarray(ids.geom_slot == term[1])
-            gid = ids.burner_geom if term[2] == "stove_cook" else ids.table_geom
-            b = jnp.asarray(np.arange(len(ids.geom_slot)) == gid)
-            terms[key] = pred_on_region(sq[term[1], :3], c[r], site_r[r], tp.region_size[r],
-                                        touching(scene, d, a, b))
-        else:
-            q = d.qpos[ids.fixture_qadr[FIXTURE_JOINTS.index(term[1])]]
-            terms[key] = pred_joint(kind, term[1], q)
-    return terms
+    geom_slot = jnp.asarray(ids.geom_slot)
+    geom_ids = jnp.arange(len(ids.geom_slot))
+    fixture_q = d.qpos[ids.fixture_qadr]
+    stove = REGIONS.index("stove_cook")
+    door = FIXTURE_JOINTS.index("microwave_door")
+
+    def one(row):
+        kind, a, b = row[0], row[1], row[2]
+        obj = sq[jnp.clip(a, 0, N_SLOTS - 1), :3]
+        obj_geoms = geom_slot == a
+        r = jnp.clip(b, 0, len(REGIONS) - 1)
+        v_in = pred_in(obj, c[r], ext[r])
+        plate = sq[jnp.clip(b, 0, N_SLOTS - 1), :3]
+        v_on_obj = pred_on_object(obj, plate, touching(scene, d, obj_geoms, geom_slot == b))
+        # LIBERO's On(object, site) counts contact with the site's body: the burner, or the table
+        support = jnp.where(b == stove, ids.burner_geom, ids.table_geom)
+        v_on_region = pred_on_region(obj, c[r], site_r[r], tp.region_size[r],
+                                     touching(scene, d, obj_geoms, geom_ids == support))
+        q = fixture_q[jnp.clip(a, 0, len(FIXTURE_JOINTS) - 1)]
+        is_door = a == door
+        v_open = q < jnp.where(is_door, MICROWAVE_OPEN, DRAWER_OPEN)
+        v_close = q > jnp.where(is_door, MICROWAVE_CLOSED, DRAWER_CLOSED)
+        v_on = q >= STOVE_ON
+        values = jnp.stack([jnp.bool_(True), v_in, v_on_obj, v_on_region, v_open, v_close, v_on])
+        return values[jnp.clip(kind, 0, len(GOAL_CODES))]
+
+    return jax.vmap(one)(jnp.asarray(terms, jnp.int32))
 
 
 def _term_key(term):
@@ -436,28 +444,21 @@ def _term_key(term):
 
 
 def success(scene: Scene, state: EnvState, task_id: int | None = None) -> dict:
-    """Named goal terms + "success". With a static task_id the keys are that task's terms;
-    with task_id None (traced task) the terms are "goal_0".."goal_2" in TASKS[i].goal order
-    (padded with True) plus "success" (a lax.switch over tasks)."""
+    """Named goal terms + "success". With a static task_id the keys are that task's terms
+    (`scene.tasks[task_id].goal`); with task_id None (traced task) the terms are
+    "goal_0".."goal_2" in that order (padded with True) plus "success": the state's task's
+    row of `scene.goal_table`, evaluated by `goal_values`."""
     if task_id is not None:
-        terms = _task_success(scene, state, task_id)
-        terms["success"] = jnp.all(jnp.stack(list(terms.values())))
+        goal = scene.tasks[task_id].goal
+        v = goal_values(scene, state, scene.goal_table[task_id][:len(goal)])
+        terms = {_term_key(term): v[k] for k, term in enumerate(goal)}
+        terms["success"] = jnp.all(v)
         return terms
-    def branch(i):
-        def f(s):
-            vals = list(_task_success(scene, s, i).values())
-            vals = vals + [jnp.bool_(True)] * (MAX_TERMS - len(vals))
-            return jnp.stack(vals)
-        return f
-
-    v = jax.lax.switch(jnp.clip(state.task_id, 0, NUM_TASKS - 1),
-                       [branch(i) for i in range(NUM_TASKS)], state)
+    table = jnp.asarray(scene.goal_table)
+    v = goal_values(scene, state, table[jnp.clip(state.task_id, 0, len(scene.tasks) - 1)])
     out = {f"goal_{k}": v[k] for k in range(MAX_TERMS)}
     out["success"] = jnp.all(v)
     return out
-
-
-MAX_TERMS = 3
 
 
 def render_inputs(scene: Scene, state: EnvState):

@@ -1,13 +1,15 @@
-"""One MJX model structure for all ten LIBERO-10 tasks (a "slot" scene).
+"""One MJX model structure for all ten LIBERO-10 scenes (a "slot" scene).
 
-Every task's model has the same bodies, joints and geoms in the same order (floor, table,
+Every scene row's model has the same bodies, joints and geoms in the same order (floor, table,
 the kinematic arm's visual links, the mocap hand with two finger slides and box pads, 7
 single-box object slots, the 5-box basket, and the fixtures: cabinet with 3 slide drawers,
-stove with a knob hinge, microwave with a door hinge, caddy, wine rack). Per-task numbers
-(box sizes and offsets, colours, masses, fixture placements, ...) are found by compiling the
-ten MJCF variants with MuJoCo and stacking every `mjx.Model` leaf that differs:
-`scene.task_params` (leading axis 10) is swapped in with `model_for_task` inside traced
-code, so one compiled step serves all tasks and a batch may mix tasks.
+stove with a knob hinge, microwave with a door hinge, caddy, wine rack). Per-scene
+numbers (box sizes and offsets, colours, masses, fixture placements, ...) are found by
+compiling the ten MJCF variants with MuJoCo and stacking every `mjx.Model` leaf that differs:
+`scene.task_params` (leading axis: the ten scene rows) is swapped in with `model_for_task`
+inside traced code, through the scene's task table (`scene.tasks`: task id -> its scene row,
+`task_layout`; its goal, `goal_table`), so one compiled step serves every task of the table
+(the study's and the corpus's) and a batch may mix them.
 
 Geometry choices: each free object is ONE box (every task shares one structure, so a slot
 has one geom whatever object it holds), fitted in the body frame to LIBERO's collision boxes:
@@ -50,9 +52,9 @@ from mujoco import mjx
 
 from stagejax.sim import robot
 from stagejax.sim.robot import PANDA, quat_mul_np, quat_to_mat_np, yaw_quat_np
-from stagejax.sim.tasks import (BASKET_SLOT, FIXTURE_JOINTS, FIXTURES, LIBERO_FIXTURE_BODIES,
-                                LIBERO_FIXTURE_JOINTS, LIBERO_REGIONS, N_OBJECT_SLOTS, N_SLOTS,
-                                NUM_TASKS, REGIONS, TASKS)
+from stagejax.sim.tasks import (ALL_TASKS, BASKET_SLOT, FIXTURE_JOINTS, FIXTURES,
+                                LIBERO_FIXTURE_BODIES, LIBERO_FIXTURE_JOINTS, LIBERO_REGIONS,
+                                N_OBJECT_SLOTS, N_SLOTS, REGIONS, SCENE_ROWS, goal_table)
 
 _DATA = os.path.join(os.path.dirname(__file__), "data", "libero10.json")
 PARK_Z = 5.0  # unused object slots are pinned high above a far corner of the floor
@@ -149,8 +151,9 @@ def _joint_q0(task_json, lib_joint):
 
 
 def _fixture_geometry(data):
-    """Fixture geoms (body-frame poses, at joint value 0) from the task that has each fixture."""
-    t = {i: data["tasks"][i] for i in range(NUM_TASKS)}
+    """Fixture geoms (body-frame poses, at joint value 0) from the scene row that has each
+    fixture."""
+    t = dict(enumerate(data["tasks"]))
     fx = {}
     # cabinet (task 3): shell + 3 drawers along local y
     cab = _body(t[3], "white_cabinet_1_main")
@@ -199,7 +202,7 @@ def _geom_xml(name, g, ct_ca, rgba, extra=""):
 
 @dataclass
 class TaskLayout:
-    """Host-side per-task numbers used to write the MJCF and by the env."""
+    """Host-side numbers of one scene row used to write the MJCF and by the env."""
 
     table_pos: np.ndarray
     table_size: np.ndarray
@@ -211,9 +214,10 @@ class TaskLayout:
     slot_in_use: np.ndarray  # bool[N_SLOTS]
 
 
-def task_layout(data, ti) -> TaskLayout:
-    t = data["tasks"][ti]
-    task = TASKS[ti]
+def task_layout(data, layout) -> TaskLayout:
+    """The numbers of scene row `layout`."""
+    t = data["tasks"][layout]
+    task = SCENE_ROWS[layout]
     table_name = {"living_room": "living_room_table", "kitchen": "table", "study": "study_table"}[task.scene]
     tb = _body(t, table_name)
     c, h = boxes_aabb(tb["collision_geoms"])
@@ -354,7 +358,7 @@ def _mjcf(cfg, lay: TaskLayout, fx, scene_kind) -> str:
 @jax.tree_util.register_dataclass
 @dataclass
 class TaskParams:
-    """Per-task numbers (leading axis 10) that are not mjx.Model leaves."""
+    """Per-scene-row numbers (leading axis: the ten rows) that are not mjx.Model leaves."""
 
     robot_base: jax.Array  # f32[10,3]
     table_top: jax.Array  # f32[10]
@@ -402,16 +406,19 @@ class Scene:
     under them. A variant is a new Scene (`dataclasses.replace`)."""
 
     cfg: object  # the SimConfig it was built from
-    mj_model: mujoco.MjModel  # task-0 variant (host, for MuJoCo rendering)
+    mj_model: mujoco.MjModel  # scene-row-0 variant (host, for MuJoCo rendering)
     mj_models: list
-    model: object  # mjx.Model (task-0 variant); per-task leaves replaced by model_for_task
-    model_params: dict  # leaf index in `model`'s flattening -> stacked per-task array
+    model: object  # mjx.Model (row-0 variant); per-row leaves replaced by model_for_task
+    model_params: dict  # leaf index in `model`'s flattening -> stacked per-row array
     task_params: TaskParams
     ids: Ids
     layouts: list
     data_json: dict
     treedef: object  # the tree structure of `model` (to rebuild it in model_for_task)
     data0: object  # mjx.Data of `model` at its defaults (reset starts from it)
+    tasks: tuple = ALL_TASKS  # the task table (sim.tasks.Task, task id = position)
+    task_layout: np.ndarray = None  # i32[T]: each task's scene row
+    goal_table: np.ndarray = None  # i32[T, MAX_TERMS, 3] (sim.tasks.goal_table)
 
 
 def _carrier_pose0(t, lay, on):
@@ -441,7 +448,7 @@ def _region_table(data, lay_list, ids, mj):
     below In's lowered bottom (0.9021), so In(book, caddy_back) holds while the book is
     lowered in, and LIBERO's first-success rule ends the episode there.
     """
-    nt, nr = 10, len(REGIONS)
+    nt, nr = len(data["tasks"]), len(REGIONS)
     body = np.zeros((nt, nr), np.int32)
     pos = np.zeros((nt, nr, 3), np.float32)
     rot = np.tile(np.eye(3, dtype=np.float32), (nt, nr, 1, 1))
@@ -464,13 +471,20 @@ def _region_table(data, lay_list, ids, mj):
     return body, pos, rot, size, valid
 
 
-def build_scene(cfg) -> Scene:
-    """Host, once: compile the ten same-structure variants and stack their differences."""
+def build_scene(cfg, tasks=None) -> Scene:
+    """Host, once: compile the ten same-structure scene rows and stack their differences.
+
+    tasks: the task table (`sim.tasks.Task`s, task id = position; default `ALL_TASKS`, the
+    study's ten then the corpus's sub-tasks), each set in one of the rows."""
+    tasks = ALL_TASKS if tasks is None else tuple(tasks)
+    if any(t.index != i for i, t in enumerate(tasks)):
+        raise ValueError(f"build_scene: task i must have index i, got "
+                         f"{[t.index for t in tasks]}")
     data = _load()
     fx = _fixture_geometry(data)
-    lays = [task_layout(data, i) for i in range(NUM_TASKS)]
-    mjs = [mujoco.MjModel.from_xml_string(_mjcf(cfg, lays[i], fx, TASKS[i].scene))
-           for i in range(NUM_TASKS)]
+    rows = range(len(data["tasks"]))
+    lays = [task_layout(data, i) for i in rows]
+    mjs = [mujoco.MjModel.from_xml_string(_mjcf(cfg, lays[i], fx, SCENE_ROWS[i].scene)) for i in rows]
     m0 = mjs[0]
     for m in mjs[1:]:
         assert m.ngeom == m0.ngeom and m.nbody == m0.nbody and (m.geom_type == m0.geom_type).all()
@@ -507,17 +521,17 @@ def build_scene(cfg) -> Scene:
         drawer_bodies={f"drawer_{l}": name(B, f"drawer_{l}") for l in ("top", "middle", "bottom")},
     )
     rb, rp, rr, rs, rv = _region_table(data, lays, ids, m0)
-    vis = np.ones((10, m0.ngeom), bool)
+    vis = np.ones((len(lays), m0.ngeom), bool)
     vis[:, name(G, "table")] = False  # the collision plane; the camera sees table_vis
-    half = np.zeros((10, N_SLOTS, 3), np.float32)
-    cen = np.zeros((10, N_SLOTS, 3), np.float32)
+    half = np.zeros((len(lays), N_SLOTS, 3), np.float32)
+    cen = np.zeros((len(lays), N_SLOTS, 3), np.float32)
     bc, bh = boxes_aabb(fx["basket"])
     for ti, lay in enumerate(lays):
         for s in range(N_SLOTS):
             if not lay.slot_in_use[s]:
                 vis[ti, list(slot_geoms[s])] = False
         for k, f in enumerate(FIXTURES):
-            if f not in TASKS[ti].fixtures:
+            if f not in SCENE_ROWS[ti].fixtures:
                 sub = [b for b in range(m0.nbody) if _root_of(m0, b) == ids.fixture_body[k]]
                 vis[ti, np.isin(m0.geom_bodyid, sub)] = False
         for s in range(N_OBJECT_SLOTS):
@@ -545,7 +559,9 @@ def build_scene(cfg) -> Scene:
     )
     return Scene(cfg=cfg, mj_model=m0, mj_models=mjs, model=mx[0], model_params=params,
                  task_params=tp, ids=ids, layouts=lays, data_json=data, treedef=treedef,
-                 data0=mjx.make_data(mx[0]))
+                 data0=mjx.make_data(mx[0]), tasks=tasks,
+                 task_layout=np.array([t.layout for t in tasks], np.int32),
+                 goal_table=goal_table(tasks))
 
 
 def _root_of(m, b):
@@ -554,12 +570,27 @@ def _root_of(m, b):
     return b
 
 
+def layout_of(scene: Scene, task_id):
+    """The scene row of a task of the scene's table (an int for an int task id, else traced)."""
+    if isinstance(task_id, (int, np.integer)):
+        return int(scene.task_layout[task_id])
+    return jnp.asarray(scene.task_layout)[task_id]
+
+
 def model_for_task(scene: Scene, task_id):
-    """The mjx.Model of one task (task_id may be traced): shared leaves + this task's leaves."""
+    """The mjx.Model of one task (task_id may be traced): shared leaves + its scene row's."""
+    row = layout_of(scene, task_id)
     leaves = jax.tree_util.tree_leaves(scene.model)
-    leaves = [scene.model_params[k][task_id] if k in scene.model_params else l for k, l in enumerate(leaves)]
+    leaves = [scene.model_params[k][row] if k in scene.model_params else l for k, l in enumerate(leaves)]
     return jax.tree_util.tree_unflatten(scene.treedef, leaves)
 
 
 def task_params_for(scene: Scene, task_id) -> TaskParams:
-    return jax.tree_util.tree_map(lambda x: x[task_id], scene.task_params)
+    """The TaskParams of a task's scene row (task_id may be traced)."""
+    row = layout_of(scene, task_id)
+    return jax.tree_util.tree_map(lambda x: x[row], scene.task_params)
+
+
+def row_params(scene: Scene, layout) -> TaskParams:
+    """The TaskParams of scene row `layout`."""
+    return jax.tree_util.tree_map(lambda x: x[layout], scene.task_params)

@@ -1,12 +1,17 @@
-"""The tasks in the simulator: each record of `stagejax.task_registry` (benchmark order) placed
-in its LIBERO-10 scene (`Task`: objects -> slots, fixtures, the goal in slot form), and the
-slot layout, fixtures and regions every scene shares. A new task is a record there, set in
-one of the ten scenes (`place_task`); this module only reads its goal and scene.
+"""The tasks in the simulator. The sim keeps one scene row per LIBERO-10 scene (`SCENE_ROWS`,
+a row of `data/libero10.json`: its objects -> slots, fixtures) and a task table that maps
+each task to its scene row (`layout`), its goal in slot form and its record (stages, plan):
+`TASKS` are the study's ten records of `stagejax.task_registry` (ids 0..9, benchmark order),
+`ALL_TASKS` those followed by the pretraining corpus's sub-tasks
+(`stagejax.corpus_registry`, ids 10, 11, ...). `build_scene` builds one scene for a task
+table (default `ALL_TASKS`), so the demos and the corpus run in one compiled program. A new
+task is a record set in one of the ten scenes (`place_task`); this module only reads its
+goal and scene.
 
-Slot layout shared by every task (one MJX structure, see scene.py):
+Slot layout shared by every scene (one MJX structure, see scene.py):
   object slots 0..6  one collision box each (the AABB of the LIBERO object's collision boxes)
   slot 7             the basket (LIBERO's 5 collision boxes), a free body like in LIBERO
-Fixtures (static bodies, parked far away in tasks that do not use them): cabinet (3 slide
+Fixtures (static bodies, parked far away in scenes that do not use them): cabinet (3 slide
 drawers), stove (knob hinge), microwave (door hinge), caddy, wine rack.
 
 Goal terms of a `Task` are tuples (the record names objects; here they are slots):
@@ -15,6 +20,7 @@ Goal terms of a `Task` are tuples (the record names objects; here they are slots
   ("OnRegion", slot, region)      LIBERO On(object, region site) incl. touching the site's body
   ("Open"|"Close", joint)         joint thresholds; joint in FIXTURE_JOINTS
   ("TurnOn", "stove_knob")        knob q >= 0.5
+`goal_table(tasks)` is the same as integer rows, what the traced `sim.success` evaluates.
 """
 
 from __future__ import annotations
@@ -24,7 +30,9 @@ import json
 import os
 from dataclasses import dataclass
 
-from stagejax import task_registry
+import numpy as np
+
+from stagejax import corpus_registry, task_registry
 from stagejax._host import NUM_INIT_STATES, NUM_TASKS  # noqa: F401 (re-exported for sim and up)
 from stagejax.errors import UnknownTaskError
 from stagejax.task_registry import TaskSpec
@@ -69,8 +77,28 @@ LIBERO_REGIONS = {
 
 
 @dataclass(frozen=True)
+class SceneRow:
+    """One LIBERO-10 scene, a row of libero10.json (what a record's `layout` names): its free
+    objects in slot order and its fixtures. The sim's per-scene numbers are indexed by it."""
+
+    layout: int
+    name: str  # LIBERO's task name of the row, e.g. "KITCHEN_SCENE3_turn_on_the_stove..."
+    language: str  # LIBERO's instruction of the row
+    scene: str  # "living_room" | "kitchen" | "study"
+    objects: tuple[str, ...]  # LIBERO object names (e.g. "alphabet_soup_1"), slot order
+    slots: tuple[int, ...]  # slot index of each object
+    fixtures: tuple[str, ...]  # fixtures in use
+
+    def slot_of(self, obj: str) -> int:
+        if obj not in self.objects:
+            raise UnknownTaskError(f"scene {self.layout} ({self.name}) has no object {obj!r}; "
+                                   f"it has {list(self.objects)}")
+        return self.slots[self.objects.index(obj)]
+
+
+@dataclass(frozen=True)
 class Task:
-    """A task record (`task_registry.TaskSpec`) placed in its LIBERO-10 scene: the scene's
+    """A task record (`task_registry.TaskSpec`) placed in its LIBERO-10 scene row: the row's
     objects in slot order, its fixtures, and the goal with slot numbers (what `sim.success`
     evaluates). `spec` is the record itself (stages, plan)."""
 
@@ -83,7 +111,7 @@ class Task:
     fixtures: tuple[str, ...]  # fixtures in use
     goal: tuple[tuple, ...]
     init_fixture_q: dict  # LIBERO-start fixture joint values named in the task text
-    layout: int  # the libero10.json row (and sim scene row) it is set in
+    layout: int  # the scene row (libero10.json row) it is set in
     spec: TaskSpec
 
     def slot_of(self, obj: str) -> int:
@@ -109,22 +137,33 @@ def _scene_objects(row: dict) -> tuple[tuple[str, ...], tuple[int, ...]]:
     return tuple(names), tuple(slots)
 
 
-def place_task(spec: TaskSpec, index: int) -> Task:
-    """`spec` in its layout's LIBERO scene as task `index` (UnknownTaskError naming what the
-    record refers to and the scene lacks)."""
-    if not 0 <= spec.layout < len(_LIBERO):
-        raise UnknownTaskError(f"task {index}: layout {spec.layout} is not a LIBERO-10 scene "
-                               f"(0..{len(_LIBERO) - 1})")
-    row = _LIBERO[spec.layout]
-    if spec.name is None and spec.language != row["language"]:
-        raise UnknownTaskError(f"task {index}: the record has no name of its own, so it is "
-                               f"LIBERO's {row['name']!r}, whose instruction is "
-                               f"{row['language']!r}, not {spec.language!r}")
+def _scene_row(layout: int, row: dict) -> SceneRow:
     names, slots = _scene_objects(row)
     fixtures = tuple(sorted({LIBERO_FIXTURE_BODIES[b["body"]] for b in row["bodies"]
                              if b["body"] in LIBERO_FIXTURE_BODIES}, key=FIXTURES.index))
-    task = Task(index, spec.name or row["name"], spec.language, row["name"].split("_SCENE")[0].lower(),
-                names, slots, fixtures, (), dict(spec.init_fixture_q), spec.layout, spec)
+    return SceneRow(layout, row["name"], row["language"], row["name"].split("_SCENE")[0].lower(),
+                    names, slots, fixtures)
+
+
+MAX_TERMS = 3  # goal terms a task may have (the traced success pads to this many)
+
+
+def place_task(spec: TaskSpec, index: int) -> Task:
+    """`spec` in its layout's LIBERO scene as task `index` (UnknownTaskError naming what the
+    record refers to and the scene lacks)."""
+    if not 0 <= spec.layout < len(SCENE_ROWS):
+        raise UnknownTaskError(f"task {index}: layout {spec.layout} is not a LIBERO-10 scene "
+                               f"(0..{len(SCENE_ROWS) - 1})")
+    row = SCENE_ROWS[spec.layout]
+    if spec.name is None and spec.language != row.language:
+        raise UnknownTaskError(f"task {index}: the record has no name of its own, so it is "
+                               f"LIBERO's {row.name!r}, whose instruction is "
+                               f"{row.language!r}, not {spec.language!r}")
+    if len(spec.goal) > MAX_TERMS:
+        raise UnknownTaskError(f"task {index}: {len(spec.goal)} goal terms; the sim evaluates "
+                               f"at most {MAX_TERMS}")
+    task = Task(index, spec.name or row.name, spec.language, row.scene, row.objects, row.slots,
+                row.fixtures, (), dict(spec.init_fixture_q), spec.layout, spec)
     goal = []
     for term in spec.goal:
         kind, args = term[0], term[1:]
@@ -143,29 +182,64 @@ def place_task(spec: TaskSpec, index: int) -> Task:
     return dataclasses.replace(task, goal=tuple(goal))
 
 
-def _build_tasks() -> tuple[Task, ...]:
-    # the sim's scene rows are LIBERO-10's, in benchmark order: record i is set in scene i
-    for i, spec in enumerate(task_registry.TASKS):
-        if spec.layout != i:
-            raise RuntimeError(f"task_registry.TASKS[{i}] is set in layout {spec.layout}; the "
-                               f"registry lists LIBERO-10's tasks in benchmark order")
-    return tuple(place_task(spec, i) for i, spec in enumerate(task_registry.TASKS))
+def place_tasks(specs) -> tuple[Task, ...]:
+    """A task table: record i placed as task i."""
+    return tuple(place_task(spec, i) for i, spec in enumerate(specs))
+
+
+# goal_table's kind codes (0: no term, which holds)
+GOAL_CODES = {"In": 1, "OnObj": 2, "OnRegion": 3, "Open": 4, "Close": 5, "TurnOn": 6}
+
+
+def goal_table(tasks) -> np.ndarray:
+    """int32[T, MAX_TERMS, 3]: each task's goal terms as (kind code, a, b), padded with
+    (0, 0, 0): In / OnRegion (slot, region index), OnObj (slot, plate slot), a fixture term
+    (joint index, 0)."""
+    out = np.zeros((len(tasks), MAX_TERMS, 3), np.int32)
+    for i, task in enumerate(tasks):
+        for j, term in enumerate(task.goal):
+            kind = term[0]
+            if kind in ("Open", "Close", "TurnOn"):
+                row = (FIXTURE_JOINTS.index(term[1]), 0)
+            elif kind == "OnObj":
+                row = (term[1], term[2])
+            else:
+                row = (term[1], REGIONS.index(term[2]))
+            out[i, j] = (GOAL_CODES[kind], *row)
+    return out
 
 
 with open(_DATA) as _f:
     _LIBERO = json.load(_f)["tasks"]
-TASKS = _build_tasks()
+SCENE_ROWS: tuple[SceneRow, ...] = tuple(_scene_row(i, row) for i, row in enumerate(_LIBERO))
+# the default scene's task table (`corpus_registry.TASK_TABLE`): the study's, ids 0..9,
+# then the corpus's sub-tasks, ids 10, 11, ...
+ALL_TASKS: tuple[Task, ...] = place_tasks(corpus_registry.TASK_TABLE)
+TASKS: tuple[Task, ...] = ALL_TASKS[:len(task_registry.TASKS)]
+CORPUS_TASKS: tuple[Task, ...] = ALL_TASKS[len(task_registry.TASKS):]
 
 
-def check_task_id(task_id) -> int:
-    """Host-side check: an int in 0..9 (raises UnknownTaskError naming the value)."""
+def corpus_task_id(name: str) -> int:
+    """The sim task id of a corpus record (UnknownTaskError naming the known ones)."""
+    for t in CORPUS_TASKS:
+        if t.name == name:
+            return t.index
+    raise UnknownTaskError(f"no corpus sub-task {name!r}; they are "
+                           f"{', '.join(t.name for t in CORPUS_TASKS)}")
+
+
+def check_task_id(task_id, n_tasks: int | None = None) -> int:
+    """Host-side check: an int in 0..9, or in 0..n_tasks - 1 for a scene's task table
+    (raises UnknownTaskError naming the value)."""
+    n = len(TASKS) if n_tasks is None else int(n_tasks)
     try:
         i = int(task_id)
-        ok = i == task_id and 0 <= i < len(TASKS)
+        ok = i == task_id and 0 <= i < n
     except (TypeError, ValueError):
         ok = False
     if not ok:
-        raise UnknownTaskError(f"unknown task id {task_id!r}; LIBERO-10 task ids are 0..{len(TASKS) - 1}")
+        what = "LIBERO-10 task ids" if n_tasks is None else "the scene's task ids"
+        raise UnknownTaskError(f"unknown task id {task_id!r}; {what} are 0..{n - 1}")
     return i
 
 

@@ -63,4 +63,4 @@ def build_plans(scene) -> PlanTable:
     """Host, once per scene: every task's phase table (both subgoal orders), checked.
 
     Reads this package's `task_plans`, so a swapped-in plan set is checked the same way."""
-    return pack_checked(*task_plans(scene))
+    return pack_checked(*task_plans(scene), scene.tasks)

@@ -19,7 +19,7 @@ from stagejax.data.experts.primitives import (HALF_PI, Geometry, back_off, door_
                                               region_point, resolve_retry, retract,
                                               two_object_plan)
 from stagejax.data.experts.view import P_ROOT
-from stagejax.sim.tasks import BASKET_SLOT, TASKS, Task
+from stagejax.sim.tasks import ALL_TASKS, BASKET_SLOT, Task
 
 PUDDING_RELEASE_GRIP = -0.5  # task 6: partial open (open_frac 0.75) on the pudding's release
 # The palm collides and is 18 cm long across the closing axis; its underside is PALM_UNDER over
@@ -113,29 +113,34 @@ def _onto_stove(g: Geometry, s: Slots, k: int, obj: str, clear: float, xy_noise:
                                   clear_dz=rel + clear, xy=xy, xy_noise=xy_noise) + [back_off(k + 1)]
 
 
-def _into_drawer(g: Geometry, s: Slots, k: int, obj: str) -> list[Phase]:
-    """Task 3: the bowl into the open bottom drawer."""
+def _into_drawer(g: Geometry, s: Slots, k: int, obj: str, xy=(0.0, -0.013),
+                 top_grasp: bool | None = None) -> list[Phase]:
+    """Task 3: the bowl into the open bottom drawer, released at `xy` from the region centre
+    (`top_grasp`: `pick`'s `top`, for the corpus's tall wine bottle)."""
     sl = s[obj]
     bottom = g.bottom(sl)
     reg = region_point("cabinet_bottom")
     # drawer floor top is 0.0208 over the cabinet origin; region centre is 0.047 over it
     rel = 0.0208 - 0.047 - bottom + 0.005
-    return pick(g, sl, k) + place(g, sl, reg, k + 1, carry_root=True, release_dz=rel,
-                                  clear_dz=rel + 0.14, xy=(0.0, -0.013), xy_noise=0.004) + [
+    return pick(g, sl, k, top_grasp) + place(g, sl, reg, k + 1, carry_root=True, release_dz=rel,
+                                  clear_dz=rel + 0.14, xy=tuple(xy), xy_noise=0.004) + [
         back_off(k + 1, dz=0.06)]
 
 
-def _into_caddy(g: Geometry, s: Slots, k: int, obj: str) -> list[Phase]:
-    """Task 5: the book into the caddy's back compartment, upright, spine along y."""
+def _into_caddy(g: Geometry, s: Slots, k: int, obj: str, region: str = "caddy_back",
+                yaw: float | None = -HALF_PI) -> list[Phase]:
+    """Task 5: the book into the caddy's back compartment, upright, spine along y (`yaw`;
+    None keeps the object's heading). `region`: another compartment (the corpus's)."""
     sl = s[obj]
-    reg = region_point("caddy_back")
+    reg = region_point(region)
     rel = -0.0605 + 0.014  # root just above the region bottom
     return pick(g, sl, k) + place(g, sl, reg, k + 1, carry_root=True, release_dz=rel,
-                                  clear_dz=rel + 0.20, xy_noise=0.006, yaw=-HALF_PI) + [back_off(k + 1)]
+                                  clear_dz=rel + 0.20, xy_noise=0.006, yaw=yaw) + [back_off(k + 1)]
 
 
-def _into_microwave(g: Geometry, s: Slots, k: int, obj: str) -> list[Phase]:
-    """Task 9: the mug into the microwave through its opening, then the hand back out."""
+def _into_microwave(g: Geometry, s: Slots, k: int, obj: str, withdraw_stage: int = 2) -> list[Phase]:
+    """Task 9: the mug into the microwave through its opening, then the hand back out (in
+    fine stage k + `withdraw_stage`: 2, a stage of its own; 1, the place's)."""
     sl = s[obj]
     reg = region_point("microwave_heating")
     bottom = g.bottom(sl)
@@ -143,8 +148,8 @@ def _into_microwave(g: Geometry, s: Slots, k: int, obj: str) -> list[Phase]:
     return (pick(g, sl, k) +
             place(g, sl, reg, k + 1, carry_root=True, release_dz=rel, clear_dz=rel + 0.01,
                   xy=(0.0, -0.02), xy_noise=0.006, via=(0.0, -0.22, 0.012)) +
-            [Phase(k + 2, LATCH, offset=(0, -0.24, 0.0), noise=(0.01, 0.02, 0.01, 0), speed=0.7,
-                   tol=0.02, max_steps=40, yaw_mode=YAW_KEEP, name="withdraw")])
+            [Phase(k + withdraw_stage, LATCH, offset=(0, -0.24, 0.0), noise=(0.01, 0.02, 0.01, 0),
+                   speed=0.7, tol=0.02, max_steps=40, yaw_mode=YAW_KEEP, name="withdraw")])
 
 
 STEPS: dict[str, StepKind] = {
@@ -155,6 +160,8 @@ STEPS: dict[str, StepKind] = {
     "into_drawer": StepKind(2, _into_drawer),
     "into_caddy": StepKind(2, _into_caddy),
     "into_microwave": StepKind(3, _into_microwave),
+    # the corpus's: the withdrawal ends the place, as every other place's back-off does
+    "in_microwave": StepKind(2, lambda g, s, k, obj: _into_microwave(g, s, k, obj, withdraw_stage=1)),
     "knob_on": StepKind(1, lambda g, s, k: knob_on(k)),
     "close_drawer": StepKind(1, lambda g, s, k: drawer_close(k)),
     "close_door": StepKind(2, lambda g, s, k: door_close(k, k + 1)),
@@ -183,8 +190,10 @@ def task_plan(g: Geometry, task: Task) -> TaskPlan:
     return TaskPlan(plan, plan, False)
 
 
-def task_plans(scene, tasks: tuple[Task, ...] = TASKS) -> tuple[list, list]:
-    """(canonical, swapped) phase lists of every task, and which tasks can swap."""
+def task_plans(scene, tasks: tuple[Task, ...] | None = None) -> tuple[list, list]:
+    """(canonical, swapped) phase lists of every task (default the scene's task table), and
+    which tasks can swap."""
+    tasks = scene.tasks if tasks is None else tasks
     plans, swappable = [], []
     for t in tasks:
         plan = task_plan(Geometry(scene, t.layout), t)
@@ -193,9 +202,12 @@ def task_plans(scene, tasks: tuple[Task, ...] = TASKS) -> tuple[list, list]:
     return plans, swappable
 
 
-def pack_checked(plans: list, swappable: list, tasks: tuple[Task, ...] = TASKS) -> PlanTable:
-    """`task_plans`' output, checked (each stage one contiguous run of phases, all of
-    1..K_tau, retract last) and packed into the machine's PlanTable (host)."""
+def pack_checked(plans: list, swappable: list, tasks: tuple[Task, ...] = ALL_TASKS) -> PlanTable:
+    """`task_plans`' output for `tasks` (default the default scene's table), checked (each
+    stage one contiguous run of phases, all of 1..K_tau, retract last) and packed into the
+    machine's PlanTable (host)."""
+    if len(plans) != len(tasks):
+        raise ValueError(f"{len(plans)} task plans for a table of {len(tasks)} tasks")
     for t, variants in enumerate(plans):
         n = len(tasks[t].spec.fine_stages)
         for v, phases in enumerate(variants):

@@ -23,17 +23,18 @@ HALF_PI = float(np.pi / 2)
 
 
 class Geometry:
-    """Host-side object geometry of one task, in world axes at LIBERO's first init state.
+    """Host-side object geometry of one scene row (a task's `layout`), in world axes at
+    LIBERO's first init state.
 
     LIBERO's root frames are often rotated (a can's body y axis is world z), so box extents
     are turned into world axes with the initial orientation; objects only yaw afterwards."""
 
-    def __init__(self, scene, task_id):
+    def __init__(self, scene, layout):
         tp = scene.task_params
-        half = np.asarray(tp.slot_half[task_id], np.float64)
-        cen = np.asarray(tp.slot_center[task_id], np.float64)
-        quat = np.asarray(sim.libero_init_states(scene, task_id).slot_quat[0], np.float64)
-        self.table_top = float(tp.table_top[task_id])
+        half = np.asarray(tp.slot_half[layout], np.float64)
+        cen = np.asarray(tp.slot_center[layout], np.float64)
+        quat = np.asarray(sim.layout_init_states(scene, layout).slot_quat[0], np.float64)
+        self.table_top = float(tp.table_top[layout])
         self.ext = np.zeros_like(half)  # half extents: narrow, wide, vertical
         self.cen_w = np.zeros_like(cen)  # root -> box centre, world axes
         self.axis = np.zeros((len(half), 2), np.int32)  # body axis along world x / world y
@@ -64,28 +65,32 @@ def region_point(name):
     return P_REG + REGIONS.index(name)
 
 
-def top_touch(geo: Geometry, slot: int) -> bool:
-    """Whether `pick` takes the object with the pads on its top face (too wide to straddle)."""
+def top_touch(geo: Geometry, slot: int, top: bool | None = None) -> bool:
+    """Whether `pick` takes the object with the pads on its top face: too wide to straddle,
+    or `top` (a plan's choice: a tall, light object the closing pads would tip over)."""
+    if top is not None:
+        return bool(top)
     h = geo.half[slot]
     return 2 * min(h[0], h[1]) > TOP_TOUCH_WIDTH
 
 
-def grasp_dz(geo: Geometry, slot: int) -> float:
+def grasp_dz(geo: Geometry, slot: int, top: bool | None = None) -> float:
     """Grip-site height over the box centre at which `pick` closes on the object."""
-    top = float(geo.half[slot][2])
-    if top_touch(geo, slot):
+    top_h = float(geo.half[slot][2])
+    if top_touch(geo, slot, top):
         # pads on the top face: pad centres (3.6 mm over the grip site) within the sim's 1 cm
         # attach margin. The close phase latches the eef of the step before the descend's last
         # move, up to descend_tol (1.5 mm) above this target: at +5.5 mm the pads ended up to
         # 10.6 mm over the top (no attach, 3 failed lifts); +4.5 mm keeps them at 8.1-9.6 mm
-        return top + 0.0045
-    return max(top - 0.022, 0.010 - top)
+        return top_h + 0.0045
+    return max(top_h - 0.022, 0.010 - top_h)
 
 
-def pick(geo: Geometry, slot: int, stage: int) -> list[Phase]:
-    """Approach, descend, close, lift; retried from the approach if the object is not held."""
-    dz = grasp_dz(geo, slot)
-    if top_touch(geo, slot):  # pads on the top face
+def pick(geo: Geometry, slot: int, stage: int, top: bool | None = None) -> list[Phase]:
+    """Approach, descend, close, lift; retried from the approach if the object is not held.
+    top: pads on the top face (None: if the object is too wide to straddle)."""
+    dz = grasp_dz(geo, slot, top)
+    if top_touch(geo, slot, top):  # pads on the top face
         xy_noise, yaw_mode, yaw_val, yaw_noise = 0.008, YAW_HOME, 0.0, 0.3
         dz_noise, descend_tol, else_axis = 0.0, 0.0015, 0
     else:

@@ -134,7 +134,7 @@ def evaluate_experts(scene, cfg, task_ids=range(NUM_TASKS), n: int = NUM_INIT_ST
     first n fixed evaluation states. Success = LIBERO's (goal holds at some step)."""
     key = jax.random.PRNGKey(cfg.data.demo_seed) if key is None else key
     steps = steps or cfg.data.max_demo_steps
-    plans = pack_checked(*task_plans(scene))
+    plans = pack_checked(*task_plans(scene), scene.tasks)
     run = jax.jit(rollout_fn(scene, plans, steps, expert_params(cfg.data)))
     out = {}
     for t in task_ids:

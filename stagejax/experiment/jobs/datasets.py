@@ -46,9 +46,9 @@ def make_demos(src: Sources, folder: Path, *, tasks=None, log: Log) -> list[int]
 
 
 def make_corpus(src: Sources, folder: Path, *, log: Log) -> dict:
-    """The pretraining corpus of the config's tasks, recorded with the demos' recorder."""
-    return pretrain_corpus.build_corpus(src.cfg, folder, tasks=list(demo_tasks(src.cfg)),
-                                        log=log, recorder=src.recorder())
+    """The config's pretraining corpus (`data.corpus`: its sub-tasks, or the study's tasks
+    cut into stages), recorded with the demos' recorder."""
+    return pretrain_corpus.build_corpus(src.cfg, folder, log=log, recorder=src.recorder())
 
 
 def downstream_steps() -> tuple[str, ...]:
