@@ -68,6 +68,11 @@ def _into_basket(name: str, layout: int, obj: str, noun: str) -> TaskSpec:
                    step("into_basket", obj, y=0.0))
 
 
+def _on_plate(name: str, layout: int, obj: str, noun: str, plate: str, where: str) -> TaskSpec:
+    return _record(name, layout, obj, noun, "put_on", where, ("OnObj", obj, plate),
+                   step("onto_plate", obj, plate))
+
+
 CORPUS_TASKS: tuple[TaskSpec, ...] = (
     # the living-room basket scenes: the objects no LIBERO-10 goal moves
     _into_basket("s0_ketchup_in_basket", 0, "ketchup_1", "ketchup"),
@@ -76,18 +81,13 @@ CORPUS_TASKS: tuple[TaskSpec, ...] = (
     _into_basket("s1_orange_juice_in_basket", 1, "orange_juice_1", "orange juice"),
     _into_basket("s7_ketchup_in_basket", 7, "ketchup_1", "ketchup"),
     # the plate scenes: the red coffee mug (no study goal moves it), the pudding onto the plate
-    _record("s4_red_mug_on_left_plate", 4, "red_coffee_mug_1", "red coffee mug", "put_on",
-            "left plate", ("OnObj", "red_coffee_mug_1", "plate_1"),
-            step("onto_plate", "red_coffee_mug_1", "plate_1")),
-    _record("s4_red_mug_on_right_plate", 4, "red_coffee_mug_1", "red coffee mug", "put_on",
-            "right plate", ("OnObj", "red_coffee_mug_1", "plate_2"),
-            step("onto_plate", "red_coffee_mug_1", "plate_2")),
-    _record("s6_red_mug_on_plate", 6, "red_coffee_mug_1", "red coffee mug", "put_on",
-            "plate", ("OnObj", "red_coffee_mug_1", "plate_1"),
-            step("onto_plate", "red_coffee_mug_1", "plate_1")),
-    _record("s6_pudding_on_plate", 6, "chocolate_pudding_1", "chocolate pudding", "put_on",
-            "plate", ("OnObj", "chocolate_pudding_1", "plate_1"),
-            step("onto_plate", "chocolate_pudding_1", "plate_1")),
+    _on_plate("s4_red_mug_on_left_plate", 4, "red_coffee_mug_1", "red coffee mug", "plate_1",
+              "left plate"),
+    _on_plate("s4_red_mug_on_right_plate", 4, "red_coffee_mug_1", "red coffee mug", "plate_2",
+              "right plate"),
+    _on_plate("s6_red_mug_on_plate", 6, "red_coffee_mug_1", "red coffee mug", "plate_1", "plate"),
+    _on_plate("s6_pudding_on_plate", 6, "chocolate_pudding_1", "chocolate pudding", "plate_1",
+              "plate"),
     # the study scene: the caddy's side compartments
     _record("s5_book_in_right_compartment", 5, "black_book_1", "book", "put_in",
             "right compartment of the caddy", ("In", "black_book_1", "caddy_right"),

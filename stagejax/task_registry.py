@@ -2,15 +2,20 @@
 
 A task is what the instruction asks for, stated once: its goal (LIBERO's BDDL `:goal` terms),
 its stages in the experts' fine split and in the subgoal split (each stage a phrase, the fine
-stages it spans and the oracle's test that it is done), its expert plan (a list of primitive
+stages it spans, the oracle's test that it is done and, for a fine stage, what it does in the
+pretraining corpus's words: `Stage.does`, a `Subtask`), its expert plan (a list of primitive
 steps) and the LIBERO-10 scene it is set in (`layout`, a row of `sim/data/libero10.json`,
-which gives its objects, fixtures and init states). `TASKS` is the registry; a task's id is
-its position, LIBERO-10's benchmark order.
+which gives its objects, fixtures and init states; `SCENES[layout]` says in words what the
+scene holds). `TASKS` is the registry; a task's id is its position, LIBERO-10's benchmark
+order. The pretraining corpus's own sub-tasks are records of the same kind in
+`stagejax.corpus_registry`; the sim places both in one task table (ids 10, 11, ... after
+these), each in its layout's scene row.
 
 Each layer reads the part it interprets, by a function of the records (the module-level
 tables are those functions applied to `TASKS`, so a test can pass `TASKS + (variant,)`):
 
   sim.tasks            the scene facts: objects -> slots, fixtures; the goal in slot form
+  data.corpus_prompts  the corpus's prompts (Stage.does, SCENES)
   data.stages          the annotation sets (phrases and fine-stage groups per task)
   data.experts.plans   the expert plans (each `PlanStep.kind` names a step builder there)
   rollout.oracle       the stage predicates (`Stage.done_when`, conditions on the sim state)
@@ -278,6 +283,7 @@ SCENES: tuple[SceneSpec, ...] = (  # by layout
     SceneSpec(("white mug", "yellow and white mug", "microwave with its door")),
 )
 
-if len(TASKS) != NUM_TASKS or len(SCENES) != NUM_TASKS:  # the count the JAX-free modules below this one size by
+# the count the JAX-free modules below this one size by
+if len(TASKS) != NUM_TASKS or len(SCENES) != NUM_TASKS:
     raise RuntimeError(f"task_registry: {len(TASKS)} task records and {len(SCENES)} scenes, "
                        f"_host.NUM_TASKS is {NUM_TASKS}")

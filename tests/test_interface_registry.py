@@ -95,8 +95,8 @@ def test_fourth_interface_policy_inputs():
     tokens, s64 = np.asarray(tokens), np.asarray(s64)
     for row, t, k, code in zip(tokens, tasks, ks, [3, 3, 3, 0, 1, 2]):
         words = tokenizer.split_words(lang[t])
-        if code in (1, 3):  # task text, then the active stage phrase
-            words = [*words, ".", *tokenizer.split_words(STAGE_PHRASES[t][k - 1])]
+        if code in (1, 3):  # task text, then the active stage phrase (formalised: no ".")
+            words = [*words, *tokenizer.split_words(STAGE_PHRASES[t][k - 1])]
         assert tok.decode(row) == " ".join(words)
     want_z = [_paper_z(k) if code in (2, 3) else 0.0 for k, code in zip(ks, [3, 3, 3, 0, 1, 2])]
     np.testing.assert_allclose(s64[:, 8], want_z, atol=1e-6)

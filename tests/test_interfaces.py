@@ -60,7 +60,7 @@ def test_prompt_text(case, code):
         task_words = " ".join(tokenizer.split_words(LANG[t]))
         if code == 1:
             phrase = " ".join(tokenizer.split_words(STAGE_PHRASES[t][k - 1]))
-            assert text == f"{task_words} . {phrase}"
+            assert text == f"{task_words} {phrase}"  # formalised: no "." token between them
         else:
             assert text == task_words
 
@@ -90,8 +90,10 @@ def test_tokenizer_is_deterministic_and_corpus_keeps_base_ids():
     assert b.words[: a.vocab_size] == a.words  # extra corpus words only append
     assert a.encode("Open the microwave", 8)[0] == tokenizer.UNK_ID  # "open" is not base vocab
     assert b.encode("open the microwave", 8)[0] != tokenizer.UNK_ID
+    # read as GR00T N1.6 reads it: lowercased, punctuation removed ("." is no token)
     ids = a.encode("Put both moka pots on the stove.", 10)
-    assert ids[-2] == tokenizer.PAD_ID and a.decode(ids) == "put both moka pots on the stove ."
+    assert ids[-3] == tokenizer.PAD_ID and ids[-4] != tokenizer.PAD_ID
+    assert a.decode(ids) == "put both moka pots on the stove" and "." not in a.words
     with pytest.raises(InputError, match="max_prompt_len"):
         a.encode(LANG[4] + ". " + STAGE_PHRASES[4][3], 24)
 
