@@ -106,9 +106,13 @@ CORPUS_TASKS: tuple[TaskSpec, ...] = (
     _record("s3_wine_bottle_in_bottom_drawer", 3, "wine_bottle_1", "wine bottle", "put_in",
             "open bottom drawer of the white cabinet", ("In", "wine_bottle_1", "cabinet_bottom"),
             step("into_drawer", "wine_bottle_1", xy=(0.0, -0.04), top_grasp=True)),
+    # scene 8: the left moka pot to an empty spot of the table (a region of our own,
+    # sim.tasks.EXTRA_SITES: the stove is the study's target for both pots)
+    _record("s8_moka_pot_to_table_spot", 8, "moka_pot_2", "left moka pot", "put_on",
+            "empty spot on the table", ("OnRegion", "moka_pot_2", "table_spot"),
+            step("onto_table", "moka_pot_2", region="table_spot")),
 )
-# Not here: scene 8 (two moka pots and the stove) has no target but the stove, a study
-# target for both pots; the white or red mug to the right of the plate (scene 6) fails
+# Not here: the white or red mug to the right of the plate (scene 6) fails
 # LIBERO's On(region) test by its own geometry: On needs the root 2 mm over the table-top
 # site, and a standing mug's root is 2 mm under (white) or 2 mm over (red) its bottom (the
 # experts reached it in 0 and 4 of 10).

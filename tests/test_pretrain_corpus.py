@@ -178,9 +178,8 @@ def test_no_corpus_subtask_is_a_study_subtask():
     # the registry's own reading of the pairs agrees (what benchmarks/experts.py reports)
     assert not set().union(*map(corpus_registry.goal_pairs, corpus_registry.CORPUS_TASKS)) \
         & corpus_registry.STUDY_PAIRS
-    # every scene but one holds a corpus sub-task (scene 8, the two moka pots, has no free
-    # target that is not the study's: see corpus_registry)
-    assert {t.layout for t in sim_tasks.CORPUS_TASKS} >= set(range(10)) - {8}
+    # every scene holds a corpus sub-task (scene 8's goes to a table region of our own)
+    assert {t.layout for t in sim_tasks.CORPUS_TASKS} == set(range(10))
 
 
 def test_the_pair_check_can_fail():
@@ -442,33 +441,23 @@ def _preset_episode_prompts(preset: str, corpus: str = "disjoint") -> list[str]:
     return out
 
 
-def _words_only_in_scene_8() -> set[str]:
-    """Study words that only task 8's prompts use (the disjoint corpus has no sub-task in
-    scene 8, whose two moka pots no other scene holds)."""
-    eight = _libero_instructions()[8]
-    prompts = _study_prompts()
-    mine = {w for p in prompts if p.startswith(eight) for w in _formalize(p)}
-    return mine - {w for p in prompts if not p.startswith(eight) for w in _formalize(p)}
-
-
 def test_paper_corpus_covers_every_study_word_and_position():
     assert get_preset("paper").data.tasks == tuple(range(10))
     study = [_formalize(p) for p in _study_prompts()]
     assert max(len(p) for p in study) == 29  # task 4 + its longest phrase, no "."
     words = {w for p in study for w in p}
-    for corpus, missing in (("disjoint", _words_only_in_scene_8()), ("in_domain", set())):
+    for corpus in ("disjoint", "in_domain"):
         episodes = [_formalize(p) for p in _preset_episode_prompts("paper", corpus)]
         per_word = {w: sum(w in e for e in episodes) for w in words}
-        assert {w for w, c in per_word.items() if c < MIN_EPISODES} == missing, corpus
+        assert {w: c for w, c in per_word.items() if c < MIN_EPISODES} == {}, corpus
         per_pos = {i: sum(len(e) > i for e in episodes) for i in range(max(map(len, study)))}
         assert {i: c for i, c in per_pos.items() if c < MIN_EPISODES} == {}
         assert max(map(len, episodes)) <= ModelConfig().max_prompt_len
         # the figures the pretrain step reports say the same
         cov = P.coverage([" ".join(e) for e in episodes], sorted(_study_prompts()))
-        assert cov["words"]["needed"] == len(words)
-        assert cov["words"]["covered"] == len(words) - len(missing)
+        assert cov["words"]["covered"] == cov["words"]["needed"] == len(words)
         assert cov["positions"]["covered"] == cov["positions"]["needed"] == 29
-    assert _words_only_in_scene_8() == {"pots"}
+        assert cov["words"]["min"] == min(per_word.values())
 
 
 def test_coverage_counts_episodes_per_word_and_position_and_names_the_shortfall():

@@ -191,6 +191,13 @@ def test_the_variant_runs_as_its_own_task_in_task_2s_scene_row(scene):
     np.testing.assert_array_equal(init.slot_pos, sim.libero_init_states(scene, 2).slot_pos[0])
     with pytest.raises(UnknownTaskError, match="0..10"):
         sim.libero_init_states(scene, 11)
+    # the one region of our own (the corpus's scene-8 table spot) is valid in scene 8 alone,
+    # its box where sim.tasks.EXTRA_SITES puts it (the table carries it: world frame)
+    r = sim_tasks.REGIONS.index("table_spot")
+    assert np.flatnonzero(np.asarray(scene.task_params.region_valid[:, r])).tolist() == [8]
+    site = sim_tasks.EXTRA_SITES[8][0]
+    np.testing.assert_allclose(np.asarray(scene.task_params.region_pos[8, r]), site["pos"], atol=1e-6)
+    np.testing.assert_allclose(np.asarray(scene.task_params.region_size[8, r]), site["size"], atol=1e-6)
 
 
 def test_the_variants_plan_is_task_2s_without_the_button(scene):

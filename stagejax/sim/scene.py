@@ -52,7 +52,7 @@ from mujoco import mjx
 
 from stagejax.sim import robot
 from stagejax.sim.robot import PANDA, quat_mul_np, quat_to_mat_np, yaw_quat_np
-from stagejax.sim.tasks import (ALL_TASKS, BASKET_SLOT, FIXTURE_JOINTS, FIXTURES,
+from stagejax.sim.tasks import (ALL_TASKS, BASKET_SLOT, EXTRA_SITES, FIXTURE_JOINTS, FIXTURES,
                                 LIBERO_FIXTURE_BODIES, LIBERO_FIXTURE_JOINTS, LIBERO_REGIONS,
                                 N_OBJECT_SLOTS, N_SLOTS, REGIONS, SCENE_ROWS, goal_table)
 
@@ -458,7 +458,7 @@ def _region_table(data, lay_list, ids, mj):
                 **ids.drawer_bodies}
     for ti, t in enumerate(data["tasks"]):
         lay = lay_list[ti]
-        for s in t["sites"]:
+        for s in (*t["sites"], *EXTRA_SITES.get(ti, ())):  # LIBERO's sites, then our own
             if s["name"] not in LIBERO_REGIONS:
                 continue
             rname, on = LIBERO_REGIONS[s["name"]]

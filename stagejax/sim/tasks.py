@@ -59,7 +59,7 @@ LIBERO_FIXTURE_BODIES = {
 # Named goal/placement regions: LIBERO site -> (our name, the body it rides on)
 REGIONS = ("basket_contain", "cabinet_top", "cabinet_middle", "cabinet_bottom", "caddy_back",
            "caddy_front", "caddy_left", "caddy_right", "microwave_heating", "stove_cook",
-           "table_plate_left", "table_plate_right")
+           "table_plate_left", "table_plate_right", "table_spot")
 LIBERO_REGIONS = {
     "basket_1_contain_region": ("basket_contain", "basket"),
     "white_cabinet_1_top_region": ("cabinet_top", "drawer_top"),
@@ -73,7 +73,15 @@ LIBERO_REGIONS = {
     "flat_stove_1_cook_region": ("stove_cook", "stove"),
     "living_room_table_plate_left_region": ("table_plate_left", "table"),
     "living_room_table_plate_right_region": ("table_plate_right", "table"),
+    "stagejax_kitchen_table_spot_region": ("table_spot", "table"),
 }
+# Region sites of our own, by scene row (LIBERO's site format): scene 8 (two moka pots and the
+# stove) has no free target but the stove, so the corpus's sub-task there goes to an empty
+# spot of the table, a box like LIBERO's kitchen-table init regions (5 cm half-width, at the
+# table body's origin height 0.875, unrotated), clear of the pots' and the stove's regions.
+EXTRA_SITES = {8: ({"name": "stagejax_kitchen_table_spot_region", "body": "table",
+                    "pos": [0.10, -0.14, 0.875], "size": [0.05, 0.05, 0.007],
+                    "xmat": [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]},)}
 
 
 @dataclass(frozen=True)

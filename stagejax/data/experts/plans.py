@@ -19,7 +19,7 @@ from stagejax.data.experts.primitives import (HALF_PI, Geometry, back_off, door_
                                               region_point, resolve_retry, retract,
                                               two_object_plan)
 from stagejax.data.experts.view import P_ROOT
-from stagejax.sim.tasks import ALL_TASKS, BASKET_SLOT, Task
+from stagejax.sim.tasks import ALL_TASKS, BASKET_SLOT, REGIONS, Task
 
 PUDDING_RELEASE_GRIP = -0.5  # task 6: partial open (open_frac 0.75) on the pudding's release
 # The palm collides and is 18 cm long across the closing axis; its underside is PALM_UNDER over
@@ -113,6 +113,19 @@ def _onto_stove(g: Geometry, s: Slots, k: int, obj: str, clear: float, xy_noise:
                                   clear_dz=rel + clear, xy=xy, xy_noise=xy_noise) + [back_off(k + 1)]
 
 
+def _onto_table(g: Geometry, s: Slots, k: int, obj: str, region: str, clear: float = 0.12,
+                xy_noise: float = 0.01) -> list[Phase]:
+    """`obj` (upright) set down on the table inside a table region (the corpus's scene-8 spot),
+    carried `clear` over the release; the region's centre is its site, at the table body's
+    origin height (`Geometry.table_top` over it is the surface)."""
+    sl = s[obj]
+    site_z = float(g.region_pos[REGIONS.index(region), 2])  # a table region: world = table frame
+    rel = g.table_top - site_z - g.bottom(sl) + 0.006
+    return pick(g, sl, k) + place(g, sl, region_point(region), k + 1, carry_root=True,
+                                  release_dz=rel, clear_dz=rel + clear, xy_noise=xy_noise) + [
+        back_off(k + 1)]
+
+
 def _into_drawer(g: Geometry, s: Slots, k: int, obj: str, xy=(0.0, -0.013),
                  top_grasp: bool | None = None) -> list[Phase]:
     """Task 3: the bowl into the open bottom drawer, released at `xy` from the region centre
@@ -158,6 +171,7 @@ STEPS: dict[str, StepKind] = {
     "beside_plate": StepKind(2, _beside_plate),
     "onto_stove": StepKind(2, _onto_stove),
     "into_drawer": StepKind(2, _into_drawer),
+    "onto_table": StepKind(2, _onto_table),
     "into_caddy": StepKind(2, _into_caddy),
     "into_microwave": StepKind(3, _into_microwave),
     # the corpus's: the withdrawal ends the place, as every other place's back-off does

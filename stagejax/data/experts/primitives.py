@@ -35,6 +35,7 @@ class Geometry:
         cen = np.asarray(tp.slot_center[layout], np.float64)
         quat = np.asarray(sim.layout_init_states(scene, layout).slot_quat[0], np.float64)
         self.table_top = float(tp.table_top[layout])
+        self.region_pos = np.asarray(tp.region_pos[layout], np.float64)  # in each carrier's frame
         self.ext = np.zeros_like(half)  # half extents: narrow, wide, vertical
         self.cen_w = np.zeros_like(cen)  # root -> box centre, world axes
         self.axis = np.zeros((len(half), 2), np.int32)  # body axis along world x / world y

@@ -6,21 +6,22 @@ from __future__ import annotations
 import jax.numpy as jnp
 
 from stagejax.data.experts.machine import View
+from stagejax.sim.tasks import REGIONS
 
 # ----------------------------------------------------------------------------- the sim's view
 # Reference points an expert can servo to (indices into View.points).
 N_SLOT = 8
-N_REGION = 12
+N_REGION = len(REGIONS)
 P_BOX = 0  # + slot: world centre of the slot's collision box
 P_ROOT = 8  # + slot: root-body origin (LIBERO's object position, what predicates test)
 P_REG = 16  # + region (sim.tasks.REGIONS order): centre of the region box
-P_KNOB_PUSH = 28  # behind the stove-knob lever, rotated ahead of it (pushes it round)
-P_KNOB_APPROACH = 29  # behind the lever, clear of it
-P_DRAWER_PUSH = 30  # pads' face where the bottom drawer's handle face is once shut (fixed)
-P_DRAWER_APPROACH = 31
-P_DOOR_PUSH = 32  # outside face of the microwave door, rotated ahead (closes it)
-P_DOOR_APPROACH = 33
-N_POINTS = 34
+P_KNOB_PUSH = P_REG + N_REGION  # behind the stove-knob lever, rotated ahead of it (pushes it)
+P_KNOB_APPROACH = P_KNOB_PUSH + 1  # behind the lever, clear of it
+P_DRAWER_PUSH = P_KNOB_PUSH + 2  # pads' face where the shut bottom drawer's handle face is (fixed)
+P_DRAWER_APPROACH = P_KNOB_PUSH + 3
+P_DOOR_PUSH = P_KNOB_PUSH + 4  # outside face of the microwave door, rotated ahead (closes it)
+P_DOOR_APPROACH = P_KNOB_PUSH + 5
+N_POINTS = P_KNOB_PUSH + 6
 Q_DRAWER_BOTTOM, Q_KNOB, Q_DOOR = 2, 3, 4  # sim.tasks.FIXTURE_JOINTS order
 F_CABINET, F_STOVE, F_MICROWAVE = 0, 1, 2  # sim.tasks.FIXTURES order
 
