@@ -23,11 +23,13 @@ would quote task 1's instruction).
 No disjoint prompt shares more than MAX_SHARED_RUN consecutive words (after formalisation)
 with any study instruction, stage phrase of any annotation set or TaskCtx / progress prompt
 (`longest_shared_run`; tests/test_pretrain_corpus.py). MAX_SHARED_RUN = 5: an object's full
-name with its article is up to 5 words ("the yellow and white mug") and a target's too
-("bottom drawer of the cabinet"), so a corpus prompt may name the study's objects and
-targets as the study does, but no verb or relation with an object and a target as a stage
-phrase or instruction says them ("place the book in the back compartment of the caddy", 9
-words, was what the templates near-quoted before).
+name with its article is up to 5 words ("the yellow and white mug"), so a corpus prompt may
+name the study's objects as the study does, and a fragment of a relation ("the white mug on
+the", "on the left plate and"), but never a verb or relation with an object and its target
+as a stage phrase or instruction says them (the templates before issue 31 shared 9 words:
+"the yellow and white mug on the right plate"). Targets are named to keep to it ("the open
+bottom drawer of the white cabinet": "in the bottom drawer of the cabinet" is 7 words of
+task 3's instruction).
 
 An episode's draws (template, clause or not, before or after, its form, first item and
 length) come from its own key, `fold_in(fold_in(fold_in(key(corpus_seed) ^ prompt stream,
