@@ -44,7 +44,7 @@ def main():
     a = ap.parse_args()
     cfg = get_preset(a.preset)
     n = a.frames or 10 * cfg.data.demos_per_task * 300
-    b = a.batch or cfg.train.batch_size
+    b = a.batch or cfg.train.finetune.batch_size
     ds = synthetic(n, len(cfg.camera.cameras), cfg.camera.resolution, cfg.data.horizon)
     f = jax.jit(D.sample_batch, static_argnames="batch_size")
     t0 = time.perf_counter()

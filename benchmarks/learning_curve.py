@@ -140,8 +140,9 @@ def main(argv=None) -> int:
     for name, assigns, cfg, points in plans:
         steps = cfg.train.direct_steps
         rec = result["recipes"].setdefault(name, {})
-        rec.update(assignments=assigns, batch_size=cfg.train.batch_size, lr=cfg.train.lr,
-                   steps=steps, warmup_ratio=cfg.train.warmup_ratio)
+        recipe = jobs.finetune_recipe(cfg, steps)
+        rec.update(assignments=assigns, batch_size=recipe.batch_size, lr=recipe.lr,
+                   steps=steps, warmup_ratio=recipe.warmup_ratio)
         folder = args.out / "curves" / name
         ckpts = {s: folder / f"step{s}" for s in points}
         missing = [s for s in points if not (ckpts[s] / art.DONE).is_file()]
@@ -163,7 +164,7 @@ def main(argv=None) -> int:
                 keep(0, jobs.load_params(source, cfg))
             if any(s > 0 for s in missing):
                 t1 = time.perf_counter()
-                res, _ = jobs.finetune(src, source, interface="original", steps=steps, seed=SEED,
+                res, _ = jobs.finetune(src, source, recipe, interface="original", seed=SEED,
                                        name=f"curve {name}", snapshot=snap,
                                        on_chunk=lambda done, state, k=keep: k(done, state.params))
                 Path(snap.path).unlink(missing_ok=True)

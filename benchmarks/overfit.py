@@ -59,8 +59,8 @@ def probe_config(task: int, demos: int, batch: int, lr: float, steps: int, dit_l
                                  demos_per_task=demos, expert_eval_episodes=expert_eval,
                                  tasks_per_batch=1),
         model=dataclasses.replace(cfg.model, width=width, dit_layers=dit_layers),
-        train=dataclasses.replace(cfg.train, batch_size=batch, lr=lr, direct_steps=steps,
-                                  log_every=min(100, steps)),
+        train=C.replace_train(cfg.train, batch_size=batch, lr=lr, direct_steps=steps,
+                              log_every=min(100, steps)),
         rollout=dataclasses.replace(cfg.rollout, tasks=(task,), n_envs=lanes, lanes=lanes),
         interfaces=("original",))
 
@@ -179,9 +179,11 @@ def run_probe(*, task: int, demos: int = 8, steps: int = 4000, batch: int = 32, 
 
         t0 = time.perf_counter()
         params = policy.init(jax.random.PRNGKey(seed), cfg.model)
-        mask = policy.trainable_mask(params, "pretrain")  # everything trainable: from scratch
-        result = train.train(params, mask, loss_name="flow", dataset=dataset, prompts=prompts,
-                             interface="original", cfg=cfg, steps=steps, seed=seed, lr=lr, batch_size=batch, name=f"overfit task {task}")
+        # everything trainable (from scratch), the fine-tune's recipe otherwise
+        recipe = dataclasses.replace(cfg.train.recipe("finetune", steps=steps),
+                                     trainable="pretrain", lr=lr, batch_size=batch)
+        result = train.train(params, recipe, cfg, train.TrainData(dataset, prompts), seed,
+                             "original", train.TrainOptions(f"overfit task {task}"))
         params = result.params
         timings["train_s"] = time.perf_counter() - t0
         timings["train_steps_per_s"] = result.log["steps_per_s"]

@@ -14,9 +14,10 @@ import hashlib
 import json
 from dataclasses import dataclass, field
 
-from stagejax import interface_registry
+from stagejax import interface_registry, recipes
 from stagejax._host import NUM_TASKS
 from stagejax.errors import ConfigError
+from stagejax.recipes import Recipe
 
 # From the interface registry (one record per interface): INTERFACES is the order when this
 # module is imported (a plain tuple: the default of StudyConfig.interfaces). The validation,
@@ -146,16 +147,12 @@ class ModelConfig:
 
 @dataclass(frozen=True)
 class TrainConfig:
-    """Optimiser and step budgets (GR00T fine-tuning defaults)."""
+    """One training recipe per phase (`recipes.Recipe`: loss, mask, optimiser, schedule,
+    batch, steps, regularisation), the fine-tunes' step budgets, seeds and grouping."""
 
-    lr: float = 1e-4
-    weight_decay: float = 1e-5
-    warmup_ratio: float = 0.05
-    grad_clip: float = 1.0
-    batch_size: int = 64
-    pretrain_steps: int = 5000
-    pretrain_lr: float = 3e-4
-    progress_steps: int = 10000
+    pretrain: Recipe = recipes.PRETRAIN  # the source checkpoint
+    progress: Recipe = recipes.PROGRESS  # the progress model
+    finetune: Recipe = recipes.FINETUNE  # every fine-tune; steps: the arrangement's budget
     direct_steps: int = 5000
     continuation_steps: int = 1000
     seeds: tuple[int, ...] = (101, 202, 303)
@@ -172,15 +169,48 @@ class TrainConfig:
     # The same cap for the evaluation groups of `rollout.eval_group` (kept here, beside
     # group_size; a member costs n_envs envs of device memory).
     eval_group_size: int = 0
-    # GR00T's state dropout in the fine-tunes (model.policy.flow_loss): the chance that an
-    # example's whole state token, z included, is hidden in training (never at evaluation).
-    # The study does not state it, so 0; NVIDIA's LIBERO-10 recipe for N1.6 uses 0.8. A
-    # non-zero value enters the fine-tunes' cache keys; the source checkpoint trains with 0.
-    state_dropout: float = 0.0
 
     def __post_init__(self):
-        if not 0.0 <= self.state_dropout <= 1.0:
-            raise ConfigError(f"train.state_dropout={self.state_dropout}: must be in [0, 1]")
+        for phase in recipes.PHASES:
+            rec = getattr(self, phase)
+            if not isinstance(rec, Recipe):
+                raise ConfigError(f"train.{phase} must be a recipe record, got {rec!r}")
+            want = recipes.PHASE_DEFAULTS[phase]
+            # the loss is what the phase is; the part trained may vary, but the progress
+            # model's head must train
+            if rec.loss != want.loss or (phase == "progress" and rec.trainable != "progress"):
+                raise ConfigError(f"train.{phase}: loss {rec.loss!r}, trainable "
+                                  f"{rec.trainable!r}; the {phase} phase trains the loss "
+                                  f"{want.loss!r}" + (" on part 'progress'"
+                                                      if phase == "progress" else ""))
+        if self.finetune.steps != 0:
+            raise ConfigError("train.finetune.steps: a fine-tune's steps are its arrangement's "
+                              "budget; set train.direct_steps / train.continuation_steps")
+        for phase in ("pretrain", "progress"):
+            if getattr(self, phase).steps < 1:
+                raise ConfigError(f"train.{phase}.steps must be >= 1")
+
+    def recipe(self, phase: str, steps: int | None = None) -> Recipe:
+        """The recipe of `phase`, with `steps` (a fine-tune's budget) filled in when given."""
+        rec = getattr(self, recipes.check_phase(phase))
+        return rec if steps is None else dataclasses.replace(rec, steps=int(steps))
+
+
+def replace_train(train: TrainConfig, **changes) -> TrainConfig:
+    """`dataclasses.replace` of a TrainConfig that also takes the flat field names of before
+    the recipe records (`recipes.LEGACY_FIELDS`: `lr` sets the progress model's and the
+    fine-tunes' rate, `batch_size` every phase's, ...), applied after the records given."""
+    own = {f.name for f in dataclasses.fields(TrainConfig)}
+    unknown = sorted(set(changes) - own - set(recipes.LEGACY_FIELDS))
+    if unknown:
+        raise ConfigError(f"train has no field(s) {unknown}")
+    train = dataclasses.replace(train, **{k: v for k, v in changes.items() if k in own})
+    per_phase: dict = {}
+    for name, value in changes.items():
+        for phase, target in recipes.LEGACY_FIELDS.get(name, ()):
+            per_phase.setdefault(phase, {})[target] = value
+    return dataclasses.replace(train, **{p: dataclasses.replace(getattr(train, p), **kw)
+                                         for p, kw in per_phase.items()})
 
 
 @dataclass(frozen=True)
@@ -248,6 +278,9 @@ class StudyConfig:
             raise ConfigError("model.max_state_dim must leave room for the ninth state value")
 
 
+_with = dataclasses.replace  # a phase's default recipe with some fields changed
+
+
 def _paper() -> StudyConfig:
     # GPU-sized: all 500 episodes of an evaluation step as one vmapped batch, and the nine
     # fine-tunes of an arrangement as one vmapped program, and their nine evaluations as one
@@ -257,10 +290,20 @@ def _paper() -> StudyConfig:
     # The source checkpoint stands for GR00T's pretraining, outside the study's budget, so it
     # gets a larger sub-task corpus (24 expert demos a task, split into their stages) and
     # longer pretraining than the fine-tunes (issue 15: make the source as strong as we can).
+    # Every phase trains with GR00T N1.6's defaults where the study is silent (DiT and
+    # attention dropout 0.2, the 0.95 random crop: recipes.GR00T_DEFAULTS). They are the
+    # model's and its processor's settings, so GR00T's pretraining had them too; the source
+    # stands for that pretrained model, and the progress model is trained from it as a
+    # fine-tune is. No colour jitter, no state dropout (N1.6's defaults).
+    gr00t = recipes.GR00T_DEFAULTS
     return StudyConfig(name="paper",
                        data=DataConfig(pretrain_demos_per_stage=24),
                        model=ModelConfig(compute_dtype="bfloat16"),
-                       train=TrainConfig(group="all", lr=3e-4, pretrain_steps=8000),
+                       train=TrainConfig(
+                           group="all",
+                           pretrain=_with(recipes.PRETRAIN, steps=8000, **gr00t),
+                           progress=_with(recipes.PROGRESS, lr=3e-4, **gr00t),
+                           finetune=_with(recipes.FINETUNE, lr=3e-4, **gr00t)),
                        rollout=RolloutConfig(n_envs=500, lanes=500, eval_group="all"))
 
 
@@ -282,9 +325,13 @@ def _cpu() -> StudyConfig:
         data=DataConfig(demos_generated=12, demos_per_task=10, pretrain_demos_per_stage=4,
                         tasks=(2, 5), tasks_per_batch=1, expert_eval_episodes=12, **FAST_EXPERT_PACE),
         model=ModelConfig(width=64, heads=4, encoder_layers=1, dit_layers=4, patch=8),
+        # No dropout, crop or jitter (today's recipes): on 2 cores the augmentation's cost and
+        # dropout's slower learning would not fit the 45-minute budget (`--recipe gr00t` adds them).
         train=TrainConfig(
-            batch_size=32, lr=3e-4, pretrain_steps=3000, progress_steps=200, direct_steps=1200,
-            continuation_steps=240, log_every=50,
+            pretrain=_with(recipes.PRETRAIN, batch_size=32, steps=3000),
+            progress=_with(recipes.PROGRESS, batch_size=32, lr=3e-4, steps=200),
+            finetune=_with(recipes.FINETUNE, batch_size=32, lr=3e-4),
+            direct_steps=1200, continuation_steps=240, log_every=50,
         ),
         # Both tasks' episodes side by side in one vmapped lane group of 10. The source
         # check is skipped (0 episodes): its own compile would cost minutes of the budget.
@@ -303,8 +350,10 @@ def _smoke() -> StudyConfig:
                         tasks_per_batch=1, expert_eval_episodes=2, **FAST_EXPERT_PACE),
         model=ModelConfig(width=32, heads=2, encoder_layers=1, top_layers=4, dit_layers=4,
                           patch=8, max_prompt_len=32),
-        train=TrainConfig(batch_size=8, pretrain_steps=6, progress_steps=4, direct_steps=4,
-                          continuation_steps=2, seeds=(101, 202), log_every=2),
+        train=TrainConfig(pretrain=_with(recipes.PRETRAIN, batch_size=8, steps=6),
+                          progress=_with(recipes.PROGRESS, batch_size=8, steps=4),
+                          finetune=_with(recipes.FINETUNE, batch_size=8),
+                          direct_steps=4, continuation_steps=2, seeds=(101, 202), log_every=2),
         rollout=RolloutConfig(episodes_per_task=2, n_envs=4, max_steps=48, tasks=(0, 2), lanes=1,
                               source_check_episodes=1, source_check_steps=48),
     )
@@ -368,6 +417,9 @@ def from_dict(d: dict) -> StudyConfig:
             unknown = set(value) - names
             if unknown:
                 raise ConfigError(f"config section {key!r} has unknown field(s) {sorted(unknown)}")
+            if cls is TrainConfig:
+                kw[key] = _train_from_dict(value)
+                continue
             kw[key] = cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
         elif key == "interfaces":
             kw[key] = tuple(value)
@@ -376,6 +428,77 @@ def from_dict(d: dict) -> StudyConfig:
         else:
             raise ConfigError(f"config has unknown field {key!r}")
     return StudyConfig(**kw)
+
+
+def _tuples(d: dict) -> dict:
+    return {k: tuple(v) if isinstance(v, list) else v for k, v in d.items()}
+
+
+def _train_from_dict(d: dict) -> TrainConfig:
+    """The train section of `to_dict`, or of a config saved before the recipe records (its
+    flat fields go where `recipes.LEGACY_FIELDS` says, onto the default records)."""
+    phases, flat = {}, {}
+    for key, value in d.items():
+        if key in recipes.PHASES:
+            if not isinstance(value, dict):
+                raise ConfigError(f"config field train.{key} must be an object (a recipe)")
+            unknown = sorted(set(value) - set(recipes.FIELDS))
+            if unknown:
+                raise ConfigError(f"config section 'train.{key}' has unknown field(s) {unknown}")
+            phases[key] = Recipe(**_tuples(value))
+        else:
+            flat[key] = value
+    return replace_train(TrainConfig(**phases), **_tuples(flat))
+
+
+def _override_train(train: TrainConfig, name: str, text: str, where: str) -> TrainConfig:
+    """One `--set train.NAME=VALUE`: a recipe field (`train.finetune.dropout`), a field of
+    the section (`train.direct_steps`) or a flat name of before the records (`train.lr`:
+    `recipes.LEGACY_FIELDS`)."""
+    own = [f.name for f in dataclasses.fields(TrainConfig)]
+    phase, dot, field_name = name.partition(".")
+    try:
+        if dot:
+            recipes.check_phase(phase)
+            rec = getattr(train, phase)
+            if field_name not in recipes.FIELDS:
+                close = difflib.get_close_matches(field_name, recipes.FIELDS, n=1)
+                hint = f" Did you mean train.{phase}.{close[0]}?" if close else ""
+                raise ConfigError(f"a recipe has no field {field_name!r}.{hint}")
+            value = _parse_value(text, getattr(rec, field_name), where)
+            return dataclasses.replace(train, **{phase: dataclasses.replace(
+                rec, **{field_name: value})})
+        if name in recipes.PHASES:
+            raise ConfigError(f"train.{name} is a recipe: set one of its fields, e.g. "
+                              f"train.{name}.lr=1e-4 (fields: {', '.join(recipes.FIELDS)})")
+        if name in own:
+            return dataclasses.replace(train, **{name: _parse_value(text, getattr(train, name),
+                                                                    where)})
+        if name in recipes.LEGACY_FIELDS:
+            p, target = recipes.LEGACY_FIELDS[name][0]
+            value = _parse_value(text, getattr(getattr(train, p), target), where)
+            return replace_train(train, **{name: value})
+    except ConfigError as e:
+        if str(e).startswith("--set"):
+            raise
+        raise ConfigError(f"--set {where}: {e}") from None
+    names = own + list(recipes.LEGACY_FIELDS) + [f"{p}.{f}" for p in recipes.PHASES
+                                                 for f in recipes.FIELDS]
+    close = difflib.get_close_matches(name, names, n=1)
+    hint = f" Did you mean train.{close[0]}?" if close else ""
+    raise ConfigError(f"--set {where}: train has no field {name!r}.{hint}")
+
+
+def apply_recipe(cfg: StudyConfig, name: str | None) -> StudyConfig:
+    """`cfg` with the named recipe's changes (`recipes.RECIPES`; None: unchanged)."""
+    if name is None:
+        return cfg
+    rec = recipes.get(name)
+    train = dataclasses.replace(cfg.train, **{
+        p: dataclasses.replace(getattr(cfg.train, p), **changes)
+        for p, changes in rec.phases.items()})
+    return dataclasses.replace(cfg, train=train,
+                               rollout=dataclasses.replace(cfg.rollout, **rec.rollout))
 
 
 def _parse_value(text: str, current, where: str):
@@ -419,6 +542,9 @@ def override(cfg: StudyConfig, assignments) -> StudyConfig:
             raise ConfigError(f"--set {where}: unknown config section {section!r}; sections are "
                               f"{sorted(sections)}.{hint}")
         sub = getattr(cfg, section)
+        if section == "train":
+            cfg = dataclasses.replace(cfg, train=_override_train(sub, name, text, where))
+            continue
         names = [f.name for f in dataclasses.fields(sub)]
         if name not in names:
             close = difflib.get_close_matches(name, names, n=1)

@@ -23,7 +23,7 @@ import traceback
 from pathlib import Path
 
 from stagejax import config as config_mod
-from stagejax import interface_registry
+from stagejax import interface_registry, recipes
 from stagejax._host import NUM_INIT_STATES, NUM_TASKS, folder_lock, select_devices
 from stagejax.data import annotations
 from stagejax.data.stages import ANNOTATION_SETS, DEFAULT_ANNOTATION_SET, annotation_set
@@ -138,12 +138,14 @@ def parse_annotations(text: str) -> tuple[str | None, Path | None]:
                       f"{', '.join(ANNOTATION_SETS)}) nor an existing annotation file.{hint}")
 
 
-def default_out(cfg: config_mod.StudyConfig) -> Path:
+def default_out(cfg: config_mod.StudyConfig, recipe: str | None = None) -> Path:
     """runs/<preset>, or runs/<preset>-<set> for a non-default annotation set (its demos
-    folder is made by another config, so the two sets never share an output folder)."""
+    folder is made by another config, so the two sets never share an output folder), with
+    -<recipe> for a named recipe (`--recipe`: its checkpoints are another config's)."""
     name = cfg.name if cfg.data.annotations == DEFAULT_ANNOTATION_SET else \
         f"{cfg.name}-{cfg.data.annotations}"
-    return Path("runs") / name
+    return Path("runs") / (f"{name}-{recipe}" if recipe else name)
+
 
 
 def _positive(name: str, value: int | None) -> int | None:
@@ -154,7 +156,9 @@ def _positive(name: str, value: int | None) -> int | None:
 
 def resolve_config(args) -> config_mod.StudyConfig:
     """The preset with the command-line overrides applied (validated on the host)."""
-    cfg = config_mod.override(config_mod.get_preset(args.preset), getattr(args, "overrides", ()))
+    # the named recipe first, so that --set can still change one of its fields
+    cfg = config_mod.apply_recipe(config_mod.get_preset(args.preset), getattr(args, "recipe", None))
+    cfg = config_mod.override(cfg, getattr(args, "overrides", ()))
     train, rollout, data = {}, {}, {}
     if getattr(args, "annotations", None) is not None:
         set_name, _ = parse_annotations(args.annotations)
@@ -183,6 +187,8 @@ def resolve_config(args) -> config_mod.StudyConfig:
         rollout["episodes_per_task"] = args.episodes
     if _positive("--n-envs", getattr(args, "n_envs", None)) is not None:
         rollout["n_envs"] = args.n_envs
+    if getattr(args, "max_steps", None) is not None:
+        rollout["max_steps"] = recipes.parse_max_steps(args.max_steps, cfg.sim.max_episode_steps)
     kw = {}
     if data:
         kw["data"] = dataclasses.replace(cfg.data, **data)
@@ -256,7 +262,11 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="SECTION.FIELD=VALUE",
                         help="override one config field, e.g. --set train.direct_steps=2000 "
-                             "(repeatable; written into the run's resolved config)")
+                             "or --set train.finetune.dropout=0.2 (repeatable; written into "
+                             "the run's resolved config)")
+        sp.add_argument("--recipe", default=None, choices=sorted(recipes.RECIPES),
+                        help="a named training recipe applied to the preset before --set (its "
+                             "default --out is runs/<preset>-<recipe>): " + recipes.help_text())
         return sp
 
     add("scenes", "Write a picture of every task from both cameras (OUT/scenes/taskN.png).")
@@ -303,6 +313,8 @@ def build_parser() -> argparse.ArgumentParser:
                         help=f"episodes per task (<= {NUM_INIT_STATES})")
         sp.add_argument("--n-envs", type=int, default=None,
                         help="episodes stepped together (results do not depend on it)")
+        sp.add_argument("--max-steps", default=None, metavar="N|libero|nvidia",
+                        help=recipes.MAX_STEPS_HELP)
         sp.add_argument("--video", choices=("none", "failures", "all"), default="none",
                         help="write episode videos")
         sp.add_argument("--annotations", default=None, metavar="SET|FILE",
@@ -505,7 +517,7 @@ def _dispatch(args, start_log=lambda out: None) -> int:
                               f"a set's annotations.json; name a set ({', '.join(ANNOTATION_SETS)}"
                               "), or pass the file to progress / direct / continuation / eval")
         _validate_annotations(annotation_file, cfg.data.k_max)
-    out = args.out or default_out(cfg)
+    out = args.out or default_out(cfg, getattr(args, "recipe", None))
     enable_compilation_cache(out)
     if args.devices is not None:
         select_devices(args.devices)

@@ -15,7 +15,7 @@ def tiny_cfg(**model_kw):
     cfg = config.get_preset("smoke")
     model = dataclasses.replace(cfg.model, width=32, heads=2, encoder_layers=1, top_layers=1,
                                 dit_layers=4, **model_kw)
-    train = dataclasses.replace(cfg.train, batch_size=8, log_every=5)
+    train = config.replace_train(cfg.train, batch_size=8, log_every=5)
     return dataclasses.replace(cfg, model=model, train=train)
 
 

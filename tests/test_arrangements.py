@@ -77,9 +77,8 @@ def test_fifth_arrangement_reaches_the_cli(tmp_path, monkeypatch):
 
 def test_fifth_arrangement_reaches_the_artifact_specs_and_keys():
     with registered(FIFTH):
-        assert art.SPECS[FIFTH.name] == {"model": None, "train": [
-            "weight_decay", "warmup_ratio", "grad_clip", "batch_size", "log_every", "lr",
-            "continuation_steps"]}
+        assert art.SPECS[FIFTH.name] == {"model": None, "recipe": "finetune",
+                                         "train": ["log_every", "continuation_steps"]}
         assert FIFTH.name in list(art.SPECS)
         key = art.step_key(SMOKE, FIFTH.name, seed=202, interface="original")
         # built from the seed's matched checkpoint: its hash is the upstream "source"

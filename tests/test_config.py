@@ -96,7 +96,7 @@ def test_paper_preset_carries_the_study_protocol():
     # pointer threshold 0.8 after 15 frames, rollout seed 7001, chunk 16 with stride 8.
     cfg = C.get_preset("paper")
     assert cfg.train.seeds == (101, 202, 303)
-    assert (cfg.train.direct_steps, cfg.train.continuation_steps, cfg.train.progress_steps) == (
+    assert (cfg.train.direct_steps, cfg.train.continuation_steps, cfg.train.progress.steps) == (
         5000, 1000, 10000)
     assert cfg.rollout.tasks == tuple(range(10)) and cfg.rollout.episodes_per_task == 50
     assert cfg.rollout.max_steps == 520 and cfg.sim.max_episode_steps == 520
@@ -126,10 +126,11 @@ def test_state_dropout_is_checked_and_enters_only_the_fine_tune_keys():
     from stagejax.experiment import artifacts as art
 
     base = C.get_preset("smoke")
-    assert base.train.state_dropout == 0.0  # the study does not state one
+    assert base.train.finetune.state_dropout == 0.0  # the study does not state one
     with pytest.raises(ConfigError, match="state_dropout"):
         C.override(base, ["train.state_dropout=1.5"])
-    dropped = C.override(base, ["train.state_dropout=0.8"])
+    dropped = C.override(base, ["train.state_dropout=0.8"])  # the flat name of before
+    assert dropped == C.override(base, ["train.finetune.state_dropout=0.8"])
     assert C.from_dict(C.to_dict(dropped)) == dropped
 
     def key(cfg, step, **cell):

@@ -1,8 +1,8 @@
 """The package's shape (issue 26's "done when"), read from the source with `ast`, every
 import counted, those inside functions too:
 
-- no module imports one of a higher layer (errors and host utilities < config < sim < data <
-  model < rollout < experiment < run);
+- no module imports one of a higher layer (errors and host utilities < config, recipes and
+  the registries < sim < data < model < rollout < experiment < run);
 - no two files import each other, directly or round a longer circle;
 - no file in `stagejax/` is over 600 lines;
 - at most 30 function-local imports of the project's own modules, each with its reason in a
@@ -25,7 +25,7 @@ MAX_LOCAL_IMPORTS = 30
 # the layer of each top-level name under stagejax/ (lower may not import higher)
 LAYERS = {
     "errors": 0, "_host": 0, "_optional": 0,
-    "config": 1, "interface_registry": 1, "task_registry": 1,
+    "config": 1, "interface_registry": 1, "task_registry": 1, "recipes": 1,
     "sim": 2, "data": 3, "model": 4, "rollout": 5, "experiment": 6,
     "run": 7, "__main__": 7, "__init__": 7,
 }

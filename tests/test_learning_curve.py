@@ -21,7 +21,7 @@ SMOKE = C.get_preset("smoke")  # log_every 2, direct_steps 4
 def test_points_on_chunk_boundaries_are_planned():
     name, assigns, cfg, points = lc.plan_recipe(SMOKE, "a", ["train.lr=3e-4"], [2, 4, 8])
     assert (name, assigns, points) == ("a", ["train.lr=3e-4"], [2, 4])  # 8 > direct_steps
-    assert cfg.train.lr == 3e-4
+    assert cfg.train.finetune.lr == cfg.train.progress.lr == 3e-4
     # a recipe's own at= replaces --at; the budget's end is allowed even off a boundary
     _, assigns, cfg, points = lc.plan_recipe(
         SMOKE, "b", ["train.direct_steps=7", "at=4/7"], [2])
@@ -63,7 +63,8 @@ def test_the_curve_is_the_fine_tune_job_with_an_on_chunk_hook(tmp_path, monkeypa
         saved[step] = (params, extra["recipe"], extra["seed"])
         (Path(folder) / "weights").write_text(str(params))
 
-    def finetune(src, init_ckpt, *, interface, steps, seed, name, snapshot, on_chunk):
+    def finetune(src, init_ckpt, recipe, *, interface, seed, name, snapshot, on_chunk):
+        steps = recipe.steps
         trained.append((interface, steps, seed, Path(init_ckpt).name))
         for done in range(2, steps + 1, 2):  # smoke: log_every 2
             on_chunk(done, train.TrainState(f"weights at {done}", None, None))

@@ -46,15 +46,15 @@ def _tb_scalars(folder):
 
 def test_train_writes_jsonl_as_it_goes_and_resumes_consistently(tmp_path):
     params = policy.init(jax.random.PRNGKey(0), CFG.model)
-    mask = policy.trainable_mask(params, "finetune")
     jsonl = tmp_path / "ckpt" / "train_log.jsonl"
     seen = []  # lines in the file after each chunk: it is written while training runs
     snap = train.Snapshot(str(tmp_path / "s.snapshot"), "run-a", every_s=0.0)
     tb = tmp_path / "tb"
-    first = train.train(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS,
-                        interface=2, cfg=CFG, steps=6, seed=101,
-                        sample_fn=sample_uniform, snapshot=snap, jsonl_path=jsonl,
-                        tensorboard=tb, on_chunk=lambda done, s: seen.append(len(_lines(jsonl))))
+    recipe, data = CFG.train.recipe("finetune", steps=6), train.TrainData(DATA, PROMPTS,
+                                                                         sample_uniform)
+    first = train.train(params, recipe, CFG, data, 101, 2, train.TrainOptions(
+        snapshot=snap, jsonl_path=jsonl, tensorboard=tb,
+        on_chunk=lambda done, s: seen.append(len(_lines(jsonl)))))
     assert seen == [1, 2, 3]  # 6 steps, log_every 2: one line per chunk, appended each time
     lines = _lines(jsonl)
     assert [set(r) for r in lines] == [KEYS] * 3
@@ -67,10 +67,8 @@ def test_train_writes_jsonl_as_it_goes_and_resumes_consistently(tmp_path):
     # 6. The stale file also carries a line past it, as a killed run's file would.
     with open(jsonl, "a") as f:
         f.write(json.dumps({"step": 8, "stale": True}) + "\n")
-    resumed = train.train(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS,
-                          interface=2, cfg=CFG, steps=6, seed=101,
-                          sample_fn=sample_uniform, snapshot=snap, jsonl_path=jsonl,
-                          tensorboard=tb)
+    resumed = train.train(params, recipe, CFG, data, 101, 2, train.TrainOptions(
+        snapshot=snap, jsonl_path=jsonl, tensorboard=tb))
     assert resumed.log["resumed_at_step"] == 4
     again = _lines(jsonl)
     assert [r["step"] for r in again] == [2, 4, 6]  # rewritten from the snapshot, then appended

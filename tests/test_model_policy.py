@@ -9,13 +9,15 @@ import pytest
 
 from model_fixtures import prompt_table, synthetic_dataset, tiny_cfg
 from stagejax.data.stages import K_MAX
-from stagejax.errors import ConfigError
+from stagejax.errors import ConfigError, InputError
 from stagejax.model import encoder, interfaces, policy, progress
 
 CFG = tiny_cfg()
 TOK, PROMPTS = prompt_table(CFG)
 DATA = synthetic_dataset(6, CFG.camera.resolution)
 PARAMS = jax.jit(policy.init, static_argnums=1)(jax.random.PRNGKey(0), CFG.model)
+# with GR00T's learned state mask token, as train() adds it for state dropout
+TOKEN_PARAMS = policy.add_mask_token(PARAMS, jax.random.PRNGKey(9), CFG.model)
 
 
 def _inputs(code=2):
@@ -105,9 +107,9 @@ def test_state_dropout_hides_z_at_the_configured_rate_in_training():
     @jax.jit
     def z_grads(s):  # every rate in one compiled program
         return [jax.grad(lambda s: policy.flow_loss(
-            PARAMS, CFG.model, images=images, tokens=tokens, state64=s, actions=actions,
-            action_mask=amask, key=jax.random.PRNGKey(3), state_dropout=r))(s)[:, 8]
-                for r in RATES]
+            TOKEN_PARAMS, CFG.model, images=images, tokens=tokens, state64=s, actions=actions,
+            action_mask=amask, key=jax.random.PRNGKey(3),
+            reg=policy.Regularisation(state_dropout=r)))(s)[:, 8] for r in RATES]
 
     for rate, g in zip(RATES, z_grads(s64)):
         hidden = float(np.mean(np.asarray(g) == 0.0))
@@ -118,11 +120,38 @@ def test_state_dropout_hides_z_at_the_configured_rate_in_training():
 def test_state_dropout_draws_per_key_and_repeats_for_the_same_key():
     images, tokens, s64, actions, amask = _big_batch(128)
     loss = jax.jit(lambda key: policy.flow_loss(
-        PARAMS, CFG.model, images=images, tokens=tokens, state64=s64, actions=actions,
-        action_mask=amask, key=key, state_dropout=0.5))
+        TOKEN_PARAMS, CFG.model, images=images, tokens=tokens, state64=s64, actions=actions,
+        action_mask=amask, key=key, reg=policy.Regularisation(state_dropout=0.5)))
     k = jax.random.PRNGKey(11)
     assert float(loss(k)) == float(loss(k))  # same seed, same result (no hidden global RNG)
     assert float(loss(k)) != float(loss(jax.random.PRNGKey(12)))
+
+
+def test_the_mask_token_replaces_exactly_the_dropped_examples():
+    # GR00T's state dropout: a hidden example's state token *is* the learned mask token, a
+    # shown one is its own encoding; the token gets gradient only through hidden examples.
+    images, tokens, s64, actions, amask = _big_batch(64)
+    state_tok = policy.encode_state(PARAMS, CFG.model, s64)
+    token = TOKEN_PARAMS[policy.MASK_TOKEN]
+    assert token.shape == (CFG.model.width,) and 0.005 < float(jnp.std(token)) < 0.05  # 0.02 N(0,1)
+    out, hidden = policy.hide_state(state_tok, jax.random.PRNGKey(2), 0.5, token)
+    out, hidden, state_tok = (np.asarray(x) for x in (out, hidden, state_tok))
+    assert 0 < hidden.sum() < 64
+    np.testing.assert_array_equal(out[hidden], np.broadcast_to(np.asarray(token), out[hidden].shape))
+    np.testing.assert_array_equal(out[~hidden], state_tok[~hidden])
+
+    def token_grad(rate):
+        return jax.grad(lambda p: policy.flow_loss(
+            p, CFG.model, images=images, tokens=tokens, state64=s64, actions=actions,
+            action_mask=amask, key=jax.random.PRNGKey(3),
+            reg=policy.Regularisation(state_dropout=rate)))(TOKEN_PARAMS)[policy.MASK_TOKEN]
+
+    assert not np.any(np.asarray(token_grad(0.0)))  # never used without dropout
+    assert np.any(np.asarray(token_grad(0.5)))
+    with pytest.raises(InputError, match="state_mask_token"):  # no token: a clear error
+        policy.flow_loss(PARAMS, CFG.model, images=images, tokens=tokens, state64=s64,
+                         actions=actions, action_mask=amask, key=jax.random.PRNGKey(3),
+                         reg=policy.Regularisation(state_dropout=0.5))
 
 
 def test_sampling_never_hides_the_state_token():

@@ -1,5 +1,6 @@
 """Training: learning ability (overfit a fixed batch), freezing by optimizer mask, logs."""
 
+import dataclasses
 import json
 
 import jax
@@ -9,7 +10,7 @@ import pytest
 
 from model_fixtures import prompt_table, sample_all, sample_uniform, synthetic_dataset, tiny_cfg
 from stagejax.data.stages import K_MAX
-from stagejax.errors import InputError
+from stagejax.errors import ConfigError, InputError
 from stagejax.model import interfaces, policy, train
 
 CFG = tiny_cfg()
@@ -17,14 +18,22 @@ TOK, PROMPTS = prompt_table(CFG)
 DATA = synthetic_dataset(8, CFG.camera.resolution)
 
 
+def fit(params, *, steps, cfg=CFG, phase="finetune", interface=2, seed=101, data=DATA,
+        recipe=None, **options):
+    """`train.train` of `phase`'s recipe of `cfg` for `steps` steps on the synthetic data."""
+    recipe = recipe or cfg.train.recipe(phase, steps=steps)
+    return train.train(params, recipe, cfg, train.TrainData(data, PROMPTS, sample_uniform),
+                       seed, interface, train.TrainOptions(**options))
+
+
 def test_tiny_model_overfits_eight_examples():
     # A fixed batch (frames, noise and flow times all fixed): the loss must fall by 100x.
-    import dataclasses
-    cfg = dataclasses.replace(CFG, train=dataclasses.replace(CFG.train, lr=3e-3, warmup_ratio=0.02))
-    params = policy.init(jax.random.PRNGKey(0), cfg.model)
+    params = policy.init(jax.random.PRNGKey(0), CFG.model)
     mask = policy.trainable_mask(params, "pretrain")
     steps = 300  # 150 sufficed for one random init; the vocabulary (init) changed with the annotation sets
-    tx, _ = train.make_optimizer(cfg.train, mask, steps)
+    recipe = dataclasses.replace(CFG.train.pretrain, lr=3e-3, warmup_ratio=0.02, steps=steps)
+    cfg = CFG
+    tx, _ = train.make_optimizer(recipe, mask)
     batch = sample_all(DATA, None, 8)
     tokens, s64 = interfaces.policy_inputs(2, PROMPTS, prompt_id=batch.prompt_id, k=batch.stage,
                                            state8=batch.state, k_max=K_MAX, max_state_dim=64)
@@ -57,9 +66,8 @@ def _moved(a, b):
 def test_frozen_params_bit_identical_trainable_moved(phase, loss, tmp_path):
     params = policy.init(jax.random.PRNGKey(0), CFG.model)
     mask = policy.trainable_mask(params, phase)
-    res = train.train(params, mask, loss_name=loss, dataset=DATA, prompts=PROMPTS,
-                      interface=[0, 1, 2], cfg=CFG, steps=3, seed=101,
-                      log_path=tmp_path / "log.json", sample_fn=sample_uniform)
+    res = fit(params, phase=phase, interface=[0, 1, 2], steps=3, log_path=tmp_path / "log.json")
+    assert res.log["loss_name"] == loss
     moved = _moved(params, res.params)
     flat_m = jax.tree_util.tree_leaves_with_path(mask)
     flat_moved = jax.tree_util.tree_leaves(moved)
@@ -101,13 +109,9 @@ def test_lr_schedule_warmup_then_cosine():
 @pytest.mark.slow
 def test_train_many_matches_separate_runs():
     params = policy.init(jax.random.PRNGKey(0), CFG.model)
-    mask = policy.trainable_mask(params, "finetune")
-    many = train.train_many(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS,
-                            interfaces_=[0, 2], cfg=CFG, steps=2, seeds=[101, 202],
-                            sample_fn=sample_uniform)
-    one = train.train(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS,
-                      interface=2, cfg=CFG, steps=2, seed=202,
-                      sample_fn=sample_uniform)
+    many = train.train_many(params, CFG.train.recipe("finetune", steps=2), CFG,
+                            train.TrainData(DATA, PROMPTS, sample_uniform), [101, 202], [0, 2])
+    one = fit(params, steps=2, seed=202)
     np.testing.assert_allclose(np.asarray(many.log["loss"])[:, 1], one.log["loss"], rtol=2e-4)
     a = train.member(many.params, 1)["dit"]["blocks"]["self_a"]["attn"]["q"]["w"]
     np.testing.assert_allclose(a, one.params["dit"]["blocks"]["self_a"]["attn"]["q"]["w"],
@@ -129,11 +133,10 @@ cfg = tiny_cfg()
 _, prompts = prompt_table(cfg)
 data = synthetic_dataset(8, cfg.camera.resolution)
 params = policy.init(jax.random.PRNGKey(0), cfg.model)
-mask = policy.trainable_mask(params, "finetune")
 def run(devs):
-    return train.train_many(params, mask, loss_name="flow", dataset=data, prompts=prompts,
-                            interfaces_=[0, 1, 2], cfg=cfg, steps=3,
-                            seeds=[101, 202, 303], sample_fn=sample_uniform, devices=devs)
+    return train.train_many(params, cfg.train.recipe("finetune", steps=3), cfg,
+                            train.TrainData(data, prompts, sample_uniform), [101, 202, 303],
+                            [0, 1, 2], train.TrainOptions(devices=devs))
 def worst(a, b):
     la, lb = jax.tree_util.tree_leaves(a.params), jax.tree_util.tree_leaves(b.params)
     assert all(x.shape == y.shape and x.shape[0] == 3 for x, y in zip(la, lb))
@@ -155,92 +158,77 @@ print("ok")
 def test_killed_run_resumes_from_snapshot_and_matches_unbroken(tmp_path):
     """A run that saved its state at step 4 of 6 and was killed resumes there and ends with the
     unbroken run's parameters; a snapshot of another run (tag) is ignored."""
-    import dataclasses
     cfg = dataclasses.replace(CFG, train=dataclasses.replace(CFG.train, log_every=2))
     params = policy.init(jax.random.PRNGKey(0), cfg.model)
-    mask = policy.trainable_mask(params, "finetune")
-    unbroken = train.train(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS,
-                           interface=2, cfg=cfg, steps=6, seed=101,
-                           sample_fn=sample_uniform)
+    unbroken = fit(params, cfg=cfg, steps=6)
     snap = train.Snapshot(str(tmp_path / "s.snapshot"), "run-a", every_s=0.0)
     # every_s=0 saves after every chunk but the last: the file left holds step 4, as if the
     # process had been killed during the last chunk.
-    train.train(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS, interface=2,
-                cfg=cfg, steps=6, seed=101, sample_fn=sample_uniform,
-                snapshot=snap)
-    resumed = train.train(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS,
-                          interface=2, cfg=cfg, steps=6, seed=101,
-                          sample_fn=sample_uniform, snapshot=snap)
+    fit(params, cfg=cfg, steps=6, snapshot=snap)
+    resumed = fit(params, cfg=cfg, steps=6, snapshot=snap)
     assert resumed.log["resumed_at_step"] == 4
     assert resumed.log["step"] == list(range(1, 7))
     for a, b in zip(jax.tree_util.tree_leaves(unbroken.params),
                     jax.tree_util.tree_leaves(resumed.params)):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    other = train.train(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS,
-                        interface=2, cfg=cfg, steps=6, seed=101,
-                        sample_fn=sample_uniform, snapshot=snap._replace(tag="run-b"))
+    other = fit(params, cfg=cfg, steps=6, snapshot=snap._replace(tag="run-b"))
     assert other.log["resumed_at_step"] == 0
 
 
-def test_state_dropout_reaches_the_fine_tune_from_the_config():
-    # At rate 1 every state token is hidden: no gradient reaches the state encoder, whose
-    # biases (no weight decay) stay bit-identical while the rest trains (at rate 0 they move:
-    # test_frozen_params_bit_identical_trainable_moved). train() takes the rate from
-    # cfg.train.state_dropout unless told otherwise; the progress loss never has one.
-    import dataclasses
+def test_state_dropout_reaches_the_fine_tune_from_the_recipe():
+    # At rate 1 every state token is replaced by the mask token: no gradient reaches the
+    # state encoder, whose biases (no weight decay) stay bit-identical while the rest trains
+    # (at rate 0 they move: test_frozen_params_bit_identical_trainable_moved), and the mask
+    # token, added by train() (0.02 x N(0, 1)), is what trains in their place.
     params = policy.init(jax.random.PRNGKey(0), CFG.model)
-    mask = policy.trainable_mask(params, "finetune")
-    hide_all = dataclasses.replace(CFG, train=dataclasses.replace(CFG.train, state_dropout=1.0))
-    res = train.train(params, mask, loss_name="flow", dataset=DATA, prompts=PROMPTS,
-                      interface=2, cfg=hide_all, steps=2, seed=101, sample_fn=sample_uniform)
-    assert res.log["state_dropout"] == 1.0
+    hide_all = dataclasses.replace(CFG.train.recipe("finetune", steps=2), state_dropout=1.0)
+    res = fit(params, recipe=hide_all, steps=2)
+    assert res.log["state_dropout"] == 1.0 and res.log["recipe"]["state_dropout"] == 1.0
     for layer in ("l1", "l2"):
         np.testing.assert_array_equal(res.params["state_encoder"][layer]["b"],
                                       params["state_encoder"][layer]["b"])
     assert np.any(np.asarray(res.params["action_encoder"]["w1"]["b"])
                   != np.asarray(params["action_encoder"]["w1"]["b"]))
-    assert train._state_dropout(hide_all, 0.0, "flow") == 0.0  # the pretraining's explicit 0
-    assert train._state_dropout(hide_all, None, "progress") == 0.0
-    with pytest.raises(InputError):
-        train._state_dropout(CFG, 1.5, "flow")
+    assert policy.MASK_TOKEN not in params and res.params[policy.MASK_TOKEN].shape == (32,)
+    init = 0.02 * jax.random.normal(jax.random.fold_in(jax.random.PRNGKey(101),
+                                                       train.MASK_TOKEN_TAG), (32,))
+    assert 0 < np.abs(np.asarray(res.params[policy.MASK_TOKEN]) - np.asarray(init)).max() < 1e-2
+    assert policy.MASK_TOKEN not in fit(params, steps=2).params  # no dropout, no token
+    with pytest.raises(ConfigError, match="state_dropout"):  # the progress loss has none
+        dataclasses.replace(CFG.train.progress, state_dropout=0.5)
+    with pytest.raises(InputError, match="steps must be >= 1"):  # a budget-less fine-tune
+        fit(params, recipe=CFG.train.finetune, steps=0)
 
 
 def test_a_nan_loss_stops_training_before_anything_is_saved(tmp_path):
     """A fine-tune whose loss turns NaN stops with an error naming the step; the last good
     snapshot stays as it was, and the NaN state is neither snapshotted nor returned."""
-    import dataclasses
     cfg = dataclasses.replace(CFG, train=dataclasses.replace(CFG.train, log_every=2))
     params = policy.init(jax.random.PRNGKey(0), cfg.model)
-    mask = policy.trainable_mask(params, "finetune")
     snap = train.Snapshot(str(tmp_path / "s.snapshot"), "run-a", every_s=0.0)
-    kw = dict(loss_name="flow", prompts=PROMPTS, interface=2, cfg=cfg, steps=6, seed=101,
-              sample_fn=sample_uniform, snapshot=snap)
-    train.train(params, mask, dataset=DATA, **kw)  # leaves the snapshot of step 4 (see above)
+    kw = dict(cfg=cfg, steps=6, snapshot=snap)
+    fit(params, data=DATA, **kw)  # leaves the snapshot of step 4 (see above)
     good = (tmp_path / "s.snapshot").read_bytes()
     nan_data = dict(DATA, actions=DATA["actions"] * jnp.nan)  # the data go bad after step 4
     with pytest.raises(train.TrainingDiverged,
                        match=r"not finite at step 5: .*no checkpoint .*snapshot .* is kept"):
-        train.train(params, mask, dataset=nan_data, **kw)  # resumes at 4, fails in 5-6
+        fit(params, data=nan_data, **kw)  # resumes at 4, fails in 5-6
     assert (tmp_path / "s.snapshot").read_bytes() == good
     with pytest.raises(train.TrainingDiverged, match=r"at step 1: .*no snapshot had been"):
-        train.train(params, mask, dataset=nan_data,
-                    **dict(kw, snapshot=snap._replace(path=str(tmp_path / "other"))))
+        fit(params, data=nan_data, **dict(kw, snapshot=snap._replace(path=str(tmp_path / "other"))))
 
 
 def test_a_snapshot_altered_on_disk_is_ignored(tmp_path, capsys):
     """The snapshot carries a sha256 of its tensors: one flipped byte makes the run start over
     (and say so) rather than train on from a broken state."""
-    import dataclasses
     cfg = dataclasses.replace(CFG, train=dataclasses.replace(CFG.train, log_every=2))
     params = policy.init(jax.random.PRNGKey(0), cfg.model)
-    mask = policy.trainable_mask(params, "finetune")
     snap = train.Snapshot(str(tmp_path / "s.snapshot"), "run-a", every_s=0.0)
-    kw = dict(loss_name="flow", dataset=DATA, prompts=PROMPTS, interface=2, cfg=cfg, steps=6,
-              seed=101, sample_fn=sample_uniform, snapshot=snap)
-    train.train(params, mask, **kw)  # leaves the snapshot of step 4
+    kw = dict(cfg=cfg, steps=6, snapshot=snap)
+    fit(params, **kw)  # leaves the snapshot of step 4
     data = bytearray((tmp_path / "s.snapshot").read_bytes())
     data[-10] ^= 0x40  # inside the last tensor
     (tmp_path / "s.snapshot").write_bytes(bytes(data))
-    res = train.train(params, mask, **kw)
+    res = fit(params, **kw)
     assert res.log["resumed_at_step"] == 0
     assert "changed since it was written" in capsys.readouterr().out

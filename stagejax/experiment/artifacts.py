@@ -34,6 +34,7 @@ from stagejax._host import (atomic_path, atomic_write_bytes, atomic_write_json, 
                             atomic_write_text, atomic_writer, building, clean_stale_temps,
                             publish_dir)
 from stagejax import config as config_mod
+from stagejax import recipes
 from stagejax.config import StudyConfig, to_dict
 from stagejax.errors import ConfigError
 from stagejax.data import demos, pretrain_corpus
@@ -60,18 +61,44 @@ _STEP_DIRS = {"demos": ("demos",), "corpus": ("pretrain", "corpus"), "pretrain":
               "source_quality": ("pretrain", "quality"), "progress": ("progress", "ckpt")}
 
 
+def eval_horizon(cfg: StudyConfig) -> int | None:
+    """The evaluation horizon when it is not the task suite's own (`rollout.max_steps` other
+    than `sim.max_episode_steps`, e.g. NVIDIA's 720 for LIBERO-10's 520), else None. Such
+    evaluations go beside the suite's, in folders named with it (`step_folder`,
+    `arrangement_folder`)."""
+    steps = cfg.rollout.max_steps
+    return None if steps == cfg.sim.max_episode_steps else int(steps)
+
+
+def eval_suffix(pointer: str = "learned", horizon: int | None = None) -> str:
+    """What an eval folder's name adds for another pointer or horizon: "-oracle", "-720"."""
+    return (f"-{pointer}" if pointer != "learned" else "") + (f"-{horizon}" if horizon else "")
+
+
 def step_folder(out, step: str, seed=None, interface=None, part=None, *,
-                pointer: str = "learned") -> Path:
+                pointer: str = "learned", horizon: int | None = None) -> Path:
     """The folder of a step under `out`: a shared step's (`demos`, `corpus`, `pretrain`,
     `source_quality`, `progress`) or an arrangement cell's part (`ckpt`, `eval`; the
-    evaluation of a pointer other than the learned one goes beside it, `eval-<pointer>`)."""
+    evaluation of a pointer other than the learned one goes beside it, `eval-<pointer>`, and
+    one over another horizon than the suite's too (`eval_horizon`): `eval-720`,
+    `eval-oracle-720`; the source check's step 0 at that horizon in `quality-720`)."""
+    if step == "source_quality" and horizon:
+        return step_dir(out, "pretrain", f"quality-{horizon}")
     if step in _STEP_DIRS:
         return step_dir(out, *_STEP_DIRS[step])
     if step in ARRANGEMENTS:
-        if part == "eval" and pointer != "learned":
-            part = f"eval-{pointer}"  # beside the learned pointer's
+        if part == "eval":
+            part += eval_suffix(pointer, horizon)  # beside the learned pointer's at the suite's
         return step_dir(out, step, seed, interface, part)
     raise ValueError(step)
+
+
+def arrangement_folder(out, arrangement: str, horizon: int | None = None) -> Path:
+    """Where an arrangement's episodes.csv, tables and report go: OUT/<arrangement>, or, for
+    evaluations over another horizon than the suite's, OUT/<arrangement>/eval-<horizon>
+    (their CSV beside the suite's, never mixed into it)."""
+    folder = step_dir(out, arrangement)
+    return folder / f"eval-{horizon}" if horizon else folder
 
 
 # ---------------------------------------------------------------------------------------
@@ -84,10 +111,15 @@ Spec = Mapping[str, Sequence[str] | None]
 
 
 def select(cfg: StudyConfig, spec: Spec) -> dict:
-    """The part of the resolved config named by `spec`, as a JSON-ready dict."""
+    """The part of the resolved config named by `spec`, as a JSON-ready dict. A spec's
+    "recipe" names a training phase: its recipe record joins the train section
+    (`recipes.key_fields`: the fields of before the records by their old names, the others
+    once they differ from the phase's defaults)."""
     d = to_dict(cfg)
     out = {}
     for section, fields in spec.items():
+        if section == "recipe":
+            continue
         if section not in d:
             raise ConfigError(f"dependency spec names unknown config section {section!r}")
         value = d[section]
@@ -98,6 +130,9 @@ def select(cfg: StudyConfig, spec: Spec) -> dict:
             if missing:
                 raise ConfigError(f"dependency spec names unknown field(s) {section}.{missing}")
             out[section] = {f: value[f] for f in fields}
+    if "recipe" in spec:
+        phase = spec["recipe"]
+        out.setdefault("train", {}).update(recipes.key_fields(phase, cfg.train.recipe(phase)))
     return out
 
 
@@ -121,13 +156,13 @@ def artifact_key(cfg: StudyConfig, spec: Spec, upstream: Mapping[str, str] | Non
 
 # Fields of the config that change each of the study's artifacts. Anything not listed
 # (rollout.n_envs, the seed list itself, ...) can change without invalidating the cache;
-# results must not depend on it. Upstream artifacts enter through their own hashes.
-_OPT = ["weight_decay", "warmup_ratio", "grad_clip", "batch_size", "log_every"]
+# results must not depend on it. Upstream artifacts enter through their own hashes. A
+# training step's recipe record enters whole (`select`'s "recipe").
 _SHARED_SPECS = {
     "demos": {"sim": None, "camera": None, "data": None},
     "corpus": {"sim": None, "camera": None, "data": None},
-    "pretrain": {"model": None, "train": _OPT + ["pretrain_lr", "pretrain_steps", "pretrain_seed"]},
-    "progress": {"model": None, "train": _OPT + ["lr", "progress_steps", "progress_seed"]},
+    "pretrain": {"model": None, "recipe": "pretrain", "train": ["log_every", "pretrain_seed"]},
+    "progress": {"model": None, "recipe": "progress", "train": ["log_every", "progress_seed"]},
     "eval": {"sim": None, "camera": None, "model": None,
              # eval_group enters as the group's members (step_key), as train.group does
              "rollout": [f.name for f in dataclasses.fields(config_mod.RolloutConfig)
@@ -143,13 +178,14 @@ _SHARED_SPECS = {
 
 class _Specs(Mapping):
     """The shared steps' specs, then each arrangement's (`arrangements.ARRANGEMENTS`, read
-    live: a record registered after import has its spec): the model and the optimizer
-    fields, with the fine-tune's lr and the record's budget fields."""
+    live: a record registered after import has its spec): the model, the fine-tune recipe
+    and the record's budget fields."""
 
     def __getitem__(self, step):
         if step in _SHARED_SPECS:
             return _SHARED_SPECS[step]
-        return {"model": None, "train": _OPT + ["lr", *ARRANGEMENTS[step].budget]}
+        return {"model": None, "recipe": "finetune",
+                "train": ["log_every", *ARRANGEMENTS[step].budget]}
 
     def __iter__(self):
         return iter((*_SHARED_SPECS, *ARRANGEMENTS))
@@ -209,8 +245,6 @@ def step_key(cfg: StudyConfig, step: str, *, arrangement: str | None = None,
         members = groups.train_group(cfg, step, seed, interface)
         if len(members) > 1:  # a vmapped program: its members are part of what made it
             more["group"] = [list(m) for m in members]
-        if cfg.train.state_dropout:  # only when set: keys made before the field stay valid
-            more["state_dropout"] = cfg.train.state_dropout
         # the checkpoint format: folders written by older code are rebuilt, not reused
         return artifact_key(cfg, SPECS[step], up, seed=seed, interface=interface,
                             format=fmt["checkpoint"], **more)

@@ -175,7 +175,8 @@ class Runner:
 
     def folder(self, step: str, seed=None, interface=None, part=None) -> Path:
         return art.step_folder(self.out, step, seed, interface, part,
-                               pointer=self.cfg.rollout.pointer)
+                               pointer=self.cfg.rollout.pointer,
+                               horizon=art.eval_horizon(self.cfg))
 
     # ------------------------------------------------------------------ steps
 
@@ -407,7 +408,7 @@ class Runner:
                 prog.finish_unit(sec)
                 prog.line(f"seed {seed} {label}: {k}/{n} successes "
                           f"({'reused' if sec is None else 'evaluated in ' + fmt_seconds(sec)})")
-        out_dir = art.step_dir(self.out, arrangement)
+        out_dir = art.arrangement_folder(self.out, arrangement, art.eval_horizon(self.cfg))
         if self.opts.only != "train" and self.opts.report:
             csv_path = self.assemble(arrangement)
             report_mod.build(out_dir)
@@ -429,7 +430,8 @@ class Runner:
             if not r._eval_complete(arrangement, seed, interface):
                 raise ConfigError(f"cannot assemble {arrangement}: "
                                   f"{r.folder(arrangement, seed, interface, 'eval')} is incomplete")
-        return jobs.assemble(art.step_dir(self.out, arrangement, "episodes.csv"),
+        dest = art.arrangement_folder(self.out, arrangement, art.eval_horizon(self.cfg))
+        return jobs.assemble(dest / "episodes.csv",
                              [(r.folder(arrangement, s, i, "eval"), s) for r, s, i in todo],
                              self.cfg, self._sources(), arrangement=arrangement)
 
@@ -481,8 +483,8 @@ class Runner:
             own_hash=art.hash_key(self.key("progress")), log=self.log)
         cfg = dataclasses.replace(cfg, rollout=dataclasses.replace(cfg.rollout, pointer=pointer))
         er = self.sibling(cfg)  # the evaluation's own config
-        if dest is None:
-            dest = art.step_dir(self.out, "eval" if pointer == "learned" else "eval-oracle",
+        if dest is None:  # OUT/eval, eval-oracle, eval-720, eval-oracle-720
+            dest = art.step_dir(self.out, "eval" + art.eval_suffix(pointer, art.eval_horizon(cfg)),
                                 interface)
         dest = Path(dest)
         key = jobs.standalone.step_key(cfg, ckpt, progress, annotations=self._annotation_hash(),

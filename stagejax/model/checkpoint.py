@@ -29,6 +29,7 @@ import numpy as np
 from safetensors.numpy import load_file, save_file
 
 from stagejax import config as config_lib
+from stagejax import recipes
 from stagejax._host import building, library_versions, umask_mode
 from stagejax.data.dataset import NormStats
 from stagejax.data.stages import K_MAX
@@ -111,6 +112,13 @@ class Pretrained(NamedTuple):
     phase: str | None  # pretrain | progress | finetune (from `extra`)
     path: pathlib.Path
     meta: dict  # config.json's `checkpoint` section
+
+    @property
+    def crop_scale(self) -> float:
+        """The crop this model was trained with, which it sees at evaluation (1: none)."""
+        if self.config is None or self.phase not in recipes.PHASES:
+            return 1.0
+        return float(self.config.train.recipe(self.phase).crop_scale)
 
     def prompts(self):
         """The interface's PromptTable (one row per task) under this tokenizer."""
@@ -339,7 +347,30 @@ def _load_params(ckpt_dir: pathlib.Path, model_cfg) -> dict:
     except Exception as e:  # noqa: BLE001 - safetensors raises several types
         raise CheckpointError(f"{pfile}: cannot read ({e})") from None
     ref = jax.eval_shape(lambda: policy.init(jax.random.PRNGKey(0), model_cfg))
+    if policy.MASK_TOKEN in flat:  # trained with state dropout: GR00T's learned mask token
+        ref = {**ref, policy.MASK_TOKEN: jax.ShapeDtypeStruct((model_cfg.width,), np.float32)}
     return restore_into(ref, flat, str(pfile))
+
+
+def trained_recipe(meta: dict):
+    """The `recipes.Recipe` a checkpoint was trained with, from its config.json (`read_meta`'s
+    `config` and `phase`); None when it does not say (a checkpoint saved with a ModelConfig
+    only, or without a phase). A config of before the recipe records reads as today's
+    defaults (it had no regularisation)."""
+    phase, study = meta.get("phase"), meta.get("config") or {}
+    if phase not in recipes.PHASES or not isinstance(study.get("train"), dict):
+        return None
+    try:
+        return config_lib.from_dict({"train": study["train"]}).train.recipe(phase)
+    except (StagejaxError, TypeError, ValueError) as e:
+        raise CheckpointError(f"config.json of a {phase} checkpoint: bad train section ({e})") from None
+
+
+def view_crop(ckpt_dir) -> float:
+    """The crop a checkpoint's model sees at evaluation: the `crop_scale` it was trained with
+    (`model.augment.eval_view`; 1: none)."""
+    rec = trained_recipe(read_meta(ckpt_dir))
+    return 1.0 if rec is None else float(rec.crop_scale)
 
 
 def load(ckpt_dir, expected_cfg, opt_template=None) -> Checkpoint:

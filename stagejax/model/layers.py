@@ -57,10 +57,20 @@ def attention_init(key, d: int, out_scale: float = 1.0):
             "o": dense_init(ko, d, d, scale=out_scale)}
 
 
-def attention(p, x, ctx, key_mask, heads: int, dtype=jnp.float32):
+def dropout(key, x, rate: float):
+    """Inverted dropout: each element zeroed with probability `rate` (a Python float), the
+    kept ones scaled by 1 / (1 - rate); `x` itself when rate is 0 (nothing drawn)."""
+    if rate <= 0.0:
+        return x
+    keep = jax.random.bernoulli(key, 1.0 - rate, x.shape)
+    return jnp.where(keep, x / (1.0 - rate), jnp.zeros_like(x))
+
+
+def attention(p, x, ctx, key_mask, heads: int, dtype=jnp.float32, weight_dropout=None):
     """Multi-head attention of queries x (B, Q, D) over ctx (B, K, D).
 
     key_mask: bool (B, K) or None; False keys are ignored.
+    weight_dropout: None, or (key, rate): dropout on the attention weights (training only).
     """
     b, q_len, d = x.shape
     hd = d // heads
@@ -72,6 +82,8 @@ def attention(p, x, ctx, key_mask, heads: int, dtype=jnp.float32):
     if key_mask is not None:
         logits = jnp.where(key_mask[:, None, None, :], logits, -1e9)
     w = jax.nn.softmax(logits, axis=-1)
+    if weight_dropout is not None:
+        w = dropout(*weight_dropout, w)
     out = jnp.einsum("bhqk,bkhd->bqhd", w.astype(dtype), v.astype(dtype),
                      preferred_element_type=jnp.float32).reshape(b, q_len, d)
     return dense(p["o"], out, dtype)
@@ -83,8 +95,14 @@ def mlp_init(key, d: int, ratio: int = 4, out_scale: float = 1.0):
     return {"fc1": dense_init(k1, d, ratio * d), "fc2": dense_init(k2, ratio * d, d, scale=out_scale)}
 
 
-def mlp(p, x, dtype=jnp.float32):
-    return dense(p["fc2"], jax.nn.gelu(dense(p["fc1"], x, dtype), approximate=True), dtype)
+def mlp(p, x, dtype=jnp.float32, drop=None):
+    """fc2(gelu(fc1(x))). drop: None, or (key, rate): dropout on the hidden units and on the
+    output (diffusers' FeedForward with `final_dropout`, as GR00T's DiT blocks; training)."""
+    h = jax.nn.gelu(dense(p["fc1"], x, dtype), approximate=True)
+    if drop is None:
+        return dense(p["fc2"], h, dtype)
+    k_hidden, k_out = jax.random.split(drop[0])
+    return dropout(k_out, dense(p["fc2"], dropout(k_hidden, h, drop[1]), dtype), drop[1])
 
 
 # ---------------------------------------------------------------- pre-LN transformer layer

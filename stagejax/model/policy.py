@@ -9,21 +9,26 @@ Param tree (nested dicts):
   dit            32-layer DiT (model.dit)
   action_decoder MLP D -> D -> max_action_dim, masked to the `action_dim` real dims
   progress_head  linear D -> 1 (used only by the progress model)
+  state_mask_token  learned (D,) token, only in models trained with state dropout
 
-State dropout (`flow_loss(state_dropout=p)`, `train.state_dropout`): GR00T N1.6's, which in
-training replaces the whole state token, per example with probability p, so that z (slot 9
-of state64) is hidden with the eight state values. GR00T puts a learned mask token in its
-place (a parameter of 0.02-scale noise, made only when p > 0); here the token becomes the
-zero vector, so the param tree, the checkpoints and the source checkpoint stay as they are
-(a learned token would be a new parameter the source never had). Sampling never hides it.
+Training regularisation (`Regularisation`, from the phase's `recipes.Recipe`; never at
+sampling): the DiT's dropout and attention dropout (`model.dit.Dropout`), and GR00T N1.6's
+state dropout, which replaces the whole state token of an example (z, slot 9 of state64,
+included) with probability p by a learned mask token, as GR00T does (its `mask_token`, a
+parameter of 0.02 x standard normal made only when p > 0). Here too the token exists only
+in a model trained with p > 0 (`add_mask_token`, called by `model.train`), so every other
+param tree, checkpoint and the source checkpoint are as before; the checkpoint reader loads
+a checkpoint with or without it.
 """
 
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import jax
 import jax.numpy as jnp
 
-from stagejax.errors import ConfigError
+from stagejax.errors import ConfigError, InputError
 from stagejax.model import dit, encoder, flow, layers
 
 PHASES = ("pretrain", "finetune", "progress")
@@ -44,7 +49,7 @@ def check_config(cfg):
 
 
 def init(key, cfg):
-    """All parameters, float32."""
+    """All parameters, float32 (without the state mask token: `add_mask_token`)."""
     check_config(cfg)
     d = cfg.width
     k = jax.random.split(key, 10)
@@ -108,10 +113,11 @@ def encode_actions(params, cfg, x_t, t_bucket):
     return layers.dense(p["w3"], h, dtype)
 
 
-def head_forward(params, cfg, vl, state_tok, action_tok, t_bucket):
-    """DiT over [state token, action tokens + pos]; returns (B, 1+H, D)."""
+def head_forward(params, cfg, vl, state_tok, action_tok, t_bucket, drop=None):
+    """DiT over [state token, action tokens + pos]; returns (B, 1+H, D). drop: the DiT's
+    training dropout (`dit_dropout`), None at evaluation."""
     h = jnp.concatenate([state_tok[:, None, :], action_tok + params["action_pos"][None]], axis=1)
-    return dit.apply(params["dit"], cfg, h, t_bucket, vl)
+    return dit.apply(params["dit"], cfg, h, t_bucket, vl, drop)
 
 
 def decode_actions(params, cfg, h):
@@ -121,11 +127,11 @@ def decode_actions(params, cfg, h):
     return out * action_dim_mask(cfg)
 
 
-def velocity(params, cfg, vl, state_tok, x_t, t):
+def velocity(params, cfg, vl, state_tok, x_t, t, drop=None):
     """Predicted flow velocity (B, H, max_action_dim) at x_t, flow time t (B,)."""
     t_bucket = flow.discretise(t, cfg.timestep_buckets)
     h = head_forward(params, cfg, vl, state_tok, encode_actions(params, cfg, x_t, t_bucket),
-                     t_bucket)
+                     t_bucket, drop)
     return decode_actions(params, cfg, h[:, 1:])
 
 
@@ -144,25 +150,60 @@ def _normal(key, batch: int, shape):
     return jax.random.normal(key, (batch,) + shape)
 
 
-# fold_in tag of the state-dropout key. split(key, n)[i] equals fold_in(key, i) under JAX's
-# partitionable threefry, so the tag is far above any split count: the dropout draw is
-# independent of the noise and flow-time keys, which stay what they were without dropout
+class Regularisation(NamedTuple):
+    """A training loss's regularisation (Python floats: static), from its recipe
+    (`recipes.Recipe`'s fields of the same names). All 0: the program of before."""
+
+    dropout: float = 0.0
+    attention_dropout: float = 0.0
+    state_dropout: float = 0.0
+
+    @classmethod
+    def of(cls, recipe) -> "Regularisation":
+        return cls(recipe.dropout, recipe.attention_dropout, recipe.state_dropout)
+
+
+# fold_in tags of the regularisation's keys. split(key, n)[i] equals fold_in(key, i) under
+# JAX's partitionable threefry, so the tags are far above any split count: these draws are
+# independent of the noise and flow-time keys, which stay what they were without them
 STATE_DROPOUT_TAG = 0x5D0
+DIT_DROPOUT_TAG = 0xD10
+MASK_TOKEN = "state_mask_token"
+MASK_TOKEN_SCALE = 0.02  # GR00T: 0.02 * torch.randn
 
 
-def hide_state(state_tok, key, rate: float):
-    """GR00T's state dropout: (state_tok with each hidden example's row set to zeros, hidden
-    bool (B,)), one Bernoulli(rate) draw per example (module docstring)."""
+def add_mask_token(params, key, cfg):
+    """params with GR00T's learned state mask token (0.02 x standard normal, (width,)) if
+    they have none yet (a fine-tune with state dropout from a source without one)."""
+    if MASK_TOKEN in params:
+        return params
+    return {**params, MASK_TOKEN: MASK_TOKEN_SCALE * jax.random.normal(key, (cfg.width,))}
+
+
+def hide_state(state_tok, key, rate: float, token):
+    """GR00T's state dropout: (state_tok with each hidden example's row replaced by the mask
+    `token` (D,), hidden bool (B,)), one Bernoulli(rate) draw per example."""
     hidden = jax.random.bernoulli(key, rate, state_tok.shape[:1])
-    return jnp.where(hidden[:, None], jnp.zeros_like(state_tok), state_tok), hidden
+    token = jnp.broadcast_to(token.astype(state_tok.dtype), state_tok.shape)
+    return jnp.where(hidden[:, None], token, state_tok), hidden
+
+
+def dit_dropout(key, reg: Regularisation):
+    """The DiT's dropout for a training forward pass (key `fold_in(key, DIT_DROPOUT_TAG)`),
+    or None when its rates are 0."""
+    if reg.dropout <= 0 and reg.attention_dropout <= 0:
+        return None
+    return dit.Dropout(jax.random.fold_in(key, DIT_DROPOUT_TAG), reg.dropout,
+                       reg.attention_dropout)
 
 
 def flow_loss(params, cfg, *, images, tokens, state64, actions, action_mask, key,
-              state_dropout: float = 0.0):
+              reg: Regularisation = Regularisation()):
     """GR00T's masked flow-matching loss. actions (B, H, action_dim) normalised.
 
-    state_dropout: a Python float, the chance that an example's state token is hidden
-    (`hide_state`, key `fold_in(key, STATE_DROPOUT_TAG)`); 0 compiles today's program."""
+    reg: the recipe's regularisation; state dropout (`hide_state`, key `fold_in(key,
+    STATE_DROPOUT_TAG)`) needs the mask token (`add_mask_token`). All 0 compiles today's
+    program."""
     b = actions.shape[0]
     kn, kt = jax.random.split(key)
     dim_mask = action_dim_mask(cfg)
@@ -171,10 +212,14 @@ def flow_loss(params, cfg, *, images, tokens, state64, actions, action_mask, key
     t = flow.sample_time(kt, (b,))
     vl = encoder.apply(params["encoder"], cfg, images, tokens)
     state_tok = encode_state(params, cfg, state64)
-    if state_dropout > 0:  # static: with 0 nothing is drawn and the program is unchanged
+    if reg.state_dropout > 0:  # static: with 0 nothing is drawn and the program is unchanged
+        if MASK_TOKEN not in params:
+            raise InputError(f"flow_loss: state dropout {reg.state_dropout} needs the params' "
+                             f"{MASK_TOKEN!r} (model.policy.add_mask_token)")
         state_tok, _ = hide_state(state_tok, jax.random.fold_in(key, STATE_DROPOUT_TAG),
-                                  state_dropout)
-    v_hat = velocity(params, cfg, vl, state_tok, flow.noised(a, noise, t), t)
+                                  reg.state_dropout, params[MASK_TOKEN])
+    v_hat = velocity(params, cfg, vl, state_tok, flow.noised(a, noise, t), t,
+                     dit_dropout(key, reg))
     mask = action_mask[:, :, None] * dim_mask[None, None, :]
     return flow.masked_mse(v_hat, flow.velocity_target(a, noise), mask)
 

@@ -10,12 +10,14 @@ import jax.numpy as jnp
 from stagejax.model import encoder, layers, policy
 
 
-def logits(params, cfg, images, tokens, state64):
+def logits(params, cfg, images, tokens, state64, drop=None):
+    """drop: the DiT's training dropout (`policy.dit_dropout`), None at evaluation."""
     b = images.shape[0]
     vl = encoder.apply(params["encoder"], cfg, images, tokens)
     state_tok = policy.encode_state(params, cfg, state64)
     zeros = jnp.zeros((b, cfg.horizon, cfg.width), jnp.float32)
-    h = policy.head_forward(params, cfg, vl, state_tok, zeros, jnp.zeros((b,), jnp.int32))
+    h = policy.head_forward(params, cfg, vl, state_tok, zeros, jnp.zeros((b,), jnp.int32),
+                            drop)
     dtype = layers.dtype_of(cfg.compute_dtype)
     return layers.dense(params["progress_head"], h[:, 0], dtype)[:, 0]
 
@@ -30,5 +32,10 @@ def smooth_l1(pred, target, beta: float = 1.0):
     return jnp.where(d < beta, 0.5 * d * d / beta, d - 0.5 * beta)
 
 
-def loss(params, cfg, images, tokens, state64, target):
-    return smooth_l1(predict(params, cfg, images, tokens, state64), target).mean()
+def loss(params, cfg, images, tokens, state64, target, key=None,
+         reg: policy.Regularisation = policy.Regularisation()):
+    """The training loss; reg: the recipe's DiT dropout (its key from `key`; the progress
+    loss has no state dropout)."""
+    drop = None if key is None else policy.dit_dropout(key, reg)
+    p = jax.nn.sigmoid(logits(params, cfg, images, tokens, state64, drop))
+    return smooth_l1(p, target).mean()

@@ -2,6 +2,12 @@
 device from the `Dataset` with `fold_in(key, step)`), progress lines between chunks, a JSON
 log and a loss-curve PNG.
 
+What a run does is its `recipes.Recipe` (loss, trainable part, AdamW and its warmup + cosine
+schedule, batch, steps, dropout, image augmentation, state dropout): `train(params, recipe,
+cfg, data, seed, interface, options)` and `train_many` (several members as one vmapped
+program over a leading axis) take it whole; `TrainData` is what it trains on and
+`TrainOptions` the host side (name, logs, snapshot, callback), which never changes results.
+
 While it runs, training can append one JSON line per chunk to a `train_log.jsonl` (see
 `TrainWatch`; `tail -f` it) and write TensorBoard event files (tensorboardX, the
 `tensorboard` extra).
@@ -9,8 +15,9 @@ While it runs, training can append one JSON line per chunk to a `train_log.jsonl
 Loss names: "flow" (policy, GR00T flow matching through an interface) and "progress"
 (Smooth L1 of the progress head). Frozen params (mask False) get `stop_gradient` in the loss
 (so XLA drops their backward pass) and `optax.set_to_zero` updates in the optimizer: they stay
-bit-identical. `train_many` trains several members (seeds and/or interfaces) as one vmapped
-program over a leading axis. A killed run resumes from its snapshot (`model.snapshot`).
+bit-identical. A killed run resumes from its snapshot (`model.snapshot`).
+The augmentation draws from `fold_in(step key, AUGMENT_TAG)`, dropout from the loss key's own
+tags (`model.policy`): with every regularisation off the program is the one of before.
 """
 
 from __future__ import annotations
@@ -33,10 +40,39 @@ from stagejax.config import config_hash, to_dict
 from stagejax.data.dataset import sample_batch
 from stagejax.data.stages import K_MAX
 from stagejax.errors import ConfigError, InputError, StagejaxError
-from stagejax.model import interfaces, policy, progress
+from stagejax.model import augment, interfaces, policy, progress
 from stagejax.model.snapshot import Snapshot, load_snapshot, save_snapshot
+from stagejax.recipes import LOSSES, Recipe
 
-LOSSES = ("flow", "progress")
+AUGMENT_TAG = 0xA06  # fold_in tag of a step's augmentation key (see model.policy's tags)
+# mask token init key: fold_in(PRNGKey(member seed), MASK_TOKEN_TAG)
+MASK_TOKEN_TAG = 0x70C
+
+
+class TrainData(NamedTuple):
+    """What a run trains on: a `data.dataset.Dataset` (or a test's dict), the prompt table
+    and `sample_fn(dataset, key, batch_size) -> Batch` (default `data.dataset.sample_batch`)."""
+
+    dataset: Any
+    prompts: Any
+    sample_fn: Callable = sample_batch
+
+
+class TrainOptions(NamedTuple):
+    """The host side of a run (none of it changes results): its name in progress lines; the
+    JSON log (with its loss-curve PNG and, by default, its .jsonl beside it), the live jsonl
+    and TensorBoard folder (`TrainWatch`); the snapshot to keep and resume from
+    (`Snapshot`); `on_chunk(steps_done, TrainState)` after every compiled chunk (host side;
+    the state is donated to the next chunk, so copy what you keep); `devices` for
+    `train_many` (the member axis split over them)."""
+
+    name: str = "train"
+    log_path: Any = None
+    jsonl_path: Any = None
+    tensorboard: Any = None
+    snapshot: Snapshot | None = None
+    on_chunk: Callable | None = None
+    devices: Any = None
 
 
 class TrainState(NamedTuple):
@@ -161,13 +197,14 @@ def _decay_mask(params):
         lambda path, _: path[-1].key not in ("b", "bias", "scale"), params)
 
 
-def make_optimizer(train_cfg, mask, steps: int, lr: float | None = None):
-    """AdamW + grad-norm clip on the trainable leaves, zero updates on the frozen ones."""
-    schedule = lr_schedule(train_cfg.lr if lr is None else lr, steps, train_cfg.warmup_ratio)
+def make_optimizer(recipe: Recipe, mask):
+    """AdamW + grad-norm clip on the trainable leaves, zero updates on the frozen ones, with
+    the recipe's warmup + cosine schedule over its `steps`. Returns (tx, schedule)."""
+    schedule = lr_schedule(recipe.lr, recipe.steps, recipe.warmup_ratio)
     labels = jax.tree_util.tree_map(lambda m: "train" if m else "frozen", mask)
     train_tx = optax.chain(
-        optax.clip_by_global_norm(train_cfg.grad_clip),
-        optax.adamw(schedule, weight_decay=train_cfg.weight_decay, mask=_decay_mask),
+        optax.clip_by_global_norm(recipe.grad_clip),
+        optax.adamw(schedule, weight_decay=recipe.weight_decay, mask=_decay_mask),
     )
     return optax.multi_transform({"train": train_tx, "frozen": optax.set_to_zero()}, labels), schedule
 
@@ -177,43 +214,48 @@ def stop_frozen(params, mask):
 
 
 # ---------------------------------------------------------------- losses
-def batch_loss(params, model_cfg, loss_name: str, batch, prompts, interface, key,
-               state_dropout: float = 0.0):
-    """Scalar loss of one Batch. interface: i32 scalar or (B,) codes (policy loss only).
-    state_dropout: the flow loss's (`policy.flow_loss`); the progress loss has none."""
+def batch_loss(params, model_cfg, recipe: Recipe, batch, prompts, interface, key):
+    """Scalar loss of one Batch under `recipe` (its loss and regularisation; the images
+    already augmented). interface: i32 scalar or (B,) codes (policy loss only)."""
     phrase_k = getattr(batch, "phrase_stage", batch.stage)
-    if loss_name == "flow":
+    reg = policy.Regularisation.of(recipe)
+    if recipe.loss == "flow":
         tokens, state64 = interfaces.policy_inputs(
             interface, prompts, prompt_id=batch.prompt_id, k=batch.stage, state8=batch.state,
             k_max=K_MAX, max_state_dim=model_cfg.max_state_dim, phrase_k=phrase_k)
         return policy.flow_loss(params, model_cfg, images=batch.images, tokens=tokens,
                                 state64=state64, actions=batch.actions,
-                                action_mask=batch.action_mask, key=key,
-                                state_dropout=state_dropout)
-    if loss_name == "progress":
+                                action_mask=batch.action_mask, key=key, reg=reg)
+    if recipe.loss == "progress":
         tokens, state64 = interfaces.progress_inputs(prompts, batch.prompt_id, phrase_k,
                                                      batch.state, model_cfg.max_state_dim)
-        return progress.loss(params, model_cfg, batch.images, tokens, state64, batch.progress)
-    raise ConfigError(f"unknown loss {loss_name!r}; choose from {list(LOSSES)}")
+        return progress.loss(params, model_cfg, batch.images, tokens, state64, batch.progress,
+                             key, reg)
+    raise ConfigError(f"unknown loss {recipe.loss!r}; choose from {list(LOSSES)}")
 
 
-def make_step(model_cfg, tx, mask, loss_name, batch_size, sample_fn, state_dropout: float = 0.0):
+def make_step(model_cfg, recipe: Recipe, tx, mask, sample_fn=sample_batch):
     """One train step (un-jitted): (TrainState, dataset, prompts, codes, base_key) -> (state, metrics).
 
     codes: i32 (M,) interface codes; each example draws one uniformly (M = 1: a fixed interface).
-    state_dropout: a Python float (`policy.flow_loss`); its draw comes from the loss key, so
-    the batches, interfaces and flow noise are the same whatever its value.
+    The batch's images are augmented by the recipe (`augment.train_view`, key
+    `fold_in(step key, AUGMENT_TAG)`); dropout draws from the loss key's tags. So the
+    batches, interfaces and flow noise are the same whatever the regularisation.
     """
 
     def step(state: TrainState, dataset, prompts, codes, base_key):
         key = jax.random.fold_in(base_key, state.step)
         k_batch, k_loss, k_iface = jax.random.split(key, 3)
-        batch = sample_fn(dataset, k_batch, batch_size)
-        iface = codes[jax.random.randint(k_iface, (batch_size,), 0, codes.shape[0])]
+        batch = sample_fn(dataset, k_batch, recipe.batch_size)
+        if recipe.augments:
+            batch = batch._replace(images=augment.train_view(
+                jax.random.fold_in(key, AUGMENT_TAG), batch.images, recipe.crop_scale,
+                recipe.color_jitter))
+        iface = codes[jax.random.randint(k_iface, (recipe.batch_size,), 0, codes.shape[0])]
 
         def loss_fn(p):
-            return batch_loss(stop_frozen(p, mask), model_cfg, loss_name, batch, prompts, iface,
-                              k_loss, state_dropout)
+            return batch_loss(stop_frozen(p, mask), model_cfg, recipe, batch, prompts, iface,
+                              k_loss)
 
         loss, grads = jax.value_and_grad(loss_fn)(state.params)
         updates, opt_state = tx.update(grads, state.opt_state, state.params)
@@ -365,107 +407,94 @@ def _train_chunks(run: TrainRun, state, log: dict, done: int, t_start: float, ou
     return state, log
 
 
-def _state_dropout(cfg, value, loss_name: str) -> float:
-    """The flow loss's state dropout: `value`, or cfg.train.state_dropout when None (0 for
-    the progress loss, which has no state token to hide)."""
-    if value is None:
-        value = cfg.train.state_dropout if loss_name == "flow" else 0.0
-    rate = float(value)
-    if not 0.0 <= rate <= 1.0:
-        raise InputError(f"train: state_dropout must be in [0, 1], got {rate}")
-    return rate
+def _prep(params, recipe: Recipe, cfg, seed_keys):
+    """Checked inputs of a run: (params with the state mask token when the recipe's state
+    dropout needs one, the trainable mask, tx, schedule, step). seed_keys: one key per member
+    (a leading axis when params are stacked) for a new mask token."""
+    if not isinstance(recipe, Recipe):
+        raise InputError(f"train: recipe must be a stagejax.recipes.Recipe, got "
+                         f"{type(recipe).__name__}")
+    if recipe.steps < 1:
+        raise InputError(f"train: recipe steps must be >= 1, got {recipe.steps} (a fine-tune "
+                         "recipe's steps are its arrangement's budget: TrainConfig.recipe)")
+    if recipe.state_dropout > 0 and policy.MASK_TOKEN not in params:
+        keys = jax.vmap(lambda k: jax.random.fold_in(k, MASK_TOKEN_TAG))(seed_keys)
+        tokens = jax.vmap(lambda k: policy.add_mask_token({}, k, cfg.model)[policy.MASK_TOKEN])(keys)
+        params = {**params, policy.MASK_TOKEN: tokens if _is_stacked(params, cfg)
+                  else tokens[0]}
+    mask = policy.trainable_mask(params, recipe.trainable)
+    tx, schedule = make_optimizer(recipe, mask)
+    return params, mask, tx, schedule
 
 
-def _prep(params, mask, loss_name, cfg, steps, lr, opt_state, batch_size, sample_fn,
-          state_dropout: float):
-    """state_dropout: the rate `_state_dropout` resolved."""
-    if loss_name not in LOSSES:
-        raise ConfigError(f"unknown loss {loss_name!r}; choose from {list(LOSSES)}")
-    if steps < 1:
-        raise InputError(f"train: steps must be >= 1, got {steps}")
-    if jax.tree_util.tree_structure(mask) != jax.tree_util.tree_structure(params):
-        raise InputError("train: mask must have the same tree as params (use policy.trainable_mask)")
-    batch_size = batch_size or cfg.train.batch_size
-    tx, schedule = make_optimizer(cfg.train, mask, steps, lr)
-    step = make_step(cfg.model, tx, mask, loss_name, batch_size, sample_fn or sample_batch,
-                     state_dropout)
-    return tx, schedule, step, batch_size
+def _is_stacked(params, cfg) -> bool:
+    ref = jax.eval_shape(lambda: policy.init(jax.random.PRNGKey(0), cfg.model))
+    return (jax.tree_util.tree_leaves(ref)[0].ndim
+            < np.ndim(jax.tree_util.tree_leaves(params)[0]))
 
 
-def train(params, mask, *, loss_name: str, dataset, prompts, interface, cfg, steps: int,
-          seed: int, log_path=None, lr: float | None = None, opt_state=None, start_step: int = 0,
-          batch_size: int | None = None, sample_fn: Callable | None = None,
-          name: str = "train", snapshot: Snapshot | None = None,
-          on_chunk: Callable | None = None, jsonl_path=None, tensorboard=None,
-          state_dropout: float | None = None) -> TrainResult:
-    """Train `steps` steps from `params` (AdamW with warmup+cosine over these `steps`).
+def _log_extra(recipe: Recipe) -> dict:
+    """What the JSON log records of the recipe (its loss and batch under the names of before,
+    and the whole record)."""
+    return {"loss_name": recipe.loss, "batch_size": recipe.batch_size,
+            "state_dropout": recipe.state_dropout, "recipe": to_dict(recipe)}
 
-    interface: a name/code, or a list of them (each example draws one uniformly).
-    lr: defaults to cfg.train.lr (pass cfg.train.pretrain_lr for pretraining).
-    opt_state: resume an optimizer state made by `make_optimizer` with the same mask/steps.
-    start_step: only offsets the printed/logged step numbers.
-    sample_fn: `(dataset, key, batch_size) -> Batch`, default `data.dataset.sample_batch`.
-    Writes `log_path` (JSON) and the loss curve beside it (same name, .png) when given.
-    jsonl_path / tensorboard: live logs while training (see `TrainWatch`); jsonl_path defaults
-    to `log_path` with the suffix .jsonl.
-    snapshot: keep the state there while training and resume from it (see `Snapshot`).
-    on_chunk: `(steps_done, TrainState)` after every compiled chunk of `cfg.train.log_every`
-    steps (host side, between chunks; the state is donated to the next chunk, so copy what
-    you keep).
-    state_dropout: the flow loss's chance of hiding an example's state token (GR00T's state
-    dropout, `policy.flow_loss`); None: cfg.train.state_dropout. The pretraining passes 0.
+
+def train(params, recipe: Recipe, cfg, data: TrainData, seed: int, interface,
+          options: TrainOptions = TrainOptions()) -> TrainResult:
+    """Train `recipe.steps` steps from `params` as `recipe` says (AdamW with warmup + cosine
+    over those steps, its part trainable, its regularisation in training only).
+
+    cfg: the StudyConfig (its model, `train.log_every` steps per compiled chunk, and the log's
+    config record). data: `TrainData`. seed: the run's key (`PRNGKey(seed)`; step t draws
+    from `fold_in(key, t)`). interface: a name/code, or a list of them (each example draws
+    one uniformly). options: `TrainOptions` (logs, snapshot, callback; never the results).
+    With state dropout the params get GR00T's mask token if they have none
+    (`policy.add_mask_token`, key `fold_in(PRNGKey(seed), MASK_TOKEN_TAG)`).
     """
-    rate = _state_dropout(cfg, state_dropout, loss_name)
-    tx, schedule, step, batch_size = _prep(params, mask, loss_name, cfg, steps, lr, opt_state,
-                                           batch_size, sample_fn, rate)
+    base_key = jax.random.PRNGKey(seed)
+    params, mask, tx, schedule = _prep(params, recipe, cfg, base_key[None])
+    step = make_step(cfg.model, recipe, tx, mask, data.sample_fn)
     params = jax.tree_util.tree_map(jnp.array, params)  # own copy: the chunk donates its state
-    opt_state = tx.init(params) if opt_state is None else opt_state
-    state = TrainState(params, opt_state, jnp.zeros((), jnp.int32))
+    state = TrainState(params, tx.init(params), jnp.zeros((), jnp.int32))
     fns = {"make": lambda n: _chunk_fn(step, n, many=False)}
     codes = jnp.asarray(_codes(interface))
-    base_key = jax.random.PRNGKey(seed)
-    run = TrainRun(name, fns, dataset, prompts, codes, base_key, steps, cfg.train.log_every,
-                   schedule, cfg, start_step=start_step, log_path=log_path, snapshot=snapshot,
-                   on_chunk=on_chunk, jsonl_path=jsonl_path, tensorboard=tensorboard)
-    state, log = _run_loop(run, state, {"loss_name": loss_name, "seed": seed,
-                                        "interface": codes.tolist(), "batch_size": batch_size,
-                                        "state_dropout": rate})
-    return TrainResult(state.params, state.opt_state, start_step + steps, log)
+    run = TrainRun(options.name, fns, data.dataset, data.prompts, codes, base_key, recipe.steps,
+                   cfg.train.log_every, schedule, cfg, log_path=options.log_path,
+                   snapshot=options.snapshot, on_chunk=options.on_chunk,
+                   jsonl_path=options.jsonl_path, tensorboard=options.tensorboard)
+    state, log = _run_loop(run, state, {**_log_extra(recipe), "seed": seed,
+                                        "interface": codes.tolist()})
+    return TrainResult(state.params, state.opt_state, recipe.steps, log)
 
 
-def train_many(params, mask, *, loss_name: str, dataset, prompts, interfaces_: Sequence,
-               cfg, steps: int, seeds: Sequence[int], log_path=None, lr: float | None = None,
-               batch_size: int | None = None, sample_fn: Callable | None = None,
-               name: str = "train_many", devices=None,
-               snapshot: Snapshot | None = None, jsonl_path=None,
-               tensorboard=None, state_dropout: float | None = None) -> TrainResult:
+def train_many(params, recipe: Recipe, cfg, data: TrainData, seeds: Sequence[int],
+               interfaces_: Sequence, options: TrainOptions = TrainOptions()) -> TrainResult:
     """Train N members as one vmapped program. Member i uses seeds[i] and interfaces_[i].
 
     params: one tree (every member starts from it) or a tree stacked on a leading N axis.
     Returns params / opt_state stacked on the leading axis; member i equals what `train`
     with the same seed and interface gives (up to float reassociation).
-    devices: with several, the member axis is split over them (`shard_map` on a 1-D mesh);
-    N is padded to a multiple of the device count with copies of the last member, which are
-    dropped again. The parameters equal the one-device run's up to float rounding only (XLA's
-    kernels round differently for another per-device member count or thread split).
-    jsonl_path / tensorboard, state_dropout: as `train` (per-member values in each line;
-    each member draws its own dropout from its own seed).
+    options.devices: with several, the member axis is split over them (`shard_map` on a 1-D
+    mesh); N is padded to a multiple of the device count with copies of the last member,
+    which are dropped again. The parameters equal the one-device run's up to float rounding
+    only (XLA's kernels round differently for another per-device member count or thread
+    split). Logs as `train` (per-member values in each line); each member draws its own
+    dropout, augmentation and mask token from its own seed.
     """
     n = len(seeds)
     if len(interfaces_) != n:
         raise InputError(f"train_many: {n} seeds but {len(interfaces_)} interfaces")
-    rate = _state_dropout(cfg, state_dropout, loss_name)
-    tx, schedule, step, batch_size = _prep(params, mask, loss_name, cfg, steps, lr, None,
-                                           batch_size, sample_fn, rate)
+    stacked = _is_stacked(params, cfg)
     lead = {np.shape(x)[0] if np.ndim(x) else None for x in jax.tree_util.tree_leaves(params)}
-    ref_shapes = jax.eval_shape(lambda: policy.init(jax.random.PRNGKey(0), cfg.model))
-    stacked = (jax.tree_util.tree_leaves(ref_shapes)[0].ndim
-               < np.ndim(jax.tree_util.tree_leaves(params)[0]))
     if stacked and lead != {n}:
         raise InputError(f"train_many: stacked params must have leading axis {n}")
     if not stacked:
         params = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), params)
-    devices = list(devices) if devices is not None else []
+    seed_keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    params, mask, tx, schedule = _prep(params, recipe, cfg, seed_keys)
+    step = make_step(cfg.model, recipe, tx, mask, data.sample_fn)
+    devices = list(options.devices) if options.devices is not None else []
     mesh, pad = None, 0
     if len(devices) > 1:
         from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -477,26 +506,27 @@ def train_many(params, mask, *, loss_name: str, dataset, prompts, interfaces_: S
     opt_state = jax.vmap(tx.init)(params)
     state = TrainState(params, opt_state, jnp.zeros((n + pad,), jnp.int32))
     codes = jnp.asarray(np.stack([_codes(interfaces_[i]) for i in idx]))  # (N, 1)
-    keys = jnp.stack([jax.random.PRNGKey(seeds[i]) for i in idx])
+    keys = seed_keys[idx]
+    dataset, prompts = data.dataset, data.prompts
     if mesh is not None:
         shard = NamedSharding(mesh, PartitionSpec("member"))
         state, codes, keys = jax.device_put((state, codes, keys), shard)
         dataset, prompts = jax.device_put((dataset, prompts), NamedSharding(mesh, PartitionSpec()))
     fns = {"make": lambda m: _chunk_fn(step, m, many=True, mesh=mesh)}
-    run = TrainRun(name, fns, dataset, prompts, codes, keys, steps, cfg.train.log_every, schedule,
-                   cfg, log_path=log_path, snapshot=snapshot, jsonl_path=jsonl_path,
-                   tensorboard=tensorboard, members=n)
-    state, log = _run_loop(run, state, {"loss_name": loss_name, "seeds": list(seeds),
+    run = TrainRun(options.name, fns, dataset, prompts, codes, keys, recipe.steps,
+                   cfg.train.log_every, schedule, cfg, log_path=options.log_path,
+                   snapshot=options.snapshot, jsonl_path=options.jsonl_path,
+                   tensorboard=options.tensorboard, members=n)
+    state, log = _run_loop(run, state, {**_log_extra(recipe), "seeds": list(seeds),
                                         "interfaces": codes[:n, 0].tolist(),
-                                        "batch_size": batch_size, "state_dropout": rate,
                                         "devices": max(1, len(devices))})
     if pad:
         state = jax.tree_util.tree_map(lambda x: x[:n], state)
         for name_ in ("loss", "grad_norm"):
             log[name_] = [v[:n] for v in log[name_]]
-        if log_path is not None:
-            write_log(log_path, log)
-    return TrainResult(state.params, state.opt_state, steps, log)
+        if options.log_path is not None:
+            write_log(options.log_path, log)
+    return TrainResult(state.params, state.opt_state, recipe.steps, log)
 
 
 def member(tree, i: int):

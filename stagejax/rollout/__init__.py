@@ -1,7 +1,8 @@
 """Closed-loop evaluation: `pointer.update` (the stage pointer), `loop` (one episode as a
 `lax.scan`, vmapped over envs), `evaluate(scene, Agent, cfg, ...) -> EpisodeRecords` and
 `evaluate_many` (several checkpoints as one program; both in `evaluation`, with `Agent`: the
-evaluated policy/progress params, interface, prompts and norm stats in one bundle), `csv`
+evaluated policy/progress params, interface, prompts, norm stats and `Views` (the centre
+crop each model was trained with) in one bundle), `csv`
 (the episodes CSV: `records_to_rows`, `write_rows`, `read_rows`, `write_provenance`) and
 `video.save_videos`.
 
@@ -13,7 +14,7 @@ import importlib
 
 _SUBMODULES = ("pointer", "loop", "evaluation", "csv", "video")
 _NAMES = {"evaluate": "evaluation", "evaluate_many": "evaluation", "EpisodeRecords": "evaluation",
-          "Agent": "evaluation", "save_videos": "video"}
+          "Agent": "evaluation", "Views": "evaluation", "save_videos": "video"}
 
 
 def __getattr__(name):

@@ -38,7 +38,7 @@ from stagejax import interface_registry, sim
 from stagejax._host import NUM_INIT_STATES, NUM_TASKS, fmt_seconds, select_devices
 from stagejax.data.stages import ANNOTATION_SETS, K_MAX
 from stagejax.errors import ConfigError, InputError, UnknownTaskError
-from stagejax.model import interfaces, policy, progress
+from stagejax.model import augment, interfaces, policy, progress
 from stagejax.model.interfaces import interface_code
 from stagejax.rollout import loop, oracle
 from stagejax.sim.env import MAX_TERMS
@@ -46,20 +46,32 @@ from stagejax.sim.env import MAX_TERMS
 EPISODE_STRIDE = 10_000  # global episode index = task_id * EPISODE_STRIDE + episode
 
 
+class Views(NamedTuple):
+    """What each model sees of the shared observation: the centre crop it was trained with
+    (`model.augment.eval_view`; the recipe's crop_scale, 1: the whole image). Static: part of
+    the compiled program's key. The policy and the progress model read the same cameras, but
+    each is shown its own view."""
+
+    policy_crop: float = 1.0
+    progress_crop: float = 1.0
+
+
 class Agent(NamedTuple):
     """What an evaluation runs: one checkpoint and the interface it is evaluated with.
 
     The scene and the config are not in it: they are static (they pick the compiled program
-    and key its cache), while everything here may change between calls of one program. For
-    the member functions (`evaluate_many`, `run_episodes_many`) `policy_params` carry a leading
-    member axis (`stack_params`) and `interface` is a sequence of M names; the other fields are
-    shared by the members (`MEMBER_AXES`)."""
+    and key its cache), while everything here may change between calls of one program
+    (but `views`, static too). For the member functions (`evaluate_many`,
+    `run_episodes_many`) `policy_params` carry a leading member axis (`stack_params`) and
+    `interface` is a sequence of M names; the other fields are shared by the members
+    (`MEMBER_AXES`)."""
 
     policy_params: Any  # the VLA's params (`model.policy.init`)
     progress_params: Any  # the progress model's params
     interface: Any  # the interface's name (`interface_registry.names()`); M names for members
     prompts: Any  # `model.interfaces.PromptTable`, one row per LIBERO-10 task
     norm_stats: Any  # `data.dataset.NormStats` of the policy's training data
+    views: Views = Views()  # the crop each model was trained with (shared by members)
 
 
 class AgentArrays(NamedTuple):
@@ -185,9 +197,9 @@ def binarize_gripper(actions):
     return jnp.concatenate([arm, grip], axis=-1).astype(jnp.float32)
 
 
-def make_agent(cfg, agent: AgentArrays) -> loop.AgentFns:
+def make_agent(cfg, agent: AgentArrays, views: Views = Views()) -> loop.AgentFns:
     """Per-env policy and progress functions (over one `sim.Observation`) of an Agent: the VLA
-    and the progress model.
+    and the progress model, each shown its own view of the cameras (`views`).
 
     The agent's fields are traced values (the caller passes them through jit). The policy sees
     the pointer only through `interfaces.policy_inputs`; the progress estimate is never an
@@ -196,13 +208,13 @@ def make_agent(cfg, agent: AgentArrays) -> loop.AgentFns:
     mcfg, stride, k_max = cfg.model, cfg.rollout.action_stride, cfg.data.k_max
     prompts, norm_stats = agent.prompts, agent.norm_stats
 
-    def _one(obs, task_id):
-        images = obs.images[None]  # (1, C, H, W, 3) uint8
+    def _one(obs, task_id, crop):
+        images = augment.eval_view(obs.images[None], crop)  # (1, C, H, W, 3)
         state8 = norm_stats.normalize_state(obs.state[None].astype(jnp.float32))
         return images, state8, jnp.asarray(task_id, jnp.int32)[None]
 
     def act(obs, task_id, k, key):
-        images, state8, pid = _one(obs, task_id)
+        images, state8, pid = _one(obs, task_id, views.policy_crop)
         tokens, state64 = interfaces.policy_inputs(agent.interface_code, prompts, prompt_id=pid,
                                                    k=jnp.asarray(k)[None], state8=state8,
                                                    k_max=k_max, max_state_dim=mcfg.max_state_dim)
@@ -211,7 +223,7 @@ def make_agent(cfg, agent: AgentArrays) -> loop.AgentFns:
         return binarize_gripper(actions)
 
     def progress_fn(obs, task_id, k):
-        images, state8, pid = _one(obs, task_id)
+        images, state8, pid = _one(obs, task_id, views.progress_crop)
         tokens, state64 = interfaces.progress_inputs(prompts, pid, jnp.asarray(k)[None], state8,
                                                      mcfg.max_state_dim)
         return progress.predict(agent.progress_params, mcfg, images, tokens, state64)[0]
@@ -279,7 +291,7 @@ _JIT_CACHE: dict = {}
 
 
 def _batch_fn(scene, cfg, spec: loop.LoopSpec, mesh, members: bool = False,
-              oracle_set: str | None = None):
+              oracle_set: str | None = None, views: Views = Views()):
     """The one jit'd entry point, cached per (scene, sim/camera/model config, spec, mesh,
     members, oracle set): what the traced program closes over. The scene is a key by identity
     (`sim.scene.Scene` is frozen, so the program built on it stays valid). Its arguments are
@@ -289,13 +301,13 @@ def _batch_fn(scene, cfg, spec: loop.LoopSpec, mesh, members: bool = False,
     along it as before."""
     key = (scene, cfg.sim, cfg.camera, cfg.model, cfg.data.k_max, cfg.rollout.action_stride,
            spec, None if mesh is None else tuple(d.id for d in mesh.devices.flat), members,
-           oracle_set)
+           oracle_set, tuple(views))
     hit = _JIT_CACHE.get(key)
     if hit is not None:
         return hit
 
     def run(agent: AgentArrays, task_ids, inits, keys):
-        return loop.run_batch(make_env(scene, cfg, oracle_set), make_agent(cfg, agent), spec,
+        return loop.run_batch(make_env(scene, cfg, oracle_set), make_agent(cfg, agent, views), spec,
                               agent.prompts.num_stages, task_ids, inits, keys)
 
     if members:
@@ -387,7 +399,7 @@ def run_episodes(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=None, d
     mesh = _mesh(devices)
     spec = loop.LoopSpec.from_config(cfg, record_frames=record_frames)
     fn = _batch_fn(scene, cfg, spec, mesh,
-                   oracle_set=oracle_set_for(cfg, agent.prompts, task_ids))
+                   oracle_set=oracle_set_for(cfg, agent.prompts, task_ids), views=agent.views)
     if inits is None:
         inits = _init_rows(scene, task_ids, episodes % NUM_INIT_STATES)
     else:
@@ -420,7 +432,7 @@ def run_episodes_many(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=No
     mesh = _mesh(devices)
     spec = loop.LoopSpec.from_config(cfg)
     fn = _batch_fn(scene, cfg, spec, mesh, members=True,
-                   oracle_set=oracle_set_for(cfg, agent.prompts, task_ids))
+                   oracle_set=oracle_set_for(cfg, agent.prompts, task_ids), views=agent.views)
     inits = _init_rows(scene, task_ids, episodes % NUM_INIT_STATES)
     keys = episode_keys(cfg.rollout.rollout_seed, task_ids, episodes)  # the same for every member
     consts = (agent_arrays(agent, jnp.asarray(codes)),)

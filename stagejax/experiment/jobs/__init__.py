@@ -15,7 +15,7 @@ from stagejax.experiment.jobs.assemble import assemble
 from stagejax.experiment.jobs.datasets import (export_demos, import_demos, make_corpus,
                                                make_demos, write_scenes)
 from stagejax.experiment.files import ANNOTATION_INFO, RECORDS_FILE
-from stagejax.experiment.jobs.evaluate import (EvalInputs, eval_many,
+from stagejax.experiment.jobs.evaluate import (EvalInputs, checkpoint_views, eval_many,
                                                eval_summary, load_records, run_eval,
                                                run_inputs, save_records, write_eval,
                                                write_videos)
@@ -25,16 +25,17 @@ from stagejax.experiment.jobs.sources import (SourceCache, Sources, demo_tasks,
 from stagejax.experiment.jobs.standalone import (choose_progress, eval_config,
                                                  standalone_inputs)
 from stagejax.experiment.jobs.training import (PRETRAIN_SUMMARY, TRAIN_LOG, corpus_coverage,
-                                               finetune, load_params, load_tokenizer,
-                                               save_checkpoint, save_member, save_weights,
+                                               finetune, finetune_recipe, load_params,
+                                               load_tokenizer, save_checkpoint, save_member,
+                                               save_weights,
                                                train_finetune, train_group, train_logs,
                                                train_pretrain, train_progress)
 
 __all__ = [
     "ANNOTATION_INFO", "EvalInputs", "PRETRAIN_SUMMARY", "RECORDS_FILE", "SourceCache",
-    "Sources", "TRAIN_LOG", "assemble", "check_source", "choose_progress", "corpus_coverage",
-    "demo_tasks", "eval_config", "eval_many", "eval_summary", "export_demos", "finetune",
-    "import_demos", "interface_spec", "load_params", "load_records", "load_tokenizer",
+    "Sources", "TRAIN_LOG", "assemble", "check_source", "checkpoint_views", "choose_progress",
+    "corpus_coverage", "demo_tasks", "eval_config", "eval_many", "eval_summary", "export_demos",
+    "finetune", "finetune_recipe", "import_demos", "interface_spec", "load_params", "load_records", "load_tokenizer",
     "make_corpus", "make_demos", "run_eval", "run_inputs", "save_checkpoint", "save_member",
     "save_records", "save_weights", "standalone_inputs", "train_finetune", "train_group",
     "train_logs", "train_pretrain", "train_progress", "write_eval", "write_scenes",

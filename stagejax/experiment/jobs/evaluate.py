@@ -22,9 +22,10 @@ from stagejax.errors import ConfigError
 from stagejax.experiment import artifacts as art
 from stagejax.experiment.jobs.sources import Sources
 from stagejax.experiment.jobs.training import load_params, load_tokenizer
+from stagejax.model import checkpoint
 from stagejax.rollout import csv as rollout_csv
 from stagejax.rollout import video as rollout_video
-from stagejax.rollout.evaluation import EpisodeRecords, stack_params
+from stagejax.rollout.evaluation import EpisodeRecords, Views, stack_params
 
 
 Log = Callable[[str], None]
@@ -32,20 +33,33 @@ Log = Callable[[str], None]
 
 class EvalInputs(NamedTuple):
     """What an evaluation of one checkpoint runs with: its prompts, norm stats, params, the
-    progress model's params (the policy's for the oracle pointer, which never runs them) and
-    the stage phrases (for videos)."""
+    progress model's params (the policy's for the oracle pointer, which never runs them),
+    the stage phrases (for videos) and each model's view (`rollout.Views`: the crop it was
+    trained with, read from its own checkpoint)."""
 
     prompts: Any
     norm_stats: Any
     params: dict
     progress_params: dict
     phrases: list
+    views: Any = Views()
 
     def agent(self, interface):
         """The `rollout.Agent` that evaluates these inputs with `interface`."""
         return rollout.Agent(policy_params=self.params, progress_params=self.progress_params,
                              interface=interface, prompts=self.prompts,
-                             norm_stats=self.norm_stats)
+                             norm_stats=self.norm_stats, views=self.views)
+
+
+def checkpoint_views(ckpts, progress_ckpt: Path | None):
+    """The `rollout.Views` of policy checkpoints `ckpts` (evaluated as one program: they must
+    share one crop) beside `progress_ckpt` (None: the oracle pointer, no progress model)."""
+    crops = {float(checkpoint.view_crop(p)) for p in ckpts}
+    if len(crops) != 1:
+        raise ConfigError(f"checkpoints {[str(p) for p in ckpts]} were trained with different "
+                          f"crops {sorted(crops)}; evaluate them apart (--eval-group cell)")
+    progress_crop = 1.0 if progress_ckpt is None else checkpoint.view_crop(progress_ckpt)
+    return Views(crops.pop(), progress_crop)
 
 
 def run_inputs(src: Sources, ckpt: Path, progress_ckpt: Path | None) -> EvalInputs:
@@ -54,7 +68,7 @@ def run_inputs(src: Sources, ckpt: Path, progress_ckpt: Path | None) -> EvalInpu
     cfg = src.cfg
     return EvalInputs(src.task_prompts(load_tokenizer(ckpt)), src.norm_stats(),
                       load_params(ckpt, cfg), load_params(progress_ckpt, cfg),
-                      src.stage_phrases())
+                      src.stage_phrases(), checkpoint_views([ckpt], progress_ckpt))
 
 
 def run_eval(src: Sources, ckpt: Path, progress_ckpt: Path | None, dest: Path, *,
@@ -94,7 +108,8 @@ def eval_many(src: Sources, ckpts: list[Path], progress_ckpt: Path, members, arr
               "label": f"{arrangement} x{len(members)}"}
     t0 = time.perf_counter()
     agent = rollout.Agent(policy_params=params, progress_params=progress_params,
-                          interface=[i for _, i in members], prompts=prompts, norm_stats=norm)
+                          interface=[i for _, i in members], prompts=prompts, norm_stats=norm,
+                          views=checkpoint_views(ckpts, progress_ckpt))
     records = rollout.evaluate_many(src.scene(), agent, cfg, cfg.rollout.tasks,
                                     cfg.rollout.episodes_per_task, **kwargs)
     return records, time.perf_counter() - t0

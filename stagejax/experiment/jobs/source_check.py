@@ -33,6 +33,12 @@ def check_source(src: Sources, source: Path, corpus_dir: Path, dest: Path, *, lo
     return {"mean_success": res["mean_success"], "step0_success": res["step0"]["mean_success"]}
 
 
+def _views(source):
+    """The source sees the crop it was trained with (its recipe's), both as the policy and as
+    the (untrained) progress head that drives Original's unused pointer."""
+    return evaluation.Views(source.crop_scale, source.crop_scale)
+
+
 def measure(scene, source, corpus_dir, cfg, *, log=None) -> dict:
     """Run the check; returns the JSON-able result (`source_quality`'s module doc).
 
@@ -49,7 +55,8 @@ def measure(scene, source, corpus_dir, cfg, *, log=None) -> dict:
     prompts = PromptTable.build(source.tokenizer, cfg.model, texts, phrases)
     # Original never reads the pointer, so the source's own (untrained) progress head drives it
     agent = evaluation.Agent(policy_params=source.params, progress_params=source.params,
-                             interface="original", prompts=prompts, norm_stats=source.norm_stats)
+                             interface="original", prompts=prompts, norm_stats=source.norm_stats,
+                             views=_views(source))
     records = evaluation.evaluate(scene, agent, ccfg, log=log, label="source check")
     reached = np.any(records.true_stage >= 2, axis=1)
     per_task = {}
@@ -74,7 +81,8 @@ def measure_step0(scene, source, prompts, norm_stats, cfg, *, log=None) -> dict:
     norm_stats: the demos' (the fine-tune's) normalisation."""
     ccfg = source_quality.step0_config(cfg)
     agent = evaluation.Agent(policy_params=source.params, progress_params=source.params,
-                             interface="original", prompts=prompts, norm_stats=norm_stats)
+                             interface="original", prompts=prompts, norm_stats=norm_stats,
+                             views=_views(source))
     records = evaluation.evaluate(scene, agent, ccfg, log=log, label="source step 0")
     ok = np.asarray(records.success, bool)
     tid = np.asarray(records.task_id)

@@ -18,6 +18,7 @@ from stagejax.experiment.jobs.evaluate import EvalInputs, Log
 from stagejax.experiment.jobs.sources import Sources
 from stagejax.model import checkpoint
 from stagejax.model.interfaces import PromptTable
+from stagejax.rollout.evaluation import Views
 
 
 def standalone_inputs(src: Sources, bundle, progress) -> EvalInputs:
@@ -29,8 +30,10 @@ def standalone_inputs(src: Sources, bundle, progress) -> EvalInputs:
         phrases = src.stage_phrases()
     prompts = PromptTable.build(bundle.tokenizer, src.cfg.model,
                                 list(bundle.interface.instructions), phrases)
+    # each model sees the crop it was trained with (its own config.json's recipe)
+    views = Views(bundle.crop_scale, 1.0 if progress is None else progress.crop_scale)
     return EvalInputs(prompts, bundle.norm_stats, bundle.params,
-                      bundle.params if progress is None else progress.params, phrases)
+                      bundle.params if progress is None else progress.params, phrases, views)
 
 
 def eval_config(cfg: StudyConfig, bundle, *, log: Log) -> StudyConfig:

@@ -82,10 +82,10 @@ def save_checkpoint(folder: Path, result, cfg: StudyConfig, tok, extra: dict, *,
 
 def train_logs(snapshot, jsonl_dir: Path | None = None, *, out: Path,
                tensorboard: bool = False) -> dict:
-    """`train.train` keywords for the live logs: `train_log.jsonl` in the folder being built
-    (jsonl_dir, so it is published with the checkpoint; a group, trained before its members'
-    folders exist, keeps it beside its snapshot) and, with `tensorboard`, event files under
-    OUT/tensorboard/<the step's path> (e.g. direct/101/original/ckpt)."""
+    """`train.TrainOptions` fields for the live logs: `train_log.jsonl` in the folder being
+    built (jsonl_dir, so it is published with the checkpoint; a group, trained before its
+    members' folders exist, keeps it beside its snapshot) and, with `tensorboard`, event
+    files under OUT/tensorboard/<the step's path> (e.g. direct/101/original/ckpt)."""
     snap = Path(snapshot.path)
     jsonl = (Path(jsonl_dir) / "train_log.jsonl" if jsonl_dir is not None
              else Path(snapshot.path + ".train_log.jsonl"))
@@ -125,13 +125,10 @@ def train_pretrain(cfg: StudyConfig, corpus_dir: Path, dest: Path, *, snapshot,
     tok = Tokenizer.build(tuple(corpus.instructions))
     prompts = PromptTable.build(tok, cfg.model, list(corpus.instructions), list(corpus.phrases))
     params = policy.init(jax.random.PRNGKey(cfg.train.pretrain_seed), cfg.model)
-    mask = policy.trainable_mask(params, "pretrain")
-    result = train.train(params, mask, loss_name="flow", dataset=corpus.dataset, prompts=prompts,
-                         interface="original", cfg=cfg, steps=cfg.train.pretrain_steps,
-                         seed=cfg.train.pretrain_seed, lr=cfg.train.pretrain_lr, name="pretrain",
-                         snapshot=snapshot, state_dropout=0.0, **logs)
-    # (state_dropout 0: it is a fine-tuning recipe item, and the source checkpoint's key
-    # does not hold it)
+    # the corpus has no stages: the source trains as the baseline interface reads (no z)
+    result = train.train(params, cfg.train.recipe("pretrain"), cfg,
+                         train.TrainData(corpus.dataset, prompts), cfg.train.pretrain_seed,
+                         "original", train.TrainOptions("pretrain", snapshot=snapshot, **logs))
     # Its interface: the LIBERO-10 prompts it is evaluated with (the selected set's phrases;
     # the pretraining corpus prompts are never LIBERO's).
     info = save_checkpoint(dest, result, cfg, tok, {"phase": "pretrain"}, src=None,
@@ -144,28 +141,32 @@ def train_pretrain(cfg: StudyConfig, corpus_dir: Path, dest: Path, *, snapshot,
 # on the demos
 
 
-def finetune(src: Sources, init_ckpt: Path, *, interface: str, steps: int, seed: int,
-             name: str, part: str = "finetune", loss_name: str = "flow", snapshot=None,
-             logs: dict | None = None, on_chunk: Callable | None = None):
-    """`init_ckpt`'s `part` (`policy.trainable_mask`) trained on the demos -> (TrainResult,
-    tokenizer); nothing is saved. on_chunk: `train.train`'s (after every compiled chunk)."""
+def finetune(src: Sources, init_ckpt: Path, recipe, *, interface: str, seed: int,
+             name: str, snapshot=None, logs: dict | None = None,
+             on_chunk: Callable | None = None):
+    """`init_ckpt` trained on the demos as `recipe` says (a fine-tune's, or the progress
+    model's) -> (TrainResult, tokenizer); nothing is saved. on_chunk: `train.TrainOptions`'
+    (after every compiled chunk)."""
     cfg = src.cfg
     tok = load_tokenizer(init_ckpt)
     dataset, _ = src.finetune_data()
     params = load_params(init_ckpt, cfg)
-    mask = policy.trainable_mask(params, part)
-    result = train.train(params, mask, loss_name=loss_name, dataset=dataset,
-                         prompts=src.task_prompts(tok), interface=interface, cfg=cfg,
-                         steps=steps, seed=seed, name=name, snapshot=snapshot,
-                         on_chunk=on_chunk, **(logs or {}))
+    options = train.TrainOptions(name, snapshot=snapshot, on_chunk=on_chunk, **(logs or {}))
+    result = train.train(params, recipe, cfg, train.TrainData(dataset, src.task_prompts(tok)),
+                         seed, interface, options)
     return result, tok
+
+
+def finetune_recipe(cfg: StudyConfig, steps: int):
+    """The fine-tune recipe (`train.finetune`) with an arrangement's budget of `steps`."""
+    return cfg.train.recipe("finetune", steps=steps)
 
 
 def train_progress(src: Sources, source: Path, dest: Path, *, snapshot, logs: dict) -> dict:
     """The progress model, trained on the demos from the source checkpoint."""
     cfg = src.cfg
-    result, tok = finetune(src, source, part="progress", loss_name="progress",
-                           interface="original", steps=cfg.train.progress_steps,
+    # (the progress loss reads no interface: "original" only fills the step's code table)
+    result, tok = finetune(src, source, cfg.train.recipe("progress"), interface="original",
                            seed=cfg.train.progress_seed, name="progress", snapshot=snapshot,
                            logs=logs)
     return save_checkpoint(dest, result, cfg, tok, {"phase": "progress"}, src=src)
@@ -182,8 +183,9 @@ def finetune_extra(init_ckpt: Path, seed: int, interface: str, group=None) -> di
 def train_finetune(src: Sources, init_ckpt: Path, dest: Path, *, interface: str, steps: int,
                    seed: int, snapshot, logs: dict) -> dict:
     """One cell's checkpoint: `init_ckpt` fine-tuned on the demos with `interface`."""
-    result, tok = finetune(src, init_ckpt, interface=interface, steps=steps, seed=seed,
-                           name=f"finetune {seed} {interface}", snapshot=snapshot, logs=logs)
+    result, tok = finetune(src, init_ckpt, finetune_recipe(src.cfg, steps), interface=interface,
+                           seed=seed, name=f"finetune {seed} {interface}", snapshot=snapshot,
+                           logs=logs)
     return save_checkpoint(dest, result, src.cfg, tok, finetune_extra(init_ckpt, seed, interface),
                            src=src)
 
@@ -204,14 +206,13 @@ def train_group(src: Sources, inits: list[Path], members, steps: int, *, devices
     else:
         params = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs),
                                         *[unique[str(p)] for p in inits])
-    mask = policy.trainable_mask(next(iter(unique.values())), "finetune")
     # The members are split over the selected devices (`--devices`); results do not depend
     # on how many.
-    result = train.train_many(params, mask, loss_name="flow", dataset=dataset,
-                              prompts=src.task_prompts(tok), interfaces_=[i for _, i in members],
-                              cfg=cfg, steps=steps, seeds=[s for s, _ in members],
-                              name=f"finetune x{len(members)}", devices=select_devices(devices),
-                              snapshot=snapshot, **logs)
+    options = train.TrainOptions(f"finetune x{len(members)}", snapshot=snapshot,
+                                 devices=select_devices(devices), **logs)
+    result = train.train_many(params, finetune_recipe(cfg, steps), cfg,
+                              train.TrainData(dataset, src.task_prompts(tok)),
+                              [s for s, _ in members], [i for _, i in members], options)
     per_member = [train.TrainResult(train.member(result.params, j),
                                     train.member(result.opt_state, j), result.step, result.log)
                   for j in range(len(members))]
