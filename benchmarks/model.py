@@ -67,7 +67,7 @@ def bench(preset: str, train_steps: int, reps: int, width: int | None = None,
     if width:
         cfg = dataclasses.replace(cfg, model=dataclasses.replace(cfg.model, width=width))
     if batch:
-        cfg = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, batch_size=batch))
+        cfg = dataclasses.replace(cfg, train=config.replace_train(cfg.train, batch_size=batch))
     m = cfg.model
     tok = tokenizer.Tokenizer.build()
     prompts = interfaces.PromptTable.build(tok, m, tokenizer.task_languages(), STAGE_PHRASES)
@@ -77,7 +77,8 @@ def bench(preset: str, train_steps: int, reps: int, width: int | None = None,
     n_tr = sum(int(np.size(p)) for p, k in zip(jax.tree_util.tree_leaves(params),
                                                jax.tree_util.tree_leaves(mask)) if k)
     n_all = sum(int(np.size(p)) for p in jax.tree_util.tree_leaves(params))
-    res = {"preset": preset, "model": config.to_dict(m), "batch_size": cfg.train.batch_size,
+    recipe = cfg.train.recipe("finetune", steps=5000)
+    res = {"preset": preset, "model": config.to_dict(m), "batch_size": recipe.batch_size,
            "params_trainable": n_tr, "params_frozen": n_all - n_tr, "params_total": n_all}
 
     # ---- forward latency of one chunk request (encoder + 4 Euler steps), interface stage_state
@@ -97,8 +98,8 @@ def bench(preset: str, train_steps: int, reps: int, width: int | None = None,
         res[f"request_latency_ms_b{b}"] = 1e3 * _timed(compiled, *args, reps=reps)
 
     # ---- training: one compiled chunk of `chunk` steps (as train.train runs it)
-    tx, _ = train.make_optimizer(cfg.train, mask, 5000)
-    step = train.make_step(m, tx, mask, "flow", cfg.train.batch_size, ds.sample_batch)
+    tx, _ = train.make_optimizer(recipe, mask)
+    step = train.make_step(m, recipe, tx, mask, ds.sample_batch)
     chunk = min(train_steps, cfg.train.log_every)
     codes = jnp.asarray([2], jnp.int32)
     fn = train._chunk_fn(step, chunk, many=False)
@@ -120,7 +121,7 @@ def bench(preset: str, train_steps: int, reps: int, width: int | None = None,
     res["train_steps_per_s"] = n_chunks * chunk / dt
     res["finetune_5k_estimate_s"] = 5000 / res["train_steps_per_s"] + res["train_compile_s"]
     res["loss_finite"] = bool(np.all(np.isfinite(np.asarray(met["loss"]))))
-    res["train_examples_per_s"] = res["train_steps_per_s"] * cfg.train.batch_size
+    res["train_examples_per_s"] = res["train_steps_per_s"] * recipe.batch_size
     if train_only:
         return res
 

@@ -413,13 +413,13 @@ def from_dict(d: dict) -> StudyConfig:
     for key, value in d.items():
         if key in sections:
             cls = sections[key]
+            if cls is TrainConfig:  # (also a train section of before the recipe records)
+                kw[key] = _train_from_dict(value)
+                continue
             names = {f.name for f in dataclasses.fields(cls)}
             unknown = set(value) - names
             if unknown:
                 raise ConfigError(f"config section {key!r} has unknown field(s) {sorted(unknown)}")
-            if cls is TrainConfig:
-                kw[key] = _train_from_dict(value)
-                continue
             kw[key] = cls(**{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
         elif key == "interfaces":
             kw[key] = tuple(value)
@@ -448,7 +448,10 @@ def _train_from_dict(d: dict) -> TrainConfig:
             phases[key] = Recipe(**_tuples(value))
         else:
             flat[key] = value
-    return replace_train(TrainConfig(**phases), **_tuples(flat))
+    try:
+        return replace_train(TrainConfig(**phases), **_tuples(flat))
+    except ConfigError as e:
+        raise ConfigError(f"config section 'train': {e}") from None
 
 
 def _override_train(train: TrainConfig, name: str, text: str, where: str) -> TrainConfig:

@@ -179,11 +179,15 @@ def test_state_dropout_reaches_the_fine_tune_from_the_recipe():
     # At rate 1 every state token is replaced by the mask token: no gradient reaches the
     # state encoder, whose biases (no weight decay) stay bit-identical while the rest trains
     # (at rate 0 they move: test_frozen_params_bit_identical_trainable_moved), and the mask
-    # token, added by train() (0.02 x N(0, 1)), is what trains in their place.
+    # token, added by train() (0.02 x N(0, 1)), is what trains in their place. The rest of
+    # NVIDIA's LIBERO-10 regularisation (dropout, crop, jitter) trains with it.
     params = policy.init(jax.random.PRNGKey(0), CFG.model)
-    hide_all = dataclasses.replace(CFG.train.recipe("finetune", steps=2), state_dropout=1.0)
+    hide_all = dataclasses.replace(CFG.train.recipe("finetune", steps=2), state_dropout=1.0,
+                                   dropout=0.2, attention_dropout=0.2, crop_scale=0.95,
+                                   color_jitter=(0.3, 0.4, 0.5, 0.08))
     res = fit(params, recipe=hide_all, steps=2)
-    assert res.log["state_dropout"] == 1.0 and res.log["recipe"]["state_dropout"] == 1.0
+    assert np.all(np.isfinite(res.log["loss"]))
+    assert res.log["state_dropout"] == 1.0 and res.log["recipe"]["crop_scale"] == 0.95
     for layer in ("l1", "l2"):
         np.testing.assert_array_equal(res.params["state_encoder"][layer]["b"],
                                       params["state_encoder"][layer]["b"])

@@ -83,7 +83,7 @@ def attention(p, x, ctx, key_mask, heads: int, dtype=jnp.float32, weight_dropout
         logits = jnp.where(key_mask[:, None, None, :], logits, -1e9)
     w = jax.nn.softmax(logits, axis=-1)
     if weight_dropout is not None:
-        w = dropout(*weight_dropout, w)
+        w = dropout(weight_dropout[0], w, weight_dropout[1])
     out = jnp.einsum("bhqk,bkhd->bqhd", w.astype(dtype), v.astype(dtype),
                      preferred_element_type=jnp.float32).reshape(b, q_len, d)
     return dense(p["o"], out, dtype)

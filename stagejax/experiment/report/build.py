@@ -9,9 +9,9 @@ from pathlib import Path
 from stagejax.config import INTERFACE_LABELS
 from stagejax.errors import InputError
 from stagejax.experiment.report.figures import arrangement_figures, write_summary_figures
-from stagejax.experiment.report.loading import (Results, annotation_note, load_rows,
-                                                preset_name, preset_note, section_names,
-                                                study_names)
+from stagejax.experiment.report.loading import (Results, annotation_note, horizon_note,
+                                                load_rows, preset_name, preset_note,
+                                                section_names, study_names)
 from stagejax.experiment.report.matched import MATCHED, matched_md, write_matched
 from stagejax.experiment.report.pointers import (POINTER_DIAGNOSTICS_HEADER,
                                                  load_pointer_records, pointer_diagnostics_md,
@@ -42,7 +42,7 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
     arrangement = res.arrangement if res.arrangement in section_names() else d.name
     written = {}
     header, md, csv_rows = main_table(res)
-    ann_note = annotation_note(d)
+    ann_note = " ".join(x for x in (annotation_note(d), horizon_note(d)) if x)
     table_note = " ".join(x for x in (preset_note(d), ann_note) if x)
     written["table.md"] = write_file(d / "table.md", table_markdown(res, table_note))
     written["table.csv"] = write_file(d / "table.csv", csv_text(csv_rows[0], csv_rows[1:]))
@@ -146,6 +146,9 @@ def build_report(out_dir, **kw) -> list[Path]:
         if (d / "episodes.csv").is_file():
             build(d, **kw)
             done.append(d)
+        for other in sorted(d.glob("eval-*/episodes.csv")):  # other horizons (eval-720/)
+            build(other.parent, **kw)
+            done.append(other.parent)
     if not done:
         raise InputError(f"no {' or '.join(a + '/episodes.csv' for a in study_names())} "
                          f"under {out}")

@@ -125,6 +125,21 @@ def annotation_note(arrangement_dir) -> str:
     return f"Stage annotations: set `{info['set']}`" + (f" ({detail})." if detail else ".")
 
 
+def horizon_note(arrangement_dir) -> str:
+    """One sentence when the run was evaluated over another horizon than the task suite's own
+    (`<dir>/config.json`'s rollout.max_steps against sim.max_episode_steps, e.g. NVIDIA's 720
+    for LIBERO-10's 520; such a run's CSV sits in OUT/<arrangement>/eval-<N>/); '' otherwise."""
+    info = optional_json(Path(arrangement_dir) / "config.json")
+    try:
+        steps, suite = info["rollout"]["max_steps"], info["sim"]["max_episode_steps"]
+    except (TypeError, KeyError):
+        return ""
+    if steps == suite:
+        return ""
+    return (f"Evaluated over {steps} control steps per episode (`rollout.max_steps`), not the "
+            f"suite's own {suite}: not comparable with the tables at {suite}.")
+
+
 def preset_note(arrangement_dir) -> str:
     """One sentence on what the run's preset is (from `<dir>/config.json`, the resolved config
     the runner writes beside episodes.csv); '' for `paper` or when not recorded."""
