@@ -1,9 +1,11 @@
 """Every number of the protocol, as frozen dataclasses, and the named presets.
 
 `get_preset(name)` returns a `StudyConfig`; `"auto"` picks `paper` when JAX sees a GPU and
-`cpu` otherwise. Variants are made with `dataclasses.replace`. `config_hash` fingerprints a
-config (or one section of it) so that cached artifacts can be checked against the config that
-would make them.
+`cpu` otherwise. Variants are made with `dataclasses.replace`, `override` (the CLI's `--set
+section.field=value`, `--set train.finetune.dropout=0.2` for a recipe's field) and
+`apply_recipe` (a named recipe of `recipes.RECIPES`, the CLI's `--recipe`). The training
+section holds one `recipes.Recipe` per phase. `config_hash` fingerprints a config (or one
+section of it) so that cached artifacts can be checked against the config that would make them.
 """
 
 from __future__ import annotations
@@ -221,6 +223,10 @@ class RolloutConfig:
     progress_stride: int = 8  # control steps between progress queries
     progress_threshold: float = 0.8
     min_stage_frames: int = 15
+    # The evaluation horizon (control steps after the wait steps). LIBERO-10's is 520
+    # (sim.max_episode_steps); NVIDIA evaluates GR00T N1.6 on LIBERO over 720 (`--max-steps
+    # nvidia`, the libero10 recipe). Checkpoint keys do not hold it; an evaluation over
+    # another horizon than the suite's goes in its own eval-<N>/ folders (experiment.artifacts).
     max_steps: int = 520
     rollout_seed: int = 7001
     n_envs: int = 10  # envs stepped together; results do not depend on it
@@ -246,6 +252,10 @@ class RolloutConfig:
     source_check_steps: int = 160
 
     def __post_init__(self):
+        if isinstance(self.max_steps, bool) or not isinstance(self.max_steps, int) \
+                or self.max_steps < 1:
+            raise ConfigError(f"rollout.max_steps {self.max_steps!r}: a positive number of "
+                              "control steps (520: LIBERO-10's horizon; 720: NVIDIA's)")
         if self.eval_group not in EVAL_GROUPS:
             raise ConfigError(f"rollout.eval_group {self.eval_group!r}: choose one of "
                               f"{', '.join(EVAL_GROUPS)}")

@@ -88,6 +88,10 @@ class Recipe:
             bad("steps", "must be an integer >= 0")
         if not 0.0 <= self.warmup_ratio <= 1.0:
             bad("warmup_ratio", "must be in [0, 1]")
+        if not self.weight_decay >= 0.0:  # (a NaN lr stays allowed: the fault tests use one)
+            bad("weight_decay", "must be >= 0")
+        if not self.grad_clip > 0.0:
+            bad("grad_clip", "must be > 0")
         for name in ("dropout", "attention_dropout"):
             if not 0.0 <= getattr(self, name) < 1.0:
                 bad(name, "must be in [0, 1)")

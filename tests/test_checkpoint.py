@@ -20,7 +20,7 @@ def _state():
     # a "trained" ninth state column, as the pretrained source checkpoint carries
     params["state_encoder"]["l1"]["w"] = params["state_encoder"]["l1"]["w"].at[8].set(0.123)
     mask = policy.trainable_mask(params, "finetune")
-    tx, _ = train.make_optimizer(CFG.train, mask, 10)
+    tx, _ = train.make_optimizer(CFG.train.recipe("finetune", steps=10), mask)
     opt = tx.init(params)
     # make the moments non-trivial
     grads = jax.tree_util.tree_map(lambda p: jnp.full_like(p, 0.01), params)

@@ -47,7 +47,8 @@ def _save(folder, interface="taskctx", seed=3, with_opt=True):
     params = policy.init(jax.random.PRNGKey(seed), SMOKE.model)
     opt = None
     if with_opt:
-        tx, _ = train.make_optimizer(SMOKE.train, policy.trainable_mask(params, "finetune"), 10)
+        tx, _ = train.make_optimizer(SMOKE.train.recipe("finetune", steps=10),
+                                     policy.trainable_mask(params, "finetune"))
         opt = tx.init(params)
     spec = checkpoint.InterfaceSpec(interface, SMOKE.data.k_max,
                                     tuple(tokenizer.task_languages()),
@@ -85,7 +86,8 @@ def test_folder_layout_keeps_the_optimizer_state_apart(saved):
     assert doc["model"] == C.to_dict(SMOKE.model) and doc["interface"]["name"] == "taskctx"
     assert doc["checkpoint"]["format"] == checkpoint.FORMAT == "stagejax-checkpoint/2"
     # the optimizer state still restores (what a resumed training run would need)
-    tx, _ = train.make_optimizer(SMOKE.train, policy.trainable_mask(params, "finetune"), 10)
+    tx, _ = train.make_optimizer(SMOKE.train.recipe("finetune", steps=10),
+                                 policy.trainable_mask(params, "finetune"))
     ck = checkpoint.load(folder, SMOKE, opt_template=tx.init(params))
     assert ck.step == 7 and ck.meta["key"] == np.asarray(jax.random.PRNGKey(1)).tolist()
     assert jax.tree_util.tree_structure(ck.opt_state) == jax.tree_util.tree_structure(

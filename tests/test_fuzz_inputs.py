@@ -201,8 +201,10 @@ def test_annotation_files(tmp_path, capsys, no_heavy_work, data):
 
 def _fields():
     d = C.to_dict(SMOKE)
+    nested = [f"{s}.{f}.{g}" for s, sec in d.items() if isinstance(sec, dict)
+              for f, sub in sec.items() if isinstance(sub, dict) for g in sub]  # train.finetune.lr
     return [f"{s}.{f}" for s, sec in d.items() if isinstance(sec, dict) for f in sec] + \
-        [s for s, v in d.items() if not isinstance(v, dict)]
+        [s for s, v in d.items() if not isinstance(v, dict)] + nested
 
 
 VALUES = st.one_of(
@@ -249,6 +251,8 @@ FLAGS = {
     "--interface": st.sampled_from(["original", "taskctx,original", "x"]),
     "--from-lerobot": st.sampled_from(["/nonexistent", "/dev/null"]),
     "--readme": st.sampled_from(["/nonexistent/README.md"]),
+    "--recipe": st.sampled_from(["gr00t", "libero10", "libero", ""]),
+    "--max-steps": st.sampled_from(["720", "nvidia", "libero", "0", "-5", "x", "1e3"]),
 }
 SWITCHES = ["--force", "--wait", "--no-report", "--check", "--tensorboard", "--help-me"]
 

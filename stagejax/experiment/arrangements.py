@@ -41,10 +41,10 @@ class Arrangement:
     def __post_init__(self):
         if not re.fullmatch(r"[a-z][a-z0-9_]*", self.name):
             raise ConfigError(f"arrangement name {self.name!r} must be a lower-case identifier")
-        known = {f.name for f in dataclasses.fields(TrainConfig)}
+        known = {f.name for f in dataclasses.fields(TrainConfig) if f.type in ("int", int)}
         if not self.budget or set(self.budget) - known:
             raise ConfigError(f"arrangement {self.name!r}: budget {list(self.budget)} must name "
-                              "TrainConfig fields (at least one)")
+                              "TrainConfig step counts (at least one), e.g. direct_steps")
         if self.report_section not in REPORT_SECTIONS:
             raise ConfigError(f"arrangement {self.name!r}: report_section "
                               f"{self.report_section!r} is not one of {list(REPORT_SECTIONS)}")
