@@ -240,3 +240,23 @@ def test_checkpoints_load_with_or_without_the_mask_token_and_know_their_crop(tmp
     save_file(flat, str(tmp_path / "a" / checkpoint.PARAMS_FILE))
     with pytest.raises(CheckpointError, match="state_mask_token"):
         checkpoint.load(tmp_path / "a", SMOKE)
+
+
+def test_the_report_of_a_720_evaluation_says_its_horizon(tmp_path):
+    from stagejax.experiment import report
+    from stagejax.rollout import csv as rollout_csv
+
+    longer = C.override(SMOKE, ["rollout.max_steps=720"])
+    rows = [{"arrangement": "direct", "interface": i, "run": r + 1, "train_seed": s,
+             "task_id": 0, "task": "t", "episode": e, "init_state": e, "success": (e + r) % 2,
+             "steps": 700, "final_stage": 1, "K": 3, "advance_steps": "", "rollout_seed": 7001,
+             "goal_terms": "", "failed_terms": "", "pointer": "learned"}
+            for r, s in enumerate((101, 202)) for i in C.INTERFACES for e in range(4)]
+    for cfg, folder in ((SMOKE, art.arrangement_folder(tmp_path, "direct")),
+                        (longer, art.arrangement_folder(tmp_path, "direct", 720))):
+        rollout_csv.write_rows(folder / "episodes.csv", rows)
+        art.write_config(folder, cfg)
+    report.build_report(tmp_path, plots=False, resamples=200)
+    assert "720 control steps" in (tmp_path / "direct" / "eval-720" / "table.md").read_text()
+    assert "720 control steps" in (tmp_path / "direct" / "eval-720" / "report.md").read_text()
+    assert "control steps" not in (tmp_path / "direct" / "table.md").read_text()
