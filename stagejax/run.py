@@ -517,7 +517,10 @@ def _dispatch(args, start_log=lambda out: None) -> int:
                               f"a set's annotations.json; name a set ({', '.join(ANNOTATION_SETS)}"
                               "), or pass the file to progress / direct / continuation / eval")
         _validate_annotations(annotation_file, cfg.data.k_max)
-    out = args.out or default_out(cfg, getattr(args, "recipe", None))
+    recipe = getattr(args, "recipe", None)
+    preset = config_mod.get_preset(args.preset)
+    recipe = recipe if recipe and config_mod.apply_recipe(preset, recipe) != preset else None
+    out = args.out or default_out(cfg, recipe)  # (a recipe the preset already is: its folder)
     enable_compilation_cache(out)
     if args.devices is not None:
         select_devices(args.devices)
