@@ -514,6 +514,13 @@ def apply_recipe(cfg: StudyConfig, name: str | None) -> StudyConfig:
                                rollout=dataclasses.replace(cfg.rollout, **rec.rollout))
 
 
+def recipe_tag(preset: str, name: str | None) -> str | None:
+    """`name` when the named recipe changes the preset (its runs get their own default
+    folder), else None (no recipe, or one the preset already is: paper and gr00t)."""
+    base = get_preset(preset) if name else None
+    return name if name and apply_recipe(base, name) != base else None
+
+
 def _parse_value(text: str, current, where: str):
     """`text` parsed as the type of the field's current value."""
     try:

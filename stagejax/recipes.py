@@ -255,4 +255,6 @@ def get(name: str) -> NamedRecipe:
 
 def help_text() -> str:
     """The `--recipe` option's help: every named recipe with its line."""
-    return "; ".join(f"{r.name}: {r.about}" for r in RECIPES.values())
+    return ("a named training recipe, applied to the preset before --set (default --out "
+            "runs/<preset>-<recipe>; --set train.finetune.dropout=0.2 sets one field of a "
+            "phase's recipe): " + "; ".join(f"{r.name}: {r.about}" for r in RECIPES.values()))

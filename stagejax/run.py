@@ -140,13 +140,11 @@ def parse_annotations(text: str) -> tuple[str | None, Path | None]:
 
 def default_out(cfg: config_mod.StudyConfig, recipe: str | None = None) -> Path:
     """runs/<preset>, or runs/<preset>-<set> for a non-default annotation set (its demos
-    folder is made by another config, so the two sets never share an output folder), with
-    -<recipe> for a named recipe (`--recipe`: its checkpoints are another config's)."""
+    folder is made by another config, so the two sets never share an output folder), and
+    -<recipe> for a named recipe that changes the preset (`config.recipe_tag`)."""
     name = cfg.name if cfg.data.annotations == DEFAULT_ANNOTATION_SET else \
         f"{cfg.name}-{cfg.data.annotations}"
-    return Path("runs") / (f"{name}-{recipe}" if recipe else name)
-
-
+    return Path("runs") / "-".join(x for x in (name, recipe) if x)
 
 def _positive(name: str, value: int | None) -> int | None:
     if value is not None and value < 1:
@@ -156,9 +154,8 @@ def _positive(name: str, value: int | None) -> int | None:
 
 def resolve_config(args) -> config_mod.StudyConfig:
     """The preset with the command-line overrides applied (validated on the host)."""
-    # the named recipe first, so that --set can still change one of its fields
-    cfg = config_mod.apply_recipe(config_mod.get_preset(args.preset), getattr(args, "recipe", None))
-    cfg = config_mod.override(cfg, getattr(args, "overrides", ()))
+    cfg = config_mod.override(config_mod.apply_recipe(config_mod.get_preset(args.preset), getattr(
+        args, "recipe", None)), getattr(args, "overrides", ()))  # the named recipe, then --set
     train, rollout, data = {}, {}, {}
     if getattr(args, "annotations", None) is not None:
         set_name, _ = parse_annotations(args.annotations)
@@ -262,11 +259,9 @@ def build_parser() -> argparse.ArgumentParser:
         sp.add_argument("--set", dest="overrides", action="append", default=[],
                         metavar="SECTION.FIELD=VALUE",
                         help="override one config field, e.g. --set train.direct_steps=2000 "
-                             "or --set train.finetune.dropout=0.2 (repeatable; written into "
-                             "the run's resolved config)")
+                             "(repeatable; written into the run's resolved config)")
         sp.add_argument("--recipe", default=None, choices=sorted(recipes.RECIPES),
-                        help="a named training recipe applied to the preset before --set (its "
-                             "default --out is runs/<preset>-<recipe>): " + recipes.help_text())
+                        help=recipes.help_text())
         return sp
 
     add("scenes", "Write a picture of every task from both cameras (OUT/scenes/taskN.png).")
@@ -517,10 +512,8 @@ def _dispatch(args, start_log=lambda out: None) -> int:
                               f"a set's annotations.json; name a set ({', '.join(ANNOTATION_SETS)}"
                               "), or pass the file to progress / direct / continuation / eval")
         _validate_annotations(annotation_file, cfg.data.k_max)
-    recipe = getattr(args, "recipe", None)
-    preset = config_mod.get_preset(args.preset)
-    recipe = recipe if recipe and config_mod.apply_recipe(preset, recipe) != preset else None
-    out = args.out or default_out(cfg, recipe)  # (a recipe the preset already is: its folder)
+    out = args.out or default_out(cfg, config_mod.recipe_tag(args.preset,
+                                                             getattr(args, "recipe", None)))
     enable_compilation_cache(out)
     if args.devices is not None:
         select_devices(args.devices)
