@@ -447,6 +447,8 @@ def _tuples(d: dict) -> dict:
 def _train_from_dict(d: dict) -> TrainConfig:
     """The train section of `to_dict`, or of a config saved before the recipe records (its
     flat fields go where `recipes.LEGACY_FIELDS` says, onto the default records)."""
+    if not isinstance(d, dict):
+        raise ConfigError(f"config section 'train' must be an object, got {type(d).__name__}")
     phases, flat = {}, {}
     for key, value in d.items():
         if key in recipes.PHASES:

@@ -77,6 +77,11 @@ class Recipe:
         def bad(name, why):
             raise ConfigError(f"recipe field {name}={getattr(self, name)!r}: {why}")
 
+        for name in ("lr", "warmup_ratio", "weight_decay", "grad_clip", "dropout",
+                     "attention_dropout", "crop_scale", "state_dropout"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)):
+                bad(name, "must be a number")
         if self.loss not in LOSSES:
             bad("loss", f"choose one of {list(LOSSES)}")
         if self.trainable not in MASKS:
@@ -97,9 +102,10 @@ class Recipe:
                 bad(name, "must be in [0, 1)")
         if not 0.0 < self.crop_scale <= 1.0:
             bad("crop_scale", "must be in (0, 1] (1: no crop)")
-        jitter = tuple(self.color_jitter)
+        jitter = tuple(self.color_jitter) if isinstance(self.color_jitter, (tuple, list)) else ()
         if len(jitter) != len(JITTER) or not all(
-                isinstance(v, (int, float)) and math.isfinite(v) and v >= 0 for v in jitter):
+                isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+                and v >= 0 for v in jitter):
             bad("color_jitter", f"expected four values >= 0 ({', '.join(JITTER)})")
         if jitter[3] > 0.5:
             bad("color_jitter", "hue must be <= 0.5 (torchvision's range)")

@@ -44,7 +44,7 @@ class Arrangement:
         known = {f.name for f in dataclasses.fields(TrainConfig) if f.type in ("int", int)}
         if not self.budget or set(self.budget) - known:
             raise ConfigError(f"arrangement {self.name!r}: budget {list(self.budget)} must name "
-                              "TrainConfig step counts (at least one), e.g. direct_steps")
+                              "TrainConfig fields of step counts (at least one), e.g. direct_steps")
         if self.report_section not in REPORT_SECTIONS:
             raise ConfigError(f"arrangement {self.name!r}: report_section "
                               f"{self.report_section!r} is not one of {list(REPORT_SECTIONS)}")
