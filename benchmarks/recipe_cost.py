@@ -3,6 +3,7 @@ preset with each item of the recipe alone and together (DiT + attention dropout,
 crop, colour jitter, the learned state mask token), against the step with none.
 
     python benchmarks/recipe_cost.py [--presets cpu,paper] [--steps 20] [--reps 5]
+                                     [--variants none,gr00t]
 
 Each variant is one compiled chunk of `--steps` train steps on synthetic data at the
 preset's model, camera and fine-tune batch (`model.train.make_step`, as `train.train` runs
@@ -62,7 +63,8 @@ def chunk_fn(cfg, recipe, params, n_steps):
     return compiled, state, args, time.perf_counter() - t0
 
 
-def bench(preset: str, n_steps: int, reps: int, batch: int | None) -> dict:
+def bench(preset: str, n_steps: int, reps: int, batch: int | None,
+          variants=tuple(VARIANTS)) -> dict:
     cfg = config.get_preset(preset)
     base = dataclasses.replace(cfg.train.recipe("finetune", steps=5000),
                                **{k: v for k, v in recipes.OFF.items()})
@@ -70,7 +72,8 @@ def bench(preset: str, n_steps: int, reps: int, batch: int | None) -> dict:
         base = dataclasses.replace(base, batch_size=batch)
     params = policy.init(jax.random.PRNGKey(0), cfg.model)
     runs = {}
-    for name, changes in VARIANTS.items():
+    for name in ("none", *[v for v in variants if v != "none"]):
+        changes = VARIANTS[name]
         recipe = dataclasses.replace(base, **{k: v for k, v in changes.items()
                                               if k != "batch_size" and k != "lr"})
         compiled, state, args, compile_s = chunk_fn(cfg, recipe, params, n_steps)
@@ -105,11 +108,13 @@ def main(argv=None) -> int:
     ap.add_argument("--steps", type=int, default=20, help="train steps per timed chunk")
     ap.add_argument("--reps", type=int, default=5)
     ap.add_argument("--batch", type=int, default=None, help="override the fine-tune batch")
+    ap.add_argument("--variants", default=",".join(VARIANTS),
+                    help=f"comma-separated, of {', '.join(VARIANTS)} (none is always run)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     results = {"device": device_info(), "provenance": provenance(), "presets": {}}
     for preset in args.presets.split(","):
-        res = bench(preset, args.steps, args.reps, args.batch)
+        res = bench(preset, args.steps, args.reps, args.batch, args.variants.split(","))
         results["presets"][preset] = res
         print(f"\n{preset}: batch {res['batch_size']}, {res['resolution']}px, width "
               f"{res['width']}, {res['dit_layers']} DiT blocks ({device_info()})")
