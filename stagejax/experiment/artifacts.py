@@ -2,8 +2,10 @@
 
 Layout under `--out` (contracts.md): `demos/`, `pretrain/`, `progress/`,
 `direct/{seed}/{interface}/{ckpt,eval}/`, `direct/episodes.csv`, `direct/table.md`, same for
-`continuation/`. Each step folder holds `config.json` (the resolved config) and, written last,
-`DONE.json` with the hash of the config fields that determine the artifact. A folder is reused
+`continuation/`; evaluations over another horizon than the suite's beside them
+(`{seed}/{interface}/eval-720/`, `direct/eval-720/episodes.csv`: `eval_horizon`). Each step
+folder holds `config.json` (the resolved config) and, written last, `DONE.json` with the hash
+of the config fields that determine the artifact. A folder is reused
 only when its marker exists and the hash matches; a folder whose marker names another hash was
 made by another config, and `check_complete` says which fields differ (unless `force`).
 

@@ -73,7 +73,8 @@ def trainable_mask(params, phase: str):
     """Boolean pytree like params: True = updated by the optimizer.
 
     pretrain: everything (encoder stub included).
-    finetune: top layers, VLLN, state/action encoders, action pos, DiT, decoder.
+    finetune: top layers, VLLN, state/action encoders (and the state mask token, as GR00T
+    tunes it with its projectors), action pos, DiT, decoder.
     progress: the same plus the progress head.
     """
     if phase not in PHASES:
