@@ -335,8 +335,10 @@ def _cpu() -> StudyConfig:
         data=DataConfig(demos_generated=12, demos_per_task=10, pretrain_demos_per_stage=4,
                         tasks=(2, 5), tasks_per_batch=1, expert_eval_episodes=12, **FAST_EXPERT_PACE),
         model=ModelConfig(width=64, heads=4, encoder_layers=1, dit_layers=4, patch=8),
-        # No dropout, crop or jitter (today's recipes): on 2 cores the augmentation's cost and
-        # dropout's slower learning would not fit the 45-minute budget (`--recipe gr00t` adds them).
+        # Today's recipes, without GR00T's dropout and crop (`--recipe gr00t` adds them): the
+        # published CPU runs stay reproducible and their checkpoints valid, and 1,200 steps
+        # barely learn as it is; they would cost ~8% per step here
+        # (benchmarks/results/recipe_cost_cpu.json).
         train=TrainConfig(
             pretrain=_with(recipes.PRETRAIN, batch_size=32, steps=3000),
             progress=_with(recipes.PROGRESS, batch_size=32, lr=3e-4, steps=200),
