@@ -424,6 +424,7 @@ def test_job_runs_each_program_once_and_logs_a_line_per_interface(tmp_path, monk
 
     class Inputs:
         params, progress_params, prompts, norm_stats = {"w": np.zeros(2)}, {}, None, None
+        views = rollout.evaluation.Views()
 
         def agent(self, interface):
             return rollout.Agent({}, {}, interface, None, None)

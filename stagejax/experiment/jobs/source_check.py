@@ -42,7 +42,7 @@ def check_source(src: Sources, source: Path, progress_ckpt: Path, dest: Path, *,
             agent = rollout.Agent(policy_params=stack_params([inputs.params] * len(members)),
                                   progress_params=inputs.progress_params,
                                   interface=list(members), prompts=inputs.prompts,
-                                  norm_stats=inputs.norm_stats)
+                                  norm_stats=inputs.norm_stats, views=inputs.views)
             recs = rollout.evaluate_many(scene, agent, cfg, cfg.rollout.tasks,
                                          cfg.rollout.episodes_per_task,
                                          label=f"source check x{len(members)}", **kwargs)

@@ -10,9 +10,10 @@ from stagejax.config import INTERFACE_LABELS
 from stagejax.errors import InputError
 from stagejax.experiment import arrangements
 from stagejax.experiment.report.figures import arrangement_figures, write_summary_figures
-from stagejax.experiment.report.loading import (Results, annotation_note, load_rows,
-                                                preset_name, preset_note, section_names,
-                                                study_names, units_note, units_table)
+from stagejax.experiment.report.loading import (Results, annotation_note, horizon_note,
+                                                load_rows, preset_name, preset_note,
+                                                section_names, study_names, units_note,
+                                                units_table)
 from stagejax.experiment.report.matched import MATCHED, matched_md, write_matched
 from stagejax.experiment.report.pointers import (POINTER_DIAGNOSTICS_HEADER,
                                                  load_pointer_records, pointer_diagnostics_md,
@@ -43,7 +44,7 @@ def build(arrangement_dir, *, resamples: int = BOOTSTRAP_RESAMPLES, seed: int = 
     arrangement = res.arrangement if res.arrangement in section_names() else d.name
     written = {}
     header, md, csv_rows = main_table(res)
-    ann_note = annotation_note(d)
+    ann_note = " ".join(x for x in (annotation_note(d), horizon_note(d)) if x)
     units = units_note(d.parent)
     table_note = " ".join(x for x in (preset_note(d), ann_note, units) if x)
     written["table.md"] = write_file(d / "table.md", table_markdown(res, table_note))
@@ -158,6 +159,9 @@ def build_report(out_dir, **kw) -> list[Path]:
         if (d / "episodes.csv").is_file():
             build(d, **kw)
             done.append(d)
+        for other in sorted(d.glob("eval-*/episodes.csv")):  # other horizons (eval-720/)
+            build(other.parent, **kw)
+            done.append(other.parent)
     if not done:
         raise InputError(f"no {' or '.join(a + '/episodes.csv' for a in study_names())} "
                          f"under {out}")
