@@ -33,7 +33,7 @@ import numpy as np  # noqa: E402
 def main(argv=None):
     ap = argparse.ArgumentParser()
     ap.add_argument("--n", type=int, default=50)
-    ap.add_argument("--tasks", default="", help="task ids (default 0..9), or corpus sub-task "
+    ap.add_argument("--tasks", default="", help="task ids (default every study task), or corpus sub-task "
                     "names with --corpus (default all of them)")
     ap.add_argument("--corpus", action="store_true", help="the pretraining corpus's sub-tasks")
     ap.add_argument("--sets", default="sampled,libero",
@@ -61,7 +61,7 @@ def main(argv=None):
         chosen = [n for n in args.tasks.split(",") if n]
         tasks = [sim_tasks.corpus_task_id(t.name) for t in corpus_registry.by_name(chosen)]
     else:
-        tasks = [int(t) for t in (args.tasks or "0,1,2,3,4,5,6,7,8,9").split(",")]
+        tasks = [int(t) for t in args.tasks.split(",") if t] or list(range(len(sim_tasks.TASKS)))
     set_names = [s for s in args.sets.split(",") if s]
     out_path = args.out or os.path.join(os.path.dirname(os.path.abspath(__file__)), "results",
                                         "corpus_experts.json" if args.corpus else "experts.json")

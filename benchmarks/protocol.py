@@ -9,7 +9,7 @@
 With `--resume` the run may be cut into calls (a machine that kills jobs after 10 minutes):
 each call appends its wall time to OUT/protocol_calls.json, also when it is stopped by
 SIGTERM (`timeout`), and the runner reuses every finished step. The table and JSON are written
-by the call that completes both arrangements; their total is the sum of all calls' walls.
+by the call that completes the run's arrangements; their total is the sum of all calls' walls.
 
 Prints a table of every step (demos, corpus, pretrain, progress, each fine-tune, each
 evaluation): wall time, compile time (JAX's compile events), peak device memory, evaluation env

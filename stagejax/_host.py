@@ -1,11 +1,12 @@
 """Host utilities every layer shares, each defined once: atomic file and folder writes,
-duration text, library versions and provenance, the `--devices` check, LIBERO-10's sizes.
+duration text, library versions and provenance, the `--devices` check, LIBERO's init-state
+count, the JSON reader of the input files (`read_json`).
 
 Standard library only (JAX is imported inside the functions that ask it about devices), so
 `config`, the CLI, the report and the CSV reader can import it; it sits below `sim`, and
 everything from `sim` to `experiment` imports it rather than keeping its own copy.
-`NUM_TASKS` / `NUM_INIT_STATES` are defined here only because the modules below
-`task_registry` cannot import it; the registry checks `NUM_TASKS == len(TASKS)` when imported.
+The study's task count is `task_registry.NUM_TASKS` (the records' count); the copy here is
+for the two modules that still read it from `_host` (checked equal by `task_registry`).
 """
 
 from __future__ import annotations
@@ -27,7 +28,9 @@ from typing import Iterator
 import stagejax
 from stagejax.errors import ConfigError
 
-NUM_TASKS = 10  # LIBERO-10, benchmark order: len(task_registry.TASKS), checked at its import
+# Transitional: read by rollout/evaluation.py and experiment/jobs/sources.py only, until they
+# import task_registry.NUM_TASKS (the source); task_registry checks this copy at import.
+NUM_TASKS = 10
 NUM_INIT_STATES = 50  # LIBERO's fixed evaluation init states per task
 
 
@@ -158,6 +161,37 @@ def clean_stale_temps(folder) -> None:
             else:
                 with contextlib.suppress(FileNotFoundError):
                     p.unlink()
+
+
+# ---------------------------------------------------------------------------------------
+# reading: one JSON reader for every input file (checkpoints, demos, LeRobot meta, bundles)
+
+
+_REQUIRED = object()
+
+
+def read_json(path, error_cls: type[Exception], what: str = "", *, default=_REQUIRED,
+              kind: type | None = None):
+    """The JSON value in `path`; every failure is `error_cls` naming the file:
+    missing -> "<path>: missing (<what>)" unless `default` is given (then returned); not
+    UTF-8 or not JSON -> "<path>: not valid JSON (...)"; a folder or an unreadable file ->
+    "<path>: cannot be read (...)"; `kind` (dict, list) given and the value another type ->
+    "<path>: expected a JSON object, got list". The caller names the fields."""
+    path = Path(path)
+    try:
+        value = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        if default is not _REQUIRED:
+            return default
+        raise error_cls(f"{path}: missing" + (f" ({what})" if what else "")) from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise error_cls(f"{path}: not valid JSON ({e})") from None
+    except OSError as e:  # a folder, an unreadable file
+        raise error_cls(f"{path}: cannot be read ({e.strerror or e})") from None
+    if kind is not None and not isinstance(value, kind):
+        expected = {dict: "a JSON object", list: "a JSON array"}.get(kind, kind.__name__)
+        raise error_cls(f"{path}: expected {expected}, got {type(value).__name__}")
+    return value
 
 
 # ---------------------------------------------------------------------------------------

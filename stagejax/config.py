@@ -17,9 +17,9 @@ import json
 from dataclasses import dataclass, field
 
 from stagejax import corpus_registry, interface_registry, recipes
-from stagejax._host import NUM_TASKS
 from stagejax.errors import ConfigError
 from stagejax.recipes import Recipe
+from stagejax.task_registry import NUM_TASKS
 
 # From the interface registry (one record per interface): INTERFACES is the order when this
 # module is imported (a plain tuple: the default of StudyConfig.interfaces). The validation,
@@ -119,10 +119,10 @@ class DataConfig:
     def __post_init__(self):
         if self.corpus not in ("disjoint", "in_domain"):
             raise ConfigError(f"data.corpus {self.corpus!r}: choose disjoint or in_domain")
-        unknown = sorted(set(self.corpus_tasks) - set(corpus_registry.names()))
-        if unknown:
-            raise ConfigError(f"data.corpus_tasks: unknown corpus sub-task(s) {unknown}; "
-                              f"known: {', '.join(corpus_registry.names())}")
+        try:
+            corpus_registry.by_name(self.corpus_tasks)
+        except ConfigError as e:  # the unknown names, the known ones and the closest
+            raise ConfigError(f"data.corpus_tasks: {e}") from None
         lo_hi = self.expert_speed_range
         if len(lo_hi) != 2 or not 0.0 < lo_hi[0] <= lo_hi[1]:
             raise ConfigError(f"data.expert_speed_range {lo_hi!r}: expected two values lo,hi "
@@ -326,7 +326,7 @@ def _paper() -> StudyConfig:
 
 
 def _cpu() -> StudyConfig:
-    """The protocol's shape (3 seeds x 3 interfaces, both arrangements) on 2 tasks, sized so
+    """The protocol's shape (3 seeds x 3 interfaces, every arrangement) on 2 tasks, sized so
     that a 2-core CPU runs `direct` in about 45 minutes and Original learns something.
 
     Not the study's scale (see PRESET_ABOUT): tasks 2 and 5 only, 32x32 cameras, width 64, a

@@ -7,9 +7,10 @@ the frying pan, the wine bottle), and study objects carried to other targets (th
 the yellow and white mug into the caddy's side compartments, the white mug into the
 microwave or beside the plate). Each is a `task_registry.TaskSpec` (layout, goal terms, fine
 stages with what each does in the corpus's words, the expert plan as primitive steps), so a
-new corpus sub-task is one record here; the simulator places them after the study's ten
-tasks (task ids 10, 11, ... in this order, `sim.tasks.ALL_TASKS`), the experts run them in
-their scene and `sim.success` judges them by their own goal terms with LIBERO's predicates.
+new corpus sub-task is one record here; the simulator places them after the study's tasks
+(task ids NUM_TASKS, NUM_TASKS + 1, ... in this order: 10, 11, ...; `sim.tasks.ALL_TASKS`),
+the experts run them in their scene and `sim.success` judges them by their own goal terms
+with LIBERO's predicates.
 
 Each record's fine stages are a pick ("grasp") and its place, then the retract every record
 gets (`TaskSpec.fine_stages`). The retract stays in the corpus although the study's tasks
@@ -27,6 +28,7 @@ JAX-free, like `task_registry`.
 from __future__ import annotations
 
 from stagejax import task_registry
+from stagejax._registry import Registry
 from stagejax.task_registry import Subtask, TaskSpec, as_subgoal, pick_place, step
 
 
@@ -117,27 +119,20 @@ CORPUS_TASKS: tuple[TaskSpec, ...] = (
 # site, and a standing mug's root is 2 mm under (white) or 2 mm over (red) its bottom (the
 # experts reached it in 0 and 4 of 10).
 
-# The sim's default task table: the study's ten (ids 0..9), then these (10, 11, ...).
+_REGISTRY: Registry[TaskSpec] = Registry("corpus sub-task", CORPUS_TASKS)  # refuses a repeated name
+
+# The sim's default task table: the study's tasks (ids 0..NUM_TASKS - 1), then these.
 TASK_TABLE: tuple[TaskSpec, ...] = task_registry.TASKS + CORPUS_TASKS
-
-
-def names() -> tuple[str, ...]:
-    return tuple(t.name for t in CORPUS_TASKS)
+names = _REGISTRY.names
 
 
 def task_id(name: str) -> int:
-    """A corpus record's task id in TASK_TABLE (KeyError naming the known names)."""
-    if name not in names():
-        raise KeyError(f"unknown corpus sub-task {name!r}; known: {', '.join(names())}")
-    return len(task_registry.TASKS) + names().index(name)
+    """A corpus record's task id in TASK_TABLE (ConfigError naming the known names)."""
+    _REGISTRY.get(name)
+    return task_registry.NUM_TASKS + names().index(name)
 
 
 def by_name(wanted) -> tuple[TaskSpec, ...]:
     """The records named in `wanted` (all of them for an empty selection), in registry order;
-    KeyError naming the unknown names and the known ones."""
-    if not wanted:
-        return CORPUS_TASKS
-    unknown = sorted(set(wanted) - set(names()))
-    if unknown:
-        raise KeyError(f"unknown corpus sub-task(s) {unknown}; known: {', '.join(names())}")
-    return tuple(t for t in CORPUS_TASKS if t.name in set(wanted))
+    ConfigError naming the unknown names and the known ones."""
+    return _REGISTRY.select(wanted)

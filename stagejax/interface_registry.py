@@ -4,7 +4,10 @@ An interface is (name, label, colour, aliases) plus the two things it changes in
 inputs: `prompt` ("task": the task text; "task+phrase": the task text, then the active stage
 phrase) and `state` ("none": the ninth state value is 0; "z": it holds the ordinal stage value
 z). Registration order is the interface code (a traced int, so interfaces can be vmapped) and
-the order of tables, CSVs and figures. Adding an interface is one `register(Interface(...))`
+the order of tables, CSVs and figures. One record is the `baseline` (Original: the inputs
+unchanged), the interface the others are measured against and the one the pretraining,
+continuation's start and the matched budget use; code reads its name from `baseline()`,
+never the literal. Adding an interface is one `register(Interface(...))`
 below; `model/interfaces.py` turns `prompt`/`state` into traced inputs, and a new *kind* of
 prompt or state (a value outside PROMPTS/STATES) is the only thing that needs code there.
 
@@ -18,6 +21,7 @@ import dataclasses
 import re
 from types import MappingProxyType
 
+from stagejax._registry import Registry
 from stagejax.errors import ConfigError
 
 PROMPTS = ("task", "task+phrase")  # what the policy reads
@@ -32,6 +36,7 @@ class Interface:
     prompt: str  # one of PROMPTS
     state: str  # one of STATES
     aliases: tuple[str, ...] = ()  # other spellings --interface(s) accepts (lower case)
+    baseline: bool = False  # the study's baseline (one record): `baseline()`
 
     def __post_init__(self):
         if not re.fullmatch(r"[a-z][a-z0-9_]*", self.name):
@@ -45,19 +50,17 @@ class Interface:
         object.__setattr__(self, "aliases", tuple(a.lower() for a in self.aliases))
 
 
-_RECORDS: dict[str, Interface] = {}
+_REGISTRY: Registry[Interface] = Registry("interface", aliases=lambda r: r.aliases)
 _LABELS: dict[str, str] = {}
 LABELS = MappingProxyType(_LABELS)  # live read-only {name: label} (config.INTERFACE_LABELS)
 
 
 def register(record: Interface) -> Interface:
     """Add an interface at the end of the order (its code is the next integer)."""
-    taken = {n: n for n in _RECORDS} | {a: r.name for r in _RECORDS.values() for a in r.aliases}
-    for word in (record.name, *record.aliases):
-        if word in taken:
-            raise ConfigError(f"interface {record.name!r}: {word!r} already names interface "
-                              f"{taken[word]!r}")
-    _RECORDS[record.name] = record
+    if record.baseline and any(r.baseline for r in _REGISTRY.records()):
+        raise ConfigError(f"interface {record.name!r}: the baseline is already "
+                          f"{baseline()!r} (one interface is the baseline)")
+    _REGISTRY.register(record)
     _LABELS[record.name] = record.label
     return record
 
@@ -65,37 +68,32 @@ def register(record: Interface) -> Interface:
 def unregister(name: str) -> None:
     """Remove the last-registered interface (tests add one and take it away again; removing
     any other would renumber the codes after it)."""
-    if not _RECORDS or next(reversed(_RECORDS)) != name:
+    if _REGISTRY.last() != name:
         raise ConfigError(f"unregister({name!r}): only the last-registered interface "
-                          f"({next(reversed(_RECORDS), None)!r}) can be removed")
-    del _RECORDS[name], _LABELS[name]
+                          f"({_REGISTRY.last()!r}) can be removed")
+    _REGISTRY.unregister(name)
+    del _LABELS[name]
 
 
-def records() -> tuple[Interface, ...]:
-    return tuple(_RECORDS.values())
+records = _REGISTRY.records
+names = _REGISTRY.names  # registered names in code order (the study's order)
+get = _REGISTRY.get
+canonical = _REGISTRY.canonical  # the interface a name or alias (any case) denotes, or None
+resolve = _REGISTRY.resolve  # canonical(), or an error naming the choices and the closest
 
 
-def names() -> tuple[str, ...]:
-    """Registered names in code order (the study's order)."""
-    return tuple(_RECORDS)
-
-
-def get(name: str) -> Interface:
-    if name not in _RECORDS:
-        raise ConfigError(f"unknown interface {name!r}; choose from {list(_RECORDS)}")
-    return _RECORDS[name]
-
-
-def canonical(word: str) -> str | None:
-    """The interface a name or alias (any case) denotes, None if none."""
-    w = word.lower()
-    if w in _RECORDS:
-        return w
-    return next((r.name for r in _RECORDS.values() if w in r.aliases), None)
+def baseline() -> str:
+    """The baseline interface: the policy's inputs unchanged (Original), the one every other
+    is compared against, that the source checkpoint is pretrained with, that continuation
+    starts from and that the matched budget trains."""
+    found = [r.name for r in _REGISTRY.records() if r.baseline]
+    if not found:
+        raise ConfigError("no interface is registered as the baseline (Interface(baseline=True))")
+    return found[0]
 
 
 def colors() -> dict[str, str]:
-    return {r.name: r.color for r in _RECORDS.values()}
+    return {r.name: r.color for r in _REGISTRY.records()}
 
 
 def pairs() -> tuple[tuple[str, str], ...]:
@@ -106,7 +104,7 @@ def pairs() -> tuple[tuple[str, str], ...]:
     return tuple((a, b) for j, a in enumerate(order) for b in order[:j])
 
 
-register(Interface("original", "Original", "#4c72b0", prompt="task", state="none"))
+register(Interface("original", "Original", "#4c72b0", prompt="task", state="none", baseline=True))
 register(Interface("taskctx", "TaskCtx", "#dd8452", prompt="task+phrase", state="none",
                    aliases=("task_ctx", "task-ctx")))
 register(Interface("stage_state", "Ordinal Stage-State", "#55a868", prompt="task", state="z",

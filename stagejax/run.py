@@ -26,12 +26,13 @@ from pathlib import Path
 
 from stagejax import config as config_mod
 from stagejax import interface_registry, recipes
-from stagejax._host import NUM_INIT_STATES, NUM_TASKS, folder_lock, select_devices
+from stagejax._host import NUM_INIT_STATES, folder_lock, select_devices
 from stagejax.data import annotations
 from stagejax.data.stages import ANNOTATION_SETS, DEFAULT_ANNOTATION_SET, annotation_set
 from stagejax.errors import ConfigError, StagejaxError, UnknownTaskError
 from stagejax.experiment import arrangements, units, units_merge
 from stagejax.experiment import report as report_mod
+from stagejax.task_registry import NUM_TASKS
 
 
 def commands() -> tuple[str, ...]:
@@ -93,14 +94,7 @@ def parse_interfaces(text: str) -> tuple[str, ...]:
     if not names:
         raise ConfigError("--interfaces is empty")
     known = interface_registry.names()  # names and aliases come from the registry's records
-    out = []
-    for name in names:
-        n = interface_registry.canonical(name)
-        if n is None:
-            close = difflib.get_close_matches(name.lower(), known, n=1)
-            hint = f" Did you mean {close[0]!r}?" if close else ""
-            raise ConfigError(f"unknown interface {name!r}; choose from {list(known)}.{hint}")
-        out.append(n)
+    out = [interface_registry.resolve(name) for name in names]  # unknown: the closest name
     if len(set(out)) != len(out):
         raise ConfigError(f"--interfaces {text!r} repeats an interface")
     # The study's order, whatever order the user typed: tables and CSVs stay comparable.
@@ -110,7 +104,7 @@ def parse_interfaces(text: str) -> tuple[str, ...]:
 def parse_tasks(text: str) -> tuple[int, ...]:
     items = _split(text)
     if not items:
-        raise UnknownTaskError("--tasks is empty; LIBERO-10 task ids are 0..9")
+        raise UnknownTaskError(f"--tasks is empty; LIBERO-10 task ids are 0..{NUM_TASKS - 1}")
     tasks = []
     for item in items:
         try:
@@ -290,7 +284,7 @@ def build_parser() -> argparse.ArgumentParser:
                             help="import the demos from a LeRobot dataset (v2.1 or v3) instead "
                                  "of generating them: stages from its per-frame subtask / stage "
                                  "annotation, LIBERO-10 tasks matched by instruction "
-                                 "(data/lerobot.py; needs the lerobot extra)")
+                                 "(data/lerobot/; needs the lerobot extra)")
 
     for name, text in (
         *((a.name, a.help) for a in arrangements.ARRANGEMENTS.values()),

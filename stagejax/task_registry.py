@@ -24,8 +24,9 @@ The records are declarative (strings and numbers) so that they can sit below eve
 that reads them: a step or condition kind is a name here and code in its interpreter, which
 names the task and the kind when it does not know one. JAX-free and MuJoCo-free on purpose,
 like `interface_registry`: `data.stages` (the CLI, the tokenizer) imports it without loading
-the simulator. `_host.NUM_TASKS` (for the modules below this one) is checked against
-`len(TASKS)` at import.
+the simulator. `NUM_TASKS` (`len(TASKS)`) is the study's task count every layer reads
+(`config`, `sim.tasks`, `data`, the CLI): the task ids are 0..NUM_TASKS - 1, and the corpus's
+sub-tasks follow them in the sim's task table.
 
 Goal terms, with object names (`sim.tasks` turns them into slots):
   ("In", obj, region)          LIBERO In: root-body position inside the region box
@@ -44,7 +45,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, NamedTuple
 
-from stagejax._host import NUM_TASKS
+from stagejax import _host
 
 RETRACT = "Retract arms"  # the last stage of every task in every set
 GOAL_KINDS = {"In": 2, "OnObj": 2, "OnRegion": 2, "Open": 1, "Close": 1, "TurnOn": 1}  # -> args
@@ -283,7 +284,14 @@ SCENES: tuple[SceneSpec, ...] = (  # by layout
     SceneSpec(("white mug", "yellow and white mug", "microwave with its door")),
 )
 
-# the count the JAX-free modules below this one size by
-if len(TASKS) != NUM_TASKS or len(SCENES) != NUM_TASKS:
-    raise RuntimeError(f"task_registry: {len(TASKS)} task records and {len(SCENES)} scenes, "
-                       f"_host.NUM_TASKS is {NUM_TASKS}")
+NUM_TASKS = len(TASKS)  # the study's task count: ids 0..NUM_TASKS - 1 (the corpus's follow)
+
+if any(not 0 <= t.layout < len(SCENES) for t in TASKS):
+    raise RuntimeError(f"task_registry: a task's layout has no SceneSpec ({len(SCENES)} scenes, "
+                       f"layouts {sorted({t.layout for t in TASKS})})")
+# Transitional (issue 33): rollout/evaluation.py and experiment/jobs/sources.py still read
+# _host's copy of the count; it must agree, or they would check ids against another count.
+if _host.NUM_TASKS != NUM_TASKS:
+    raise RuntimeError(f"task_registry: {NUM_TASKS} task records, _host.NUM_TASKS is "
+                       f"{_host.NUM_TASKS}: make the modules that import _host.NUM_TASKS read "
+                       f"task_registry.NUM_TASKS, then delete _host's copy and this check")

@@ -173,10 +173,10 @@ def test_task_text_must_match_the_task_id(tmp_path):
 def test_malformed_json_and_missing_file(tmp_path):
     p = tmp_path / "bad.json"
     p.write_text('{"format": "stagejax-annotations/1", "tasks": [')
-    with pytest.raises(AnnotationError, match="malformed JSON") as e:
+    with pytest.raises(AnnotationError, match="not valid JSON") as e:
         A.load(p)
     assert str(p) in str(e.value)
-    with pytest.raises(AnnotationError, match="not found"):
+    with pytest.raises(AnnotationError, match=r"missing \(the annotation file\)"):
         A.load(tmp_path / "nope.json")
 
 

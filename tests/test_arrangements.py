@@ -3,12 +3,12 @@ and help, the artifact specs and keys, the cells and the runner's choice of wher
 starts derive from it. A test-only fifth arrangement (Original continued from the matched
 checkpoint) is registered for a test and removed afterwards."""
 
-import contextlib
 import os
 from pathlib import Path
 
 import pytest
 
+from conftest import registered
 from stagejax import config as C
 from stagejax import run
 from stagejax.errors import ConfigError
@@ -22,15 +22,6 @@ FIFTH = Arrangement("after_matched", "After-matched arrangement: continue each s
                     "Original checkpoint for the continuation steps, then evaluate.",
                     ("continuation_steps",), init=("matched", "original"),
                     interfaces=("original",), title="Original after the matched budget")
-
-
-@contextlib.contextmanager
-def registered(record):
-    arrangements.register(record)
-    try:
-        yield record
-    finally:
-        arrangements.unregister(record.name)
 
 
 def test_the_study_arrangements_in_order():
@@ -62,7 +53,7 @@ def test_fifth_arrangement_reaches_the_cli(tmp_path, monkeypatch):
     monkeypatch.setattr(Runner, "run_arrangement",
                         lambda self, name: ran.append((name, self.cfg.train.seeds)))
     monkeypatch.setenv("STAGEJAX_JAX_CACHE", "off")
-    with registered(FIFTH):
+    with registered(arrangements, FIFTH):
         assert run.commands().index(FIFTH.name) == run.commands().index("matched") + 1
         sub = run.build_parser()._subparsers._group_actions[0].choices[FIFTH.name]
         assert "matched Original checkpoint" in sub.format_help()
@@ -76,7 +67,7 @@ def test_fifth_arrangement_reaches_the_cli(tmp_path, monkeypatch):
 
 
 def test_fifth_arrangement_reaches_the_artifact_specs_and_keys():
-    with registered(FIFTH):
+    with registered(arrangements, FIFTH):
         assert art.SPECS[FIFTH.name] == {"model": None, "recipe": "finetune",
                                          "train": ["log_every", "continuation_steps"]}
         assert FIFTH.name in list(art.SPECS)
@@ -105,7 +96,7 @@ def test_fifth_arrangement_starts_from_its_init_checkpoint(tmp_path, monkeypatch
     monkeypatch.setattr(jobs, "train_finetune", lambda src, init, tmp, **kw: calls.append(
         (Path(init).relative_to(tmp_path).as_posix(), kw["interface"], kw["steps"], kw["seed"]))
         or {})
-    with registered(FIFTH):
+    with registered(arrangements, FIFTH):
         r = Runner(SMOKE, RunOptions(out=tmp_path), stream=open(os.devnull, "w"))
         folder, _ = r.finetune(FIFTH.name, 202, "original")
         assert folder == tmp_path / FIFTH.name / "202" / "original" / "ckpt"

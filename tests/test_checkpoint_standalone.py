@@ -97,7 +97,11 @@ def test_folder_layout_keeps_the_optimizer_state_apart(saved):
 def test_load_pretrained_rebuilds_the_policy_from_a_copied_folder(saved, tmp_path):
     folder, params = saved
     copy = _copy(folder, tmp_path)
-    shutil.rmtree(copy / "training_state")  # not needed to run the policy
+    # not needed to run the policy: damaged, the key is unknown; gone, the same
+    (copy / "training_state" / "state.json").write_text('{"step": 7, "key": [')
+    assert checkpoint.read_meta(copy)["key"] is None
+    shutil.rmtree(copy / "training_state")
+    assert checkpoint.read_meta(copy)["key"] is None
     b = checkpoint.load_pretrained(copy)
     assert b.model == SMOKE.model and b.config.camera == SMOKE.camera and b.step == 7
     assert b.phase == "finetune" and b.interface.name == "taskctx" and b.interface.k_max == 6

@@ -55,7 +55,6 @@ def test_rows_have_the_studys_columns_in_order(tmp_path):
 def test_goal_term_names_are_libero_bddl_goals():
     """Every task's names, in order, are the clauses of its BDDL `:goal` (the kit's text)."""
     import re
-    from pathlib import Path
 
     from kit import kit_file
 

@@ -9,7 +9,6 @@ run is the slow test at the end.
 import dataclasses
 import json
 import os
-import time
 import types
 from typing import NamedTuple
 
@@ -166,6 +165,26 @@ def test_files_follow_the_contract(generated):
     while cap.read()[0]:
         frames += 1
     assert frames == n[0]  # the first demo, every frame
+
+
+def test_a_damaged_manifest_is_started_over(generated, tmp_path):
+    """An unfinished build whose manifest.json is damaged makes its tasks again (the demos
+    are deterministic: the same bytes), saying so, rather than stopping."""
+    import shutil
+
+    cfg, out, _, _ = generated
+    again = tmp_path / "again"
+    shutil.copytree(out, again)
+    (again / "manifest.json").write_text('{"config_hash": ')
+    (again / "task5.npz").unlink()
+    logs = []
+    demos.generate_demos(cfg, again, tasks=[5], recorder=_recorder(cfg), log=logs.append,
+                         videos=False)
+    assert any("manifest.json: not valid JSON" in line and "starting the manifest over" in line
+               for line in logs), logs
+    assert (again / "task5.npz").read_bytes() == (out / "task5.npz").read_bytes()
+    assert json.loads((again / "manifest.json").read_text())["config_hash"] == \
+        demos.demo_config_hash(cfg)
 
 
 def test_failures_are_discarded_and_counted(generated):

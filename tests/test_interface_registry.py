@@ -2,7 +2,6 @@
 from it (config, model inputs, report, figures, CLI). A test-only fourth interface, TaskCtx's
 text together with Stage-State's z, is registered for a test and removed afterwards."""
 
-import contextlib
 import csv
 import dataclasses
 import json
@@ -15,6 +14,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from conftest import registered
 from stagejax import config as C
 from stagejax import interface_registry as registry
 from stagejax.data.stages import K_MAX, NUM_STAGES, STAGE_PHRASES
@@ -22,15 +22,6 @@ from stagejax.errors import ConfigError, InputError
 
 BOTH = registry.Interface("taskctx_stage_state", "TaskCtx + Stage-State", "#c44e52",
                           prompt="task+phrase", state="z", aliases=("both",))
-
-
-@contextlib.contextmanager
-def registered(record):
-    registry.register(record)
-    try:
-        yield record
-    finally:
-        registry.unregister(record.name)
 
 
 def _paper_z(k):  # z_t = 2 (k_t - 1) / (K_max - 1) - 1, K_max = 6, clipped
@@ -64,7 +55,7 @@ def test_bad_records_are_clear_errors():
     with pytest.raises(ConfigError, match="'ordinal' already names interface 'stage_state'"):
         registry.register(registry.Interface("x", "X", "k", prompt="task", state="none",
                                              aliases=("Ordinal",)))
-    with pytest.raises(ConfigError, match="'taskctx' already names"):
+    with pytest.raises(ConfigError, match="interface 'taskctx' is already registered"):
         registry.register(dataclasses.replace(BOTH, name="taskctx"))
     with pytest.raises(ConfigError, match="only the last-registered"):
         registry.unregister("original")
@@ -86,7 +77,7 @@ def test_fourth_interface_policy_inputs():
     tasks = np.array([0, 3, 9, 5, 7, 2], np.int32)
     ks = np.array([1, 2, NUM_STAGES[9], 1, NUM_STAGES[7], 2], np.int32)
     state = np.random.default_rng(0).uniform(-1, 1, (6, 8)).astype(np.float32)
-    with registered(BOTH):
+    with registered(registry, BOTH):
         assert interfaces.interface_code("taskctx_stage_state") == 3
         # one batch mixing all four codes, as a vmapped training batch does
         codes = jnp.asarray([3, 3, 3, 0, 1, 2], jnp.int32)
@@ -117,7 +108,7 @@ def test_a_record_registered_after_import_reaches_config_cells_and_csv():
     smoke = C.get_preset("smoke")
     with pytest.raises(ConfigError, match="unknown interface"):
         dataclasses.replace(smoke, interfaces=(*C.INTERFACES, BOTH.name))
-    with registered(BOTH):
+    with registered(registry, BOTH):
         assert C.INTERFACES == ("original", "taskctx", "stage_state")  # taken at import
         cfg = dataclasses.replace(smoke, interfaces=(*C.INTERFACES, BOTH.name))
         assert groups.cells(cfg, "direct")[-1] == (cfg.train.seeds[-1], BOTH.name)
@@ -134,7 +125,7 @@ def test_a_record_registered_after_import_reaches_config_cells_and_csv():
 def test_fourth_interface_cli():
     from stagejax import run
 
-    with registered(BOTH):
+    with registered(registry, BOTH):
         assert run.parse_interfaces("Both,original") == ("original", "taskctx_stage_state")
         assert run.parse_interfaces("taskctx_stage_state,ordinal") == (
             "stage_state", "taskctx_stage_state")
@@ -200,7 +191,7 @@ def test_fourth_interface_report(tmp_path):
     from stagejax.experiment import report
     from stagejax.rollout.csv import write_rows
 
-    with registered(BOTH):
+    with registered(registry, BOTH):
         d = tmp_path / "direct"
         write_rows(d / "episodes.csv", _rows("direct"))
         written = report.build(d, resamples=200, plots=True)
@@ -251,7 +242,7 @@ def test_fourth_interface_through_the_smoke_protocol(tmp_path):
     # the report of that run, in this process, with the record registered here
     from stagejax.experiment import report
 
-    with registered(BOTH):
+    with registered(registry, BOTH):
         report.build(out / "direct", resamples=200, plots=False)
         table = list(csv.DictReader((out / "direct" / "table.csv").open()))
         assert [r["interface"] for r in table] == [*C.INTERFACES, BOTH.name]

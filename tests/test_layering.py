@@ -24,7 +24,7 @@ MAX_LOCAL_IMPORTS = 30
 
 # the layer of each top-level name under stagejax/ (lower may not import higher)
 LAYERS = {
-    "errors": 0, "_host": 0, "_optional": 0,
+    "errors": 0, "_host": 0, "_optional": 0, "_registry": 0,
     "config": 1, "interface_registry": 1, "task_registry": 1, "corpus_registry": 1, "recipes": 1,
     "sim": 2, "data": 3, "model": 4, "rollout": 5, "experiment": 6,
     "run": 7, "__main__": 7, "__init__": 7,

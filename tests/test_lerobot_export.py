@@ -434,11 +434,12 @@ def _assert_same_demos(cfg, demos_dir, imported):
         assert [d.stages for d in a1.task(t).demos] == [d.stages for d in a0.task(t).demos]
 
 
-def test_import_reads_the_older_v3_layout(run, tmp_path):
-    """What this project wrote before: per-frame `subtask_index` into meta/subtasks.parquet
-    (LeRobot <= 0.5's subtasks), no language columns."""
-    cfg, demos_dir, out = run
-    old = _copy(out["lerobot-v3"], tmp_path / "old")
+def _older_v3(run, dst, index=lambda i: i):
+    """The v3 export in the layout this project wrote before: per-frame `subtask_index` into
+    meta/subtasks.parquet (LeRobot <= 0.5's subtasks), no language columns; `index` maps a
+    row's number to the subtask_index written for it (to damage one)."""
+    _, demos_dir, out = run
+    old = _copy(out["lerobot-v3"], dst)
     phrases = sorted({p for t in A.load(demos_dir / "annotations.json").tasks for p in t.phrases})
 
     def to_old(table):
@@ -448,10 +449,59 @@ def test_import_reads_the_older_v3_layout(run, tmp_path):
         return table.append_column("subtask_index", pa.array([phrases.index(p) for p in active], pa.int64()))
 
     _rewrite_v3_data(old, to_old)
-    pq.write_table(pa.table({"subtask_index": pa.array(range(len(phrases)), pa.int64()),
+    pq.write_table(pa.table({"subtask_index": pa.array([index(i) for i in range(len(phrases))],
+                                                       pa.int64()),
                              "subtask": phrases}), old / "meta/subtasks.parquet")
+    return old
+
+
+def test_import_reads_the_older_v3_layout(run, tmp_path):
+    cfg, demos_dir, _ = run
+    old = _older_v3(run, tmp_path / "old")
     lerobot.import_lerobot(old, tmp_path / "demos", cfg, log=lambda m: None)
     _assert_same_demos(cfg, demos_dir, tmp_path / "demos")
+
+
+def test_an_index_past_the_rows_is_an_error_naming_the_file(run, tmp_path):
+    """A flipped byte in an index column can make it 2**56: the reader must say which file is
+    damaged, not build a list that long (2**62 here: the old reader's MemoryError comes at
+    once, before any allocation)."""
+    cfg, _, out = run
+    old = _older_v3(run, tmp_path / "old", index=lambda i: 2**62 if i == 1 else i)
+    with pytest.raises(InputError, match=r"subtasks\.parquet: subtask_index 4611686018427387904 "
+                                         r"does not number one of its \d+ rows"):
+        lerobot.import_lerobot(old, tmp_path / "demos", cfg, log=lambda m: None)
+    v21 = _copy(out["lerobot-v2.1"], tmp_path / "v21")  # the same rule for tasks.jsonl
+    path = v21 / "meta/tasks.jsonl"
+    rows = [json.loads(line) for line in path.read_text().splitlines()]
+    rows[0]["task_index"] = 10**15
+    path.write_text("".join(json.dumps(r) + "\n" for r in rows))
+    with pytest.raises(InputError, match=r"tasks\.jsonl: task_index 1000000000000000 does not"):
+        lerobot.import_lerobot(v21, tmp_path / "demos21", cfg, log=lambda m: None)
+
+
+def test_every_flipped_byte_of_an_index_table_is_its_rows_or_an_error_naming_it(run, tmp_path):
+    """tests/test_fuzz_inputs.py flips random bytes; here each byte of meta/tasks.parquet in
+    turn (pyarrow's own errors, bad UTF-8 in a name or a value, a bad index): the rows, or an
+    InputError naming the file, never another exception."""
+    from stagejax.data.lerobot.reader import _read_index_table
+
+    _, _, out = run
+    raw = (out["lerobot-v3"] / "meta/tasks.parquet").read_bytes()
+    path = tmp_path / "tasks.parquet"
+    kinds = set()
+    for i in range(len(raw)):
+        flipped = bytearray(raw)
+        flipped[i] ^= 1
+        path.write_bytes(bytes(flipped))
+        try:
+            rows = _read_index_table(path, "task", "task_index")
+            assert len(rows) == len(TASKS)
+            kinds.add("rows")
+        except InputError as e:
+            assert str(path) in str(e)
+            kinds.add(str(e).split(": ")[1].split(" (")[0])
+    assert {"rows", "cannot read"} <= kinds and any("does not number" in k for k in kinds), kinds
 
 
 def test_stage_order_survives_without_stagejax_json(run, tmp_path):

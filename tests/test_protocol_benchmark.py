@@ -4,7 +4,6 @@ and the call that finishes sums every call (the runner is faked: this tests the 
 import json
 import os
 import signal
-import sys
 import time
 from pathlib import Path
 

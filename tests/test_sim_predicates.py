@@ -2,7 +2,6 @@
 Thresholds are LIBERO's (shared/libero10/README.md), restated here as independent facts."""
 
 import jax.numpy as jnp
-import numpy as np
 import pytest
 
 from stagejax.sim import env as E

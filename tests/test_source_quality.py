@@ -211,7 +211,7 @@ def _write(path, data):
 
 
 @pytest.mark.parametrize("damage, words", [
-    (lambda d: "not json{", "not JSON"),
+    (lambda d: "not json{", "not valid JSON"),
     (lambda d: {**d, "format": "stagejax-source-quality/2"}, "field 'format'.*older code"),
     (lambda d: {k: v for k, v in d.items() if k != "results"}, "missing field 'results'"),
     (lambda d: d["results"]["taskctx"].pop("per_task") and d, "results.taskctx.per_task"),

@@ -13,6 +13,7 @@ The sim keeps one scene row per LIBERO scene: the variant adds no row, only its 
 
 import dataclasses
 import json
+import os
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -21,7 +22,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from stagejax import _host, task_registry
+from stagejax import task_registry
 from stagejax.data import stages
 from stagejax.errors import UnknownTaskError
 from stagejax.rollout import oracle
@@ -46,7 +47,8 @@ ELEVEN = (*sim_tasks.TASKS, sim_tasks.place_task(VARIANT, 10))
 
 def test_the_registry_is_libero10_in_benchmark_order_and_sizes_every_table():
     libero = json.loads(LIBERO.read_text())["tasks"]
-    assert len(task_registry.TASKS) == _host.NUM_TASKS == len(libero) == 10
+    assert len(task_registry.TASKS) == task_registry.NUM_TASKS == sim_tasks.NUM_TASKS \
+        == len(libero) == 10
     assert [t.language for t in task_registry.TASKS] == [t["language"] for t in libero]
     assert [t.spec for t in sim_tasks.TASKS] == list(task_registry.TASKS)
     for name, aset in stages.ANNOTATION_SETS.items():
@@ -57,6 +59,68 @@ def test_the_registry_is_libero10_in_benchmark_order_and_sizes_every_table():
 
     for t in task_registry.TASKS:
         assert len(t.fine_stages) == sum(STEPS[s.kind].stages for s in t.plan) + 1, t.language
+
+
+_ELEVENTH_RECORD = """
+TASKS = (*TASKS, TaskSpec(
+    "put the moka pot on the stove", layout=2,
+    goal=(("OnRegion", "moka_pot_1", "stove_cook"),),
+    fine=(Stage("Pick up the moka pot", (("held", "moka_pot_1"),)),
+          Stage("Place the moka pot on the stove", (("goal", 0), ("released", "moka_pot_1")))),
+    subgoal=(Stage("Place the moka pot on the stove", (("goal", 0), ("released", "moka_pot_1")),
+                   (1, 2)),),
+    plan=(step("onto_stove", "moka_pot_1", clear=0.12, xy_noise=0.02),),
+    name="KITCHEN_SCENE3_put_the_moka_pot_on_the_stove"))
+"""
+_ELEVEN_CHECKS = """
+from stagejax import config, run, task_registry
+from stagejax.data import stages
+from stagejax.rollout import evaluation
+from stagejax.sim import tasks as sim_tasks
+
+assert task_registry.NUM_TASKS == len(sim_tasks.TASKS) == 11
+assert config.DataConfig().tasks == config.RolloutConfig().tasks == tuple(range(11))
+assert run.parse_tasks("10") == (10,) and evaluation._check_task(10) == 10
+assert all(len(s.phrases) == 11 for s in stages.ANNOTATION_SETS.values())
+print("eleven")
+"""
+
+
+def _run_with_eleven(root: Path, host_copy: bool):
+    """The package copied under `root` with one record appended to task_registry.TASKS (and,
+    with `host_copy`, `_host`'s transitional copy of the count edited to match); the checks
+    run there in a fresh interpreter."""
+    import shutil
+    import subprocess
+    import sys
+
+    pkg = Path(task_registry.__file__).parent
+    shutil.copytree(pkg, root / "stagejax", ignore=shutil.ignore_patterns("__pycache__"))
+    reg = root / "stagejax" / "task_registry.py"
+    count = "\nNUM_TASKS = len(TASKS)"
+    assert reg.read_text().count(count) == 1
+    reg.write_text(reg.read_text().replace(count, _ELEVENTH_RECORD + count))
+    host = root / "stagejax" / "_host.py"
+    if host_copy and "\nNUM_TASKS = 10\n" in host.read_text():
+        host.write_text(host.read_text().replace("\nNUM_TASKS = 10\n", "\nNUM_TASKS = 11\n"))
+    return subprocess.run([sys.executable, "-c", _ELEVEN_CHECKS], cwd=root, text=True,
+                          capture_output=True, timeout=300,
+                          env={**os.environ, "PYTHONPATH": str(root), "JAX_PLATFORMS": "cpu"})
+
+
+def test_an_eleventh_record_in_the_registry_needs_nothing_else(tmp_path):
+    """Issue 33: the task count is the registry's alone. Every layer's count follows one
+    appended record (config's tasks, the CLI's and the evaluation's checks, the annotation
+    sets) once `_host`'s copy agrees; with only the record, the one thing left is that copy,
+    which task_registry refuses to let disagree (so a missed reader cannot shrink the study)."""
+    done = _run_with_eleven(tmp_path / "both", host_copy=True)
+    assert done.returncode == 0 and "eleven" in done.stdout, done.stderr[-2000:]
+    alone = _run_with_eleven(tmp_path / "alone", host_copy=False)
+    if alone.returncode != 0 and "11 task records, _host.NUM_TASKS is 10" in alone.stderr:
+        pytest.xfail("rollout/evaluation.py and experiment/jobs/sources.py still read "
+                     "_host.NUM_TASKS (their rewrite, issue 33 items 2 and 4, moves them to "
+                     "task_registry.NUM_TASKS; then _host's copy and this xfail go)")
+    assert alone.returncode == 0 and "eleven" in alone.stdout, alone.stderr[-2000:]
 
 
 def test_the_variant_is_placed_in_task_2s_scene():
@@ -228,7 +292,6 @@ def test_one_expert_episode_of_the_variant_puts_the_pot_on_the_stove(scene):
     from stagejax import sim
     from stagejax.config import get_preset
     from stagejax.data import experts as X
-    from stagejax.data.experts import plans as P
 
     from test_oracle_pointer import _oracle_walk
 

@@ -31,7 +31,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 from stagejax import task_registry
-from stagejax._host import NUM_TASKS, atomic_write_text
+from stagejax._host import atomic_write_text, read_json
 from stagejax.data.stages import K_MAX, AnnotationSet, annotation_set
 from stagejax.errors import AnnotationError
 
@@ -214,15 +214,7 @@ def save(path: str | os.PathLike, ann: Annotations) -> None:
 def load(path: str | os.PathLike, k_max: int = K_MAX) -> Annotations:
     """Read and validate an annotation file; raises AnnotationError naming what is wrong."""
     path = os.fspath(path)
-    try:
-        with open(path) as f:
-            raw = json.load(f)
-    except FileNotFoundError:
-        raise AnnotationError(f"{path}: annotation file not found") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise AnnotationError(f"{path}: malformed JSON ({e})") from None
-    except OSError as e:  # a folder, an unreadable file
-        raise AnnotationError(f"{path}: cannot read the annotation file ({e.strerror})") from None
+    raw = read_json(path, AnnotationError, "the annotation file")
     return validate_dict(raw, path, k_max=k_max)
 
 
@@ -279,8 +271,9 @@ def validate_dict(raw, path: str, k_max: int = K_MAX) -> Annotations:
     for ti, t in enumerate(tasks_raw):
         where = f"tasks[{ti}]: "
         task_id = need(t, "task_id", int, where)
-        if not 0 <= task_id < NUM_TASKS:
-            fail(where, "task_id", f"unknown task id {task_id}; LIBERO-10 ids are 0..{NUM_TASKS - 1}")
+        if not 0 <= task_id < task_registry.NUM_TASKS:
+            fail(where, "task_id", f"unknown task id {task_id}; LIBERO-10 ids are "
+                 f"0..{task_registry.NUM_TASKS - 1}")
         if task_id in seen_tasks:
             fail(where, "task_id", f"task {task_id} appears twice")
         seen_tasks.add(task_id)

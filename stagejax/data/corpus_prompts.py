@@ -6,9 +6,9 @@ says what it does (`task_registry.Stage.does`, a `Subtask`: kind, object, place)
 kind has several templates that word it. The default `disjoint` corpus (issue 31) holds the
 `corpus_registry` sub-tasks, worded by `TEMPLATES`; the `in_domain` corpus (the study's own
 demos cut into stages, before issue 31) is worded by `IN_DOMAIN_TEMPLATES` (its fixture
-kinds included). Which set words a task follows from the task: the study's ids 0..9 are the
-in_domain corpus's, the corpus records' 10, 11, ... (`corpus_registry.TASK_TABLE`) the
-disjoint one's.
+kinds included). Which set words a task follows from the task: the study's ids 0..NUM_TASKS - 1 are the
+in_domain corpus's, the corpus records' NUM_TASKS, NUM_TASKS + 1, ...
+(`corpus_registry.TASK_TABLE`) the disjoint one's.
 
 The frozen stub stands for a VLM that knows every word at every position, so the templates
 use the study's words in other sentences, and most prompts carry a context clause naming
@@ -151,8 +151,8 @@ def corpus_task_ids(data_cfg) -> tuple[int, ...]:
         raise ConfigError(f"data.corpus={data_cfg.corpus!r}: choose one of {', '.join(CORPORA)}")
     try:
         chosen = corpus_registry.by_name(data_cfg.corpus_tasks)
-    except KeyError as e:
-        raise ConfigError(f"data.corpus_tasks: {e.args[0]}") from None
+    except ConfigError as e:
+        raise ConfigError(f"data.corpus_tasks: {e}") from None
     return tuple(corpus_registry.task_id(t.name) for t in chosen)
 
 
@@ -335,7 +335,7 @@ def episode_prompts(corpus_seed: int, task_id: int, demos, stages) -> list[str]:
 
 
 def study_prompts(tasks=None, sets=None) -> tuple[str, ...]:
-    """The prompts the study's models read for `tasks` (default all ten), under the annotation
+    """The prompts the study's models read for `tasks` (default every study task), under the annotation
     sets named in `sets` (default every set): the instructions, and the TaskCtx / progress
     prompts (instruction + stage phrase)."""
     tasks = range(len(task_registry.TASKS)) if tasks is None else tasks
@@ -350,7 +350,7 @@ def study_prompts(tasks=None, sets=None) -> tuple[str, ...]:
 
 def study_quotes() -> tuple[str, ...]:
     """What no disjoint prompt may quote: every instruction, every stage phrase of every
-    annotation set, and every TaskCtx / progress prompt built from them (all ten tasks)."""
+    annotation set, and every TaskCtx / progress prompt built from them (every study task)."""
     phrases = {p for s in ANNOTATION_SETS.values() for task in s.phrases for p in task}
     return tuple(sorted({t.language for t in task_registry.TASKS} | phrases | set(study_prompts())))
 

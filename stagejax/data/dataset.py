@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from stagejax._host import atomic_write_text
+from stagejax._host import atomic_write_text, read_json
 from stagejax.data import annotations as ann_lib
 from stagejax.data.stages import K_MAX
 from stagejax.errors import AnnotationError, InputError
@@ -100,12 +100,7 @@ class NormStats:
     @staticmethod
     def load(path: str | os.PathLike) -> "NormStats":
         path = os.fspath(path)
-        try:
-            with open(path) as f:
-                d = json.load(f)
-        except (OSError, json.JSONDecodeError, UnicodeDecodeError) as e:
-            raise InputError(f"{path}: cannot read norm stats ({e})") from None
-        return NormStats.from_dict(d, path)
+        return NormStats.from_dict(read_json(path, InputError, "the norm stats"), path)
 
     def normalize_state(self, x):
         return _norm(x, self.state_min, self.state_max)

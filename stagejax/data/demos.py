@@ -37,16 +37,17 @@ import numpy as np
 from stagejax import config as config_mod
 from stagejax import corpus_registry
 from stagejax import sim as sim_lib
-from stagejax._host import NUM_TASKS, atomic_writer, fmt_seconds, library_versions
+from stagejax._host import atomic_writer, fmt_seconds, library_versions, read_json
 from stagejax._optional import available
 from stagejax.data import annotations as ann_lib
 from stagejax.data import experts as experts_lib
 from stagejax.data.dataset import NormStats, atomic_write_data_json
 # the experts' one control-step body, shared with `experts.rollout_fn`
 from stagejax.data.experts.rollout import expert_params, expert_start, expert_step
-from stagejax.data.stages import ANNOTATION_SETS, NUM_STAGES, STAGE_PHRASES, annotation_set
-from stagejax.errors import ConfigError, StagejaxError
+from stagejax.data.stages import ANNOTATION_SETS, STAGE_PHRASES, annotation_set
+from stagejax.errors import ConfigError, InputError, StagejaxError
 from stagejax.sim import video as sim_video
+from stagejax.task_registry import NUM_TASKS
 
 CHUNK = 32  # control steps per compiled scan; the host checks for completion between chunks
 # /2: LIBERO's region boxes (site rotation) and its success rule for keeping a demo
@@ -190,7 +191,7 @@ def episode_outcomes(done: np.ndarray, success: np.ndarray, max_steps: int):
 def stage_sequence_ok(stage: np.ndarray, task_id: int) -> bool:
     """Each of the task's fine stages appears, as one contiguous run, and, for a study task,
     so does every stage of every annotation set (checked for all sets, so which demos are
-    kept never depends on the set selected). A corpus sub-task (id >= 10,
+    kept never depends on the set selected). A corpus sub-task (id >= NUM_TASKS,
     `corpus_registry.TASK_TABLE`) has fine stages only."""
     study = 0 <= task_id < NUM_TASKS
     labels = (STAGE_PHRASES[task_id] if study else
@@ -376,14 +377,6 @@ def task_arrays(run: TaskRun) -> dict[str, np.ndarray]:
     )
 
 
-def _read_json(path, default):
-    try:
-        with open(path) as f:
-            return json.load(f)
-    except (FileNotFoundError, json.JSONDecodeError):
-        return default
-
-
 def task_language(task_id: int, sim=None) -> str:
     return (sim_lib if sim is None else sim).TASKS[task_id].language
 
@@ -412,7 +405,8 @@ def print_table(summary: list[dict], log=print) -> None:
 
 def generate_demos(cfg, demos_dir, tasks=None, log=print, recorder: Recorder | None = None,
                    videos: bool = True) -> list[dict]:
-    """Generate, store and summarise the demos of `tasks` (default all ten) in `demos_dir`."""
+    """Generate, store and summarise the demos of `tasks` (default every study task) in
+    `demos_dir`."""
     demos_dir = os.fspath(demos_dir)
     annotation_set(cfg.data.annotations)  # an unknown set fails before any demo is recorded
     os.makedirs(demos_dir, exist_ok=True)
@@ -422,7 +416,11 @@ def generate_demos(cfg, demos_dir, tasks=None, log=print, recorder: Recorder | N
                           f"data.demos_generated={cfg.data.demos_generated}")
     chash = demo_config_hash(cfg)
     man_path = os.path.join(demos_dir, "manifest.json")
-    manifest = _read_json(man_path, None)
+    try:
+        manifest = read_json(man_path, InputError, default=None, kind=dict)
+    except InputError as e:  # as before: an unfinished build's damaged record is started over
+        log(f"[demos] {e}; starting the manifest over")  # (the demos are deterministic)
+        manifest = None
     if manifest is not None and manifest.get("config_hash") != chash:
         raise ConfigError(f"{man_path} was made by another config (hash {manifest.get('config_hash')}, "
                           f"this one {chash}); use another --out or delete the folder")

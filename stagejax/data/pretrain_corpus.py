@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import jax
 import numpy as np
 
+from stagejax._host import read_json
 from stagejax.data import annotations as ann_lib
 from stagejax.data import demos as demos_lib
 from stagejax.data.corpus_prompts import (  # noqa: F401 (the prompts' API, re-exported)
@@ -141,15 +142,9 @@ def build_corpus(cfg, corpus_dir, tasks=None, log=print, recorder=None) -> dict:
 def load_corpus(corpus_dir, norm_stats: NormStats | None = None, horizon: int = 16,
                 device_put: bool = True) -> Corpus:
     """The corpus as a device Dataset; norm stats computed over it unless given."""
-    import json
-
     corpus_dir = os.fspath(corpus_dir)
     path = os.path.join(corpus_dir, "corpus.json")
-    try:
-        with open(path) as f:
-            meta = json.load(f)
-    except (OSError, json.JSONDecodeError) as e:
-        raise InputError(f"{path}: cannot read corpus index ({e})") from None
+    meta = read_json(path, InputError, "the corpus index", kind=dict)
     if meta.get("format") != FORMAT:
         raise InputError(f"{path}: field 'format' is {meta.get('format')!r}, expected {FORMAT!r} "
                          f"(an older corpus: delete {corpus_dir} to rebuild it)")

@@ -15,9 +15,9 @@ from __future__ import annotations
 
 import dataclasses
 import re
-from types import MappingProxyType
 
 from stagejax import interface_registry
+from stagejax._registry import Registry
 from stagejax.config import StudyConfig, TrainConfig
 from stagejax.errors import ConfigError
 
@@ -48,7 +48,7 @@ class Arrangement:
         if self.report_section not in REPORT_SECTIONS:
             raise ConfigError(f"arrangement {self.name!r}: report_section "
                               f"{self.report_section!r} is not one of {list(REPORT_SECTIONS)}")
-        if self.init is not None and (len(self.init) != 2 or self.init[0] not in _RECORDS):
+        if self.init is not None and (len(self.init) != 2 or self.init[0] not in _REGISTRY):
             raise ConfigError(f"arrangement {self.name!r}: init {self.init!r} must be SOURCE "
                               f"or (a registered arrangement, an interface)")
 
@@ -60,52 +60,42 @@ class Arrangement:
         return [i for i in interface_registry.names() if i in cfg.interfaces and i in wanted]
 
 
-_RECORDS: dict[str, Arrangement] = {}
-ARRANGEMENTS = MappingProxyType(_RECORDS)  # live read-only {name: record}, in order
-
-
-def register(record: Arrangement) -> Arrangement:
-    """Add an arrangement at the end of the order."""
-    if record.name in _RECORDS:
-        raise ConfigError(f"arrangement {record.name!r} is already registered")
-    _RECORDS[record.name] = record
-    return record
+_REGISTRY: Registry[Arrangement] = Registry("arrangement")
+ARRANGEMENTS = _REGISTRY.mapping  # live read-only {name: record}, in order
+register = _REGISTRY.register  # add an arrangement at the end of the order
+names = _REGISTRY.names
+get = _REGISTRY.get
 
 
 def unregister(name: str) -> None:
     """Remove an arrangement that no other one starts from."""
-    users = [a.name for a in _RECORDS.values() if a.init and a.init[0] == name]
-    if name not in _RECORDS or users:
-        raise ConfigError(f"unregister({name!r}): not registered, or {users} start from it")
-    del _RECORDS[name]
+    users = [a.name for a in _REGISTRY.records() if a.init and a.init[0] == name]
+    if users:
+        raise ConfigError(f"unregister({name!r}): {users} start from it")
+    _REGISTRY.unregister(name)
 
 
-def names() -> tuple[str, ...]:
-    return tuple(_RECORDS)
-
-
-def get(name: str) -> Arrangement:
-    if name not in _RECORDS:
-        raise ConfigError(f"unknown arrangement {name!r}; choose from {list(_RECORDS)}")
-    return _RECORDS[name]
-
+# The study's baseline interface (interface_registry.baseline(): Original), which
+# continuation starts from and the matched budget trains alone.
+_BASELINE = interface_registry.baseline()
+_BASELINE_LABEL = interface_registry.get(_BASELINE).label
 
 register(Arrangement(
     "direct", "Direct arrangement: fine-tune every (seed, interface) from the source "
               "checkpoint, then evaluate.",
     ("direct_steps",), title="Direct fine-tuning", report_section="study"))
 register(Arrangement(
-    "continuation", "Continuation arrangement: continue each seed's Original direct "
+    "continuation", f"Continuation arrangement: continue each seed's {_BASELINE_LABEL} direct "
                     "checkpoint with every interface, then evaluate.",
-    ("continuation_steps",), init=("direct", "original"), title="Baseline-first continuation",
+    ("continuation_steps",), init=("direct", _BASELINE), title="Baseline-first continuation",
     report_section="study"))
 # The matched budget: Original alone for direct + continuation steps from the source, so that
 # "more steps" and "stage information" separate. train.train draws step t's batch with
 # fold_in(seed, t), so its first direct_steps batches are direct Original's; its cosine
 # schedule spans the whole budget (a direct run of that length, not a restart).
 register(Arrangement(
-    "matched", "Matched-budget arrangement: fine-tune Original alone from the source "
+    "matched", f"Matched-budget arrangement: fine-tune {_BASELINE_LABEL} alone from the source "
                "checkpoint for direct + continuation steps (the continuation cells' budget; "
                "same seeds and data stream as direct), then evaluate.",
-    ("direct_steps", "continuation_steps"), interfaces=("original",),
+    ("direct_steps", "continuation_steps"), interfaces=(_BASELINE,),
     title="Matched budget beside continuation", report_section="matched"))

@@ -31,12 +31,12 @@ no JAX (the report reads it); the measurement is the source-check job,
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 import numpy as np
 
 from stagejax import interface_registry, task_registry
+from stagejax._host import read_json
 from stagejax.errors import InputError
 from stagejax.experiment import groups
 
@@ -199,14 +199,9 @@ def load(path) -> dict | None:
     {successes, episodes}, first_subgoal: {successes, episodes}, per_task {task: {episodes,
     whole_task, first_subgoal}}}}; totals are the per-task sums."""
     p = Path(path)
-    if not p.is_file():
+    data = read_json(p, InputError, default=None, kind=dict)
+    if data is None:
         return None
-    try:
-        data = json.loads(p.read_text())
-    except json.JSONDecodeError as e:
-        raise InputError(f"{p}: not JSON ({e})") from None
-    if not isinstance(data, dict):
-        raise InputError(f"{p}: expected a JSON object")
     if data.get("format") != FORMAT:
         raise InputError(f"{p}: field 'format' is {data.get('format')!r}, not {FORMAT!r} (a "
                          "source check of older code: run the arrangement again to redo it)")

@@ -59,7 +59,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from stagejax._host import atomic_write_bytes, building, provenance
+from stagejax._host import atomic_write_bytes, building, provenance, read_json
 from stagejax.config import get_preset, to_dict
 from stagejax.errors import ConfigError, InputError
 from stagejax.experiment import source_quality
@@ -250,12 +250,8 @@ def _read_csv(path: Path) -> list[dict]:
 
 
 def _json(path: Path):
-    try:
-        return json.loads(Path(path).read_text())
-    except FileNotFoundError:
-        return None
-    except json.JSONDecodeError as e:
-        raise InputError(f"{path}: not valid JSON ({e})") from None
+    """The JSON in `path`, None when there is no such file (InputError naming a bad one)."""
+    return read_json(path, InputError, default=None)
 
 
 def seed_steps(timings: dict | None, seed: int) -> dict:

@@ -30,7 +30,7 @@ from safetensors.numpy import load_file, save_file
 
 from stagejax import config as config_lib
 from stagejax import recipes
-from stagejax._host import building, library_versions, umask_mode
+from stagejax._host import building, library_versions, read_json, umask_mode
 from stagejax.data.dataset import NormStats
 from stagejax.data.stages import K_MAX
 from stagejax.errors import CheckpointError, StagejaxError
@@ -211,13 +211,13 @@ def load_tokenizer(folder):
 
 
 def _read_json(path: pathlib.Path, what: str):
-    if not path.is_file():
-        raise CheckpointError(f"{path}: missing ({what} of the checkpoint in {path.parent})"
-                              + _old_hint(path.parent))
+    """`_host.read_json` for a checkpoint's file; a missing one also says what to do with a
+    folder of the old format."""
     try:
-        return json.loads(path.read_text())
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise CheckpointError(f"{path}: not valid JSON ({e})") from None
+        return read_json(path, CheckpointError, f"{what} of the checkpoint in {path.parent}")
+    except CheckpointError as e:
+        hint = _old_hint(path.parent) if not path.exists() else ""
+        raise CheckpointError(f"{e}{hint}") from None
 
 
 def _old_hint(folder: pathlib.Path) -> str:
@@ -227,8 +227,8 @@ def _old_hint(folder: pathlib.Path) -> str:
     if not old.is_file():
         return ""
     try:
-        fmt = json.loads(old.read_text()).get("format")
-    except (json.JSONDecodeError, UnicodeDecodeError, AttributeError):
+        fmt = read_json(old, CheckpointError, kind=dict).get("format")
+    except CheckpointError:  # only a hint: an unreadable old file says "format ?"
         fmt = None
     return (f". It holds {OLD_META_FILE} (format {fmt or '?'}): a checkpoint made by older "
             f"stagejax, without the files {FORMAT} needs ({PARAMS_FILE}, {CONFIG_FILE} with "
@@ -320,9 +320,10 @@ def read_meta(ckpt_dir) -> dict:
     meta["config"] = {k: v for k, v in doc.items() if k not in _SECTIONS}
     meta["interface"] = doc.get("interface")
     try:
-        meta["key"] = json.loads((ckpt_dir / STATE_FILE).read_text()).get("key")
-    except (OSError, json.JSONDecodeError, AttributeError):
-        meta["key"] = None
+        state = read_json(ckpt_dir / STATE_FILE, CheckpointError, default=None)
+    except CheckpointError:  # as before: the key is a record, evaluating needs no training state
+        state = None
+    meta["key"] = state.get("key") if isinstance(state, dict) else None
     return meta
 
 

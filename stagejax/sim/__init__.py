@@ -1,8 +1,8 @@
 """LIBERO-10 on MJX. Public API: `build_scene(cfg, tasks=None)`, `reset`, `step`,
 `robot_state`, `privileged`, `success`, `render_inputs`, `observe`, `libero_init_states`,
-`layout_init_states`, `sample_init_states`, `TASKS` (the study's ten, ids 0..9),
-`ALL_TASKS` (those, then the pretraining corpus's sub-tasks: the default scene's task
-table), `SCENE_ROWS` (one per LIBERO-10 scene: objects, slots, fixtures), `EnvState`,
+`layout_init_states`, `sample_init_states`, `TASKS` (the study's, ids 0..NUM_TASKS - 1,
+`task_registry.NUM_TASKS`), `ALL_TASKS` (those, then the pretraining corpus's sub-tasks: the
+default scene's task table), `SCENE_ROWS` (one per LIBERO-10 scene: objects, slots, fixtures), `EnvState`,
 `InitState`, `Privileged`, `Observation` (what `observe` returns: images, state),
 `write_scene_images(out_dir, cfg)` (host: writes out_dir/scenes/taskN.png). A task id
 indexes the scene's task table (`scene.tasks`), which names the task's scene row and goal.

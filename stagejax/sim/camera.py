@@ -204,7 +204,7 @@ _KERNELS = {
 
 def _local_normal(geom_type, p, s):
     """Outward normal at local hit point p [..., 3] of a geom of (traced) type [...]."""
-    r, h = s[..., 0:1], s[..., 1:2]
+    h = s[..., 1:2]
     z = p[..., 2:3]
     zero = jnp.zeros_like(z)
     # box: the face whose normalised coordinate is largest

@@ -107,7 +107,7 @@ def backend(sim_cfg, resolution: int) -> Backend:
 
 
 def resolve_task(task) -> int:
-    """Task id from an int 0..9, a LIBERO task name or its instruction."""
+    """Task id from an int 0..len(TASKS) - 1, a LIBERO task name or its instruction."""
     if isinstance(task, (int, np.integer)) and not isinstance(task, bool):
         if 0 <= int(task) < len(TASKS):
             return int(task)
@@ -115,8 +115,8 @@ def resolve_task(task) -> int:
         for t in TASKS:
             if task in (t.name, t.language):
                 return t.index
-    raise UnknownTaskError(f"unknown LIBERO-10 task {task!r}; use 0..9, a LIBERO task name "
-                           f"(e.g. {TASKS[0].name!r}) or its instruction")
+    raise UnknownTaskError(f"unknown LIBERO-10 task {task!r}; use 0..{len(TASKS) - 1}, a "
+                           f"LIBERO task name (e.g. {TASKS[0].name!r}) or its instruction")
 
 
 def _spaces(cameras, resolution: int, image_keys: str):
@@ -342,7 +342,7 @@ def _unbatch(tree):
 
 
 def register_all() -> list[str]:
-    """Register the ten tasks (by index and by LIBERO name); returns the ids."""
+    """Register the study's tasks (by index and by LIBERO name); returns the ids."""
     ids = []
     for t in TASKS:
         for env_id in (ENV_ID.format(t.index), f"stagejax/{t.name}-v0"):

@@ -50,10 +50,9 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
-from stagejax.sim import robot
 from stagejax.sim.robot import PANDA, quat_mul_np, quat_to_mat_np, yaw_quat_np
 from stagejax.sim.tasks import (ALL_TASKS, BASKET_SLOT, EXTRA_SITES, FIXTURE_JOINTS, FIXTURES,
-                                LIBERO_FIXTURE_BODIES, LIBERO_FIXTURE_JOINTS, LIBERO_REGIONS,
+                                LIBERO_FIXTURE_BODIES, LIBERO_REGIONS,
                                 N_OBJECT_SLOTS, N_SLOTS, REGIONS, SCENE_ROWS, goal_table)
 
 _DATA = os.path.join(os.path.dirname(__file__), "data", "libero10.json")

@@ -1,12 +1,12 @@
 """The tasks in the simulator. The sim keeps one scene row per LIBERO-10 scene (`SCENE_ROWS`,
 a row of `data/libero10.json`: its objects -> slots, fixtures) and a task table that maps
 each task to its scene row (`layout`), its goal in slot form and its record (stages, plan):
-`TASKS` are the study's ten records of `stagejax.task_registry` (ids 0..9, benchmark order),
-`ALL_TASKS` those followed by the pretraining corpus's sub-tasks
-(`stagejax.corpus_registry`, ids 10, 11, ...). `build_scene` builds one scene for a task
-table (default `ALL_TASKS`), so the demos and the corpus run in one compiled program. A new
-task is a record set in one of the ten scenes (`place_task`); this module only reads its
-goal and scene.
+`TASKS` are the study's records of `stagejax.task_registry` (ids 0..NUM_TASKS - 1:
+LIBERO-10's ten, benchmark order), `ALL_TASKS` those followed by the pretraining corpus's
+sub-tasks (`stagejax.corpus_registry`, ids NUM_TASKS, NUM_TASKS + 1, ...). `build_scene`
+builds one scene for a task table (default `ALL_TASKS`), so the demos and the corpus run in
+one compiled program. A new task is a record set in one of the ten scenes (`place_task`);
+this module only reads its goal and scene.
 
 Slot layout shared by every scene (one MJX structure, see scene.py):
   object slots 0..6  one collision box each (the AABB of the LIBERO object's collision boxes)
@@ -33,9 +33,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from stagejax import corpus_registry, task_registry
-from stagejax._host import NUM_INIT_STATES, NUM_TASKS  # noqa: F401 (re-exported for sim and up)
+from stagejax._host import NUM_INIT_STATES  # noqa: F401 (re-exported for sim and up)
 from stagejax.errors import UnknownTaskError
-from stagejax.task_registry import TaskSpec
+from stagejax.task_registry import NUM_TASKS, TaskSpec  # noqa: F401 (NUM_TASKS re-exported)
 
 _DATA = os.path.join(os.path.dirname(__file__), "data", "libero10.json")
 
@@ -220,8 +220,8 @@ def goal_table(tasks) -> np.ndarray:
 with open(_DATA) as _f:
     _LIBERO = json.load(_f)["tasks"]
 SCENE_ROWS: tuple[SceneRow, ...] = tuple(_scene_row(i, row) for i, row in enumerate(_LIBERO))
-# the default scene's task table (`corpus_registry.TASK_TABLE`): the study's, ids 0..9,
-# then the corpus's sub-tasks, ids 10, 11, ...
+# the default scene's task table (`corpus_registry.TASK_TABLE`): the study's, ids
+# 0..NUM_TASKS - 1, then the corpus's sub-tasks, ids NUM_TASKS, NUM_TASKS + 1, ...
 ALL_TASKS: tuple[Task, ...] = place_tasks(corpus_registry.TASK_TABLE)
 TASKS: tuple[Task, ...] = ALL_TASKS[:len(task_registry.TASKS)]
 CORPUS_TASKS: tuple[Task, ...] = ALL_TASKS[len(task_registry.TASKS):]
@@ -237,8 +237,9 @@ def corpus_task_id(name: str) -> int:
 
 
 def check_task_id(task_id, n_tasks: int | None = None) -> int:
-    """Host-side check: an int in 0..9, or in 0..n_tasks - 1 for a scene's task table
-    (raises UnknownTaskError naming the value)."""
+    """Host-side check: a study task id (0..NUM_TASKS - 1), or with `n_tasks` an id of a
+    scene's task table of that length (the corpus's sub-tasks follow the study's); raises
+    UnknownTaskError naming the value."""
     n = len(TASKS) if n_tasks is None else int(n_tasks)
     try:
         i = int(task_id)

@@ -12,11 +12,12 @@ import jax.numpy as jnp
 import numpy as np
 
 from stagejax import sim as sim_lib
-from stagejax._host import NUM_INIT_STATES, NUM_TASKS
+from stagejax._host import NUM_INIT_STATES
 from stagejax.data.experts.machine import (EXPERT, ExpertParams, ExpertState, PlanTable, init_state,
                                            step_expert)
 from stagejax.data.experts.plans import pack_checked, task_plans
 from stagejax.data.experts.view import make_view
+from stagejax.task_registry import NUM_TASKS
 
 
 def expert_params(data_cfg) -> ExpertParams:

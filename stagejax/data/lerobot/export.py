@@ -371,7 +371,7 @@ def export(run_or_demos_dir, out_dir, fmt: str, *, annotations_path=None, k_max:
     _, _, H, W, _ = episodes[0].images.shape
     out_dir = Path(out_dir)
     with building(out_dir) as tmp:  # the dataset appears whole, or the old one stays
-        info = (_export_v21 if fmt == "lerobot-v2.1" else _export_v3)(
+        (_export_v21 if fmt == "lerobot-v2.1" else _export_v3)(
             tmp, ann, episodes, fps, H, W, k_max, pix_fmt, log)
         # no absolute path of this machine in a dataset meant to be shared: the demos are
         # named by the config hash their manifest records

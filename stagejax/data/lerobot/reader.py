@@ -15,7 +15,7 @@ from pathlib import Path
 import jax
 import numpy as np
 
-from stagejax._host import NUM_TASKS
+from stagejax._host import read_json
 from stagejax.data import annotations as ann_lib
 from stagejax.data import demos as demos_mod
 from stagejax.data.dataset import (ACTION_DIM, STATE_DIM, NormStats, atomic_write_data_json,
@@ -27,6 +27,7 @@ from stagejax.data.lerobot.schema import (CHUNKS_SIZE, EXTRA_META, IMAGE_KEYS,
                                           V21_VIDEO_PATH, pyarrow_modules, pyav)
 from stagejax.errors import InputError, StagejaxError, UnknownTaskError
 from stagejax.sim import TASKS
+from stagejax.task_registry import NUM_TASKS
 
 
 def decode_video(path) -> tuple[np.ndarray, np.ndarray]:
@@ -75,19 +76,6 @@ class _Source:
     info: dict
     tasks: list  # task_index -> instruction
     episodes: list  # dicts: episode_index, length, (+ v3 file/timestamp columns)
-
-
-def _read_json(path) -> dict:
-    try:
-        with open(path) as f:
-            d = json.load(f)
-    except FileNotFoundError:
-        raise InputError(f"{path}: missing (not a LeRobot dataset?)") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise InputError(f"{path}: malformed JSON ({e})") from None
-    if not isinstance(d, dict):
-        raise InputError(f"{path}: expected a JSON object, got {type(d).__name__}")
-    return d
 
 
 def _read_jsonl(path, need: dict) -> list[dict]:
@@ -146,48 +134,71 @@ def _check_info(info: dict, path) -> None:
                                  f"template ({e})") from None
 
 
+def _read_parquet(path, what: str = "", keep=None, rows: bool = False):
+    """The table in `path` (the columns whose name passes `keep`, all without it; its rows as
+    dicts with `rows`); a damaged file (pyarrow's errors, bad UTF-8 in a name or a value, a
+    length field that asks for more memory than there is) is an InputError naming it, not a
+    traceback."""
+    pa, pq = pyarrow_modules()
+    try:
+        columns = None if keep is None else [c for c in pq.read_schema(path).names if keep(c)]
+        table = pq.read_table(path, columns=columns)
+        table.column_names  # noqa: B018 (decoded here, so that bad UTF-8 in one fails here)
+        return table.to_pylist() if rows else table
+    except (OSError, ValueError, MemoryError, pa.lib.ArrowException) as e:
+        raise InputError(f"{path}: cannot read{what} ({type(e).__name__}: {e})") from None
+
+
+def _numbered(pairs, path, field: str) -> list:
+    """[(index, name)] -> the list `names[index]`. The index must number the rows (an int in
+    0..rows - 1, as LeRobot writes it): one flipped byte can make it 2**56, and a list that
+    long is a MemoryError, not a message."""
+    pairs = list(pairs)
+    out = [None] * len(pairs)
+    for i, name in pairs:
+        if isinstance(i, bool) or not isinstance(i, int) or not 0 <= i < len(pairs):
+            raise InputError(f"{path}: {field} {i!r} does not number one of its {len(pairs)} "
+                             f"rows (0..{len(pairs) - 1}); the file is damaged")
+        out[i] = name
+    return out
+
+
 def _read_index_table(path, index_col: str, value_col: str) -> list[str]:
     """Rows of tasks.parquet / subtasks.parquet as a list: value -> string."""
-    _, pq = pyarrow_modules()
-    try:
-        t = pq.read_table(path)
-    except (OSError, FileNotFoundError) as e:
-        raise InputError(f"{path}: cannot read ({e})") from None
+    pa, _ = pyarrow_modules()
+    t = _read_parquet(path)
     cols = t.column_names
     name_col = index_col if index_col in cols else "__index_level_0__"
     if value_col not in cols or name_col not in cols:
         raise InputError(f"{path}: expected columns {value_col!r} and {index_col!r} "
                          f"(the index), found {cols}")
-    names, idx = t.column(name_col).to_pylist(), t.column(value_col).to_pylist()
-    out = [None] * (max(idx) + 1 if idx else 0)
-    for i, n in zip(idx, names):
-        out[int(i)] = n
-    return out
+    try:  # a flipped byte in a string column is bad UTF-8 here, not at the read
+        names, idx = t.column(name_col).to_pylist(), t.column(value_col).to_pylist()
+    except (ValueError, pa.lib.ArrowException) as e:
+        raise InputError(f"{path}: cannot read ({type(e).__name__}: {e})") from None
+    return _numbered(zip(idx, names), path, value_col)
 
 
 def _open_source(src) -> _Source:
     root = Path(src)
     if not root.is_dir():
         raise InputError(f"--from-lerobot {root}: no such folder")
-    info = _read_json(root / "meta/info.json")
+    info = read_json(root / "meta/info.json", InputError, "not a LeRobot dataset?", kind=dict)
     _check_info(info, root / "meta/info.json")
     version = str(info.get("codebase_version", ""))
     if version.startswith("v2"):
         tasks_rows = _read_jsonl(root / "meta/tasks.jsonl", {"task_index": int, "task": str})
-        tasks = [None] * (max((int(r["task_index"]) for r in tasks_rows), default=-1) + 1)
-        for r in tasks_rows:
-            tasks[int(r["task_index"])] = r["task"]
+        tasks = _numbered(((r["task_index"], r["task"]) for r in tasks_rows),
+                          root / "meta/tasks.jsonl", "task_index")
         episodes = _read_jsonl(root / "meta/episodes.jsonl", {"episode_index": int})
     elif version.startswith("v3"):
-        _, pq = pyarrow_modules()
         tasks = _read_index_table(root / "meta/tasks.parquet", "task", "task_index")
         files = sorted((root / "meta/episodes").glob("chunk-*/file-*.parquet"))
         if not files:
             raise InputError(f"{root}/meta/episodes: no episode parquet files")
         episodes = []
         for f in files:
-            t = pq.read_table(f, columns=[c for c in pq.read_schema(f).names if not c.startswith("stats/")])
-            episodes += t.to_pylist()
+            episodes += _read_parquet(f, keep=lambda c: not c.startswith("stats/"), rows=True)
     else:
         raise InputError(f"{root}/meta/info.json: codebase_version {version!r} is neither v2.x "
                          "nor v3.x")
@@ -225,7 +236,6 @@ def _vectors(table, name, dim, where) -> np.ndarray:
 
 def _episode_tables(srcs: _Source):
     """Yield (episode row, frame table sorted by frame_index) per episode."""
-    _, pq = pyarrow_modules()
     info, root = srcs.info, srcs.root
     cache = {}
     for ep in srcs.episodes:
@@ -234,20 +244,14 @@ def _episode_tables(srcs: _Source):
             rel = info.get("data_path", V21_DATA_PATH).format(
                 episode_chunk=e // int(info.get("chunks_size", CHUNKS_SIZE)), episode_index=e)
             path = root / rel
-            try:
-                table = pq.read_table(path)
-            except (OSError, FileNotFoundError) as err:
-                raise InputError(f"{path}: cannot read episode {e} ({err})") from None
+            table = _read_parquet(path, f" episode {e}")
         else:
             rel = info.get("data_path", V3_DATA_PATH).format(
                 chunk_index=int(ep["data/chunk_index"]), file_index=int(ep["data/file_index"]))
             path = root / rel
             if path not in cache:
-                try:
-                    cache.clear()
-                    cache[path] = pq.read_table(path)
-                except (OSError, FileNotFoundError) as err:
-                    raise InputError(f"{path}: cannot read ({err})") from None
+                cache.clear()
+                cache[path] = _read_parquet(path)
             full = cache[path]
             mask = _column(full, "episode_index", str(path)) == e
             table = full.filter(mask)
@@ -454,7 +458,8 @@ def _import(src_dir, demos_dir, cfg, *, image_keys=None, log=print) -> dict:
     res = cfg.camera.resolution
     extra = {}
     if (src.root / EXTRA_META).is_file():
-        extra = {t["task"]: t["phrases"] for t in _read_json(src.root / EXTRA_META).get("tasks", [])}
+        meta = read_json(src.root / EXTRA_META, InputError, kind=dict)
+        extra = {t["task"]: t["phrases"] for t in meta.get("tasks", [])}
     per_task: dict[int, dict] = {}
     unknown, videos = set(), [{}, {}]
     for ep, table, path in _episode_tables(src):

@@ -5,11 +5,11 @@ arrangements have sections of their own (`section_names`, from `experiment.arran
 
 from __future__ import annotations
 
-import json
 import math
 from pathlib import Path
 
 from stagejax import interface_registry as registry
+from stagejax._host import read_json
 from stagejax.config import POINTERS, PRESET_ABOUT
 from stagejax.errors import InputError
 from stagejax.experiment import arrangements
@@ -92,12 +92,7 @@ class Results:
 
 def optional_json(path: Path):
     """The JSON in `path`, None if there is no such file; bad JSON names the file."""
-    if not path.is_file():
-        return None
-    try:
-        return json.loads(path.read_text())
-    except json.JSONDecodeError as e:
-        raise InputError(f"{path}: not valid JSON ({e})") from None
+    return read_json(path, InputError, default=None)
 
 
 def preset_name(arrangement_dir) -> str | None:

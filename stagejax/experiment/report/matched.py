@@ -21,12 +21,12 @@ from stagejax.experiment.report.tables import (PRECISION_HEADER, csv_text, diffe
                                                write_file)
 
 MATCHED = arrangements.get("matched").name  # the registry's record (an error if it is gone)
-MATCHED_ORIGINAL = "matched_original"  # the matched arrangement's Original, beside continuation
+MATCHED_ORIGINAL = "matched_original"  # the matched arrangement's baseline, beside continuation
 
 
 def matched_labels() -> dict:
     return {**{i: f"{INTERFACE_LABELS[i]} (continuation)" for i in registry.names()},
-            MATCHED_ORIGINAL: "Original (matched budget)"}
+            MATCHED_ORIGINAL: f"{INTERFACE_LABELS[registry.baseline()]} (matched budget)"}
 
 
 def matched_pairs() -> tuple:
@@ -45,9 +45,10 @@ def matched_results(out_dir) -> Results | None:
     if not (cont.is_file() and matched.is_file()):
         return None
     c_rows = load_rows(cont)
-    m_rows = [r for r in load_rows(matched) if r["interface"] == "original"]
+    base = registry.baseline()
+    m_rows = [r for r in load_rows(matched) if r["interface"] == base]
     if not m_rows:
-        raise InputError(f"{matched}: no Original rows")
+        raise InputError(f"{matched}: no {registry.get(base).label} rows")
     common = {r["train_seed"] for r in c_rows} & {r["train_seed"] for r in m_rows}
     if not common:
         raise InputError(f"{cont} and {matched} share no train seed; the matched comparison "

@@ -90,12 +90,12 @@ def learning_target_note(res: Results, preset: str | None = "paper") -> str:
     """One line: is Original's direct mean where interfaces can be compared? ('' without a
     target for the preset; a run that does not record its preset is held to `paper`'s)."""
     target = LEARNING_TARGETS.get(preset or "paper")
-    if target is None or "original" not in res.interfaces or not res.seeds:
+    base = registry.baseline()
+    if target is None or base not in res.interfaces or not res.seeds:
         return ""
     lo, hi = target
-    mean = float(np.mean(res.run_rates("original")))
-    zero = [t for t in res.tasks
-            if sum(res.counts("original", s, t)[0] for s in res.seeds) == 0]
+    mean = float(np.mean(res.run_rates(base)))
+    zero = [t for t in res.tasks if sum(res.counts(base, s, t)[0] for s in res.seeds) == 0]
     ok = lo <= mean <= hi and not zero
     why = []
     if not lo <= mean <= hi:
@@ -103,7 +103,8 @@ def learning_target_note(res: Results, preset: str | None = "paper") -> str:
     if zero:
         why.append(f"task id(s) {', '.join(str(t) for t in zero)} never succeed")
     span = f"at least {lo:.0f}%" if hi >= 100 else f"{lo:.0f}-{hi:.0f}%"
-    return (f"**Learning target {'met' if ok else 'not met'}:** Original's direct mean is "
+    return (f"**Learning target {'met' if ok else 'not met'}:** {registry.get(base).label}'s "
+            f"direct mean is "
             f"{mean:.1f}% (target for preset `{preset or 'paper'}`: {span} with no task at 0%; "
             f"the study: 57.45%)"
             + ("." if ok else f": {'; '.join(why)}. Differences between interfaces at this "
