@@ -2,8 +2,13 @@
 
     python benchmarks/learning_curve.py --preset paper --out OUT \\
         --recipe today:train.batch_size=64,train.lr=3e-4 \\
-        --recipe gr00t:train.batch_size=640,train.lr=1e-4 --at 1000,2500,5000
+        --recipe big:train.batch_size=640,train.lr=1e-4 --at 1000,2500,5000
+    python benchmarks/learning_curve.py --preset paper --out OUT --recipe today \\
+        --recipe libero10 --at 0,1000,2500,5000 --no-source-check   # issue 32 item 5.2
     timeout 540 python benchmarks/learning_curve.py ... --out OUT     # again: resumes
+
+A recipe NAME that is one of `stagejax.recipes.RECIPES` (`libero10`: NVIDIA's LIBERO-10
+recipe, its 720-step evaluation included) is applied before the recipe's assignments.
 
 For each recipe, one Original fine-tune of the preset's `train.direct_steps` from the source
 checkpoint (seed 101), keeping checkpoints at the `--at` steps (points of the same run, so the
@@ -56,9 +61,12 @@ def plan_recipe(base, name: str, assigns: list[str], at: list[int]):
     work: checkpoints can only be kept between compiled chunks of train.log_every steps."""
     from stagejax import config as C
 
+    from stagejax import recipes
+
     own_at = [a for a in assigns if a.startswith("at=")]  # NAME:...,at=2500 (one point)
     assigns = [a for a in assigns if not a.startswith("at=")]
-    cfg = C.override(base, assigns)
+    # a named recipe (`--recipe libero10`, as `run --recipe`) first, then its assignments
+    cfg = C.override(C.apply_recipe(base, name) if name in recipes.RECIPES else base, assigns)
     steps = cfg.train.direct_steps
     points = [s for s in at if s <= steps] or [steps]
     if own_at:
@@ -77,8 +85,9 @@ def main(argv=None) -> int:
     p.add_argument("--preset", default="auto")
     p.add_argument("--out", type=Path, required=True)
     p.add_argument("--recipe", action="append", required=True,
-                   help="NAME:section.field=value,... (repeatable); at=N/M sets this "
-                        "recipe's own evaluation steps")
+                   help="NAME[:section.field=value,...] (repeatable); a NAME of "
+                        "stagejax.recipes.RECIPES (gr00t, libero10) applies that recipe first; "
+                        "at=N/M sets this recipe's own evaluation steps")
     p.add_argument("--at", default="1000,2500,5000", help="steps at which to evaluate")
     p.add_argument("--set", dest="overrides", action="append", default=[],
                    metavar="SECTION.FIELD=VALUE", help="override for every recipe")
@@ -141,7 +150,9 @@ def main(argv=None) -> int:
         rec = result["recipes"].setdefault(name, {})
         recipe = jobs.finetune_recipe(cfg, steps)
         rec.update(assignments=assigns, batch_size=recipe.batch_size, lr=recipe.lr,
-                   steps=steps, warmup_ratio=recipe.warmup_ratio)
+                   steps=steps, warmup_ratio=recipe.warmup_ratio,
+                   state_dropout=recipe.state_dropout, color_jitter=list(recipe.color_jitter),
+                   max_steps=cfg.rollout.max_steps)
         folder = args.out / "curves" / name
         ckpts = {s: folder / f"step{s}" for s in points}
         missing = [s for s in points if not (ckpts[s] / art.DONE).is_file()]

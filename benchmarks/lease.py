@@ -28,6 +28,14 @@ returning before `--deadline` seconds (default 570, inside a 10-minute command):
    step estimates (the newest bundle of the same config's timings, else, for `paper`, the
    H100 estimate in benchmarks/RESULTS.md).
 
+`--job curve` drives `benchmarks/learning_curve.py` the same way instead of the units (issue 32
+item 5.2: the lease after a first unit whose Original direct mean is below 30%): one background
+job (default arguments `CURVE_ARGS`: today's recipe against NVIDIA's LIBERO-10 recipe at 0, 1k,
+2.5k and 5k steps; arguments after `--` replace them), restarted once if it fails (it resumes
+its finished checkpoints and evaluations); every call copies the curve's JSON as it stands
+(rewritten after every phase) and the log's last 200 lines into DEST, so a lease cut short
+still brings back the points it finished.
+
 Exit status: 0 when every seed of the study is published (bundled and copied out), 75 while
 work remains ("call me again"), 3 when a unit failed twice, 2 on bad arguments. `loop` does
 the same in one foreground command without a deadline, copying every bundle into DEST.
@@ -58,6 +66,13 @@ DEADLINE = 570.0  # 9.5 minutes: a 10-minute command keeps half a minute for the
 EXIT_NOT_DONE = 75
 EXIT_FAILED = 3
 STATE = "lease.json"
+CURVE_STATE = "curve.json"
+CURVE_RESULT = "learning_curve.json"  # the curve's JSON, as it stands, in ROOT and DEST
+CURVE_LOG = "curve.log"
+# issue 32 item 5.2: today's recipe (the preset's) against NVIDIA's LIBERO-10 recipe, Original,
+# seed 101; the step-0 check is the unit's already (source_quality.json of its bundle)
+CURVE_ARGS = ("--recipe", "today", "--recipe", "libero10", "--at", "0,1000,2500,5000",
+              "--no-source-check")
 STATUS_FILE = "lease_status.txt"
 UNIT_FILE = "unit.json"
 # The steps of a unit in the order they run, as the runner names them in its log lines
@@ -379,6 +394,118 @@ class Lease:
             (dest / STATUS_FILE).write_text(line + "\n")
 
 
+class CurveLease:
+    """`--job curve`: one background `learning_curve.py` run across a lease's calls."""
+
+    def __init__(self, args, extra):
+        self.args = args
+        self.root = args.root.resolve()
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.state_path = self.root / CURVE_STATE
+        self.state = _read_json(self.state_path) or {"job": None, "failures": 0, "done": False}
+        curve_args = [a for a in extra if a != "--"] or list(CURVE_ARGS)
+        base = (shlex.split(args.unit_cmd) if args.unit_cmd
+                else [args.python, str(ROOT / "benchmarks" / "learning_curve.py")])
+        self.cmd = [*base, "--preset", args.preset, "--out", str(self.root / "curve"),
+                    "--json", str(self.root / CURVE_RESULT), *curve_args]
+        env = dict(os.environ)
+        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
+        env.setdefault("STAGEJAX_JAX_CACHE", str(self.root / "jaxcache"))
+        env["PYTHONUNBUFFERED"] = "1"
+        self.env = env if args.unit_cmd else ensure_packages(args.python, args.wheels,
+                                                             self.root / "site", env)
+
+    def save(self) -> None:
+        _write_json(self.state_path, self.state)
+
+    def start(self) -> None:
+        rc_file = self.root / "curve.rc.json"
+        rc_file.unlink(missing_ok=True)
+        proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "_job",
+                                 str(rc_file), str(self.root / CURVE_LOG), "--", *self.cmd],
+                                env=self.env, cwd=ROOT, start_new_session=True,
+                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+        self.state["job"] = {"pid": proc.pid, "started": time.time(), "rc_file": str(rc_file),
+                             "cmd": self.cmd}
+        self.save()
+        log(f"started the learning curve (pid {proc.pid}, log {self.root / CURVE_LOG})")
+
+    def last_line(self) -> str:
+        try:
+            lines = (self.root / CURVE_LOG).read_text(errors="replace").splitlines()
+        except OSError:
+            return "starting"
+        return lines[-1].partition(" ")[2].strip()[:160] if lines else "starting"
+
+    def copy_out(self, dest: Path | None) -> None:
+        if dest is None:
+            return
+        for name, text in ((CURVE_RESULT, None), (CURVE_LOG, 200)):
+            src = self.root / name
+            if not src.is_file():
+                continue
+            data = src.read_text(errors="replace")
+            if text:  # only the tail: the DEST folder holds at most 16 MiB a file
+                data = "\n".join(data.splitlines()[-text:]) + "\n"
+            fd, tmp = tempfile.mkstemp(prefix=f".{name}.", dir=dest)
+            with os.fdopen(fd, "w") as f:
+                f.write(data)
+            os.chmod(tmp, 0o644)
+            os.replace(tmp, dest / name)
+
+    def cycle(self, dest: Path | None, deadline: float | None, t0: float) -> int:
+        if dest is not None:
+            dest.mkdir(parents=True, exist_ok=True)
+        last_status = t0
+        while True:
+            job = self.state.get("job")
+            if job:
+                rc = job_result(job)
+                if rc is not None:
+                    wall = time.time() - float(job["started"])
+                    self.state["job"] = None
+                    if rc == 0:
+                        self.state["done"] = True
+                        log(f"the learning curve finished ({_fmt(wall)})")
+                    else:
+                        self.state["failures"] += 1
+                        log(f"the learning curve failed (exit {rc}, {_fmt(wall)}, failure "
+                            f"{self.state['failures']}); its log ends: {self.last_line()}")
+                    self.save()
+            if self.state["done"]:
+                self.copy_out(dest)
+                return self._report(dest, t0, "the learning curve is done", 0)
+            if not self.state.get("job"):
+                if self.state["failures"] > self.args.retries:
+                    self.copy_out(dest)
+                    return self._report(dest, t0, f"the learning curve failed "
+                                                  f"{self.state['failures']} times; stopped",
+                                        EXIT_FAILED)
+                self.start()
+            now = time.monotonic()
+            if deadline is not None and now - t0 + self.args.poll >= deadline:
+                self.copy_out(dest)
+                return self._report(dest, t0, "", EXIT_NOT_DONE)
+            if now - last_status >= self.args.status_every:
+                log(self.status(t0))
+                last_status = now
+            time.sleep(self.args.poll)
+
+    def status(self, t0: float) -> str:
+        job = self.state.get("job")
+        since = f", {_fmt(time.time() - float(job['started']))} elapsed" if job else ""
+        return (f"learning curve{since}: {self.last_line()} | "
+                f"this call {_fmt(time.monotonic() - t0)}")
+
+    def _report(self, dest: Path | None, t0: float, head: str, rc: int) -> int:
+        line = (head + " | " if head else "") + self.status(t0)
+        log(line)
+        if dest is not None:
+            (dest / STATUS_FILE).write_text(line + "\n")
+        return rc
+
+
 def parse(argv):
     p = argparse.ArgumentParser(description=" ".join(__doc__.split("\n\n")[0].split()),
                                 allow_abbrev=False,
@@ -388,6 +515,9 @@ def parse(argv):
     p.add_argument("dest", type=Path, nargs="?", default=None,
                    help="where finished bundles are copied (a lease's $OUT; `wait`, `loop`)")
     p.add_argument("--preset", default="paper")
+    p.add_argument("--job", choices=("unit", "curve"), default="unit",
+                   help="what to run: the study's seed units (default) or the learning curve "
+                        "(benchmarks/learning_curve.py; arguments after -- replace CURVE_ARGS)")
     p.add_argument("--root", type=Path, default=Path(tempfile.gettempdir()) / "stagejax-lease",
                    help="the run folder, bundles, logs and compilation cache (default %(default)s)")
     p.add_argument("--units-dir", type=Path, action="append", default=None,
@@ -401,7 +531,8 @@ def parse(argv):
     p.add_argument("--poll", type=float, default=5.0, help="seconds between checks")
     p.add_argument("--status-every", type=float, default=60.0, help="seconds between status lines")
     p.add_argument("--unit-cmd", default=None,
-                   help="the command before `unit ...` instead of `PYTHON -m stagejax.run` (tests)")
+                   help="the command instead of `PYTHON -m stagejax.run` before `unit ...` "
+                        "(--job curve: of `PYTHON benchmarks/learning_curve.py`) (tests)")
     args, extra = p.parse_known_args(argv)
     if args.units_dir is None:
         args.units_dir = [ROOT / "experiments" / "results" / "units"]
@@ -416,8 +547,14 @@ def main(argv=None) -> int:
     if argv[:1] == ["_job"]:
         return job_main(argv[1:])
     args, extra = parse(argv)
-    lease = Lease(args, extra)
     dest = args.dest.resolve() if args.dest else None
+    if args.job == "curve":
+        curve = CurveLease(args, extra)
+        if args.verb == "status":
+            log(curve.status(started))
+            return 0
+        return curve.cycle(dest, None if args.verb == "loop" else args.deadline, started)
+    lease = Lease(args, extra)
     if args.verb == "status":
         log(lease.status(dest, started))
         return 0

@@ -87,3 +87,16 @@ def test_the_curve_is_the_fine_tune_job_with_an_on_chunk_hook(tmp_path, monkeypa
     assert all((out / "curves" / "a" / f"step{s}" / "DONE.json").is_file() for s in (0, 2))
     assert json.loads((tmp_path / "lc.json").read_text())["recipes"]["a"]["success"] == {
         "0": 0.5, "2": 0.5}
+
+
+def test_a_named_recipe_is_applied_before_its_assignments():
+    """`--recipe libero10` is NVIDIA's LIBERO-10 recipe (its finetune_libero_10.sh: batch 640,
+    lr 1e-4, state dropout 0.8; its evaluation's 720 steps, ../shared/reference/gr00t-recipes.md),
+    as `run --recipe libero10` gives it; a name outside the registry keeps the preset's recipe."""
+    _, _, cfg, _ = lc.plan_recipe(SMOKE, "libero10", [], [4])
+    ft = cfg.train.finetune
+    assert (ft.batch_size, ft.lr, ft.state_dropout, cfg.rollout.max_steps) == (640, 1e-4, 0.8, 720)
+    _, _, cfg, _ = lc.plan_recipe(SMOKE, "libero10", ["train.batch_size=8"], [4])
+    assert cfg.train.finetune.batch_size == 8 and cfg.train.finetune.state_dropout == 0.8
+    _, _, cfg, _ = lc.plan_recipe(SMOKE, "today", [], [4])
+    assert cfg == SMOKE

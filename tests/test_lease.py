@@ -124,3 +124,70 @@ def test_wait_needs_a_destination(lease):
     mod = lease[0]
     with pytest.raises(SystemExit):
         mod.main(["wait"])
+
+
+CURVE_STUB = """\
+import json, sys, time
+from pathlib import Path
+argv = sys.argv[1:]
+out, dest = Path(argv[argv.index("--out") + 1]), Path(argv[argv.index("--json") + 1])
+out.mkdir(parents=True, exist_ok=True)
+calls = out / "calls"
+calls.write_text(calls.read_text() + "x" if calls.exists() else "x")
+fail = "--fail" in argv and len(calls.read_text()) < int(argv[argv.index("--fail") + 1]) + 1
+points = {}
+for step in (0, 1000):
+    print(f"[curve today] step {step}/1000", flush=True)
+    time.sleep(1.5)
+    points[str(step)] = 0.1
+    dest.write_text(json.dumps({"argv": argv, "recipes": {"today": {"success": points}}}))
+if fail:
+    print("boom", flush=True)
+    sys.exit(1)
+"""
+
+
+def test_the_curve_job_runs_in_the_background_and_brings_back_what_it_has(lease, tmp_path,
+                                                                         capsys):
+    """`--job curve`: learning_curve.py (a stand-in here) started in its own session by the
+    first call, still running after it, its JSON copied out as it stands on every call; its
+    default arguments are issue 32 item 5.2's (today vs libero10 at 0, 1k, 2.5k, 5k)."""
+    mod, call, tmp = lease
+    stub = tmp / "curve_stub.py"
+    stub.write_text(CURVE_STUB)
+    cmd = f"{sys.executable} {stub}"
+    assert call("start", tmp / "o1", "--job", "curve", unit_cmd=cmd,
+                deadline="2") == mod.EXIT_NOT_DONE
+    state = json.loads((tmp / "root" / mod.CURVE_STATE).read_text())
+    assert mod.pid_alive(state["job"]["pid"])  # outlives its command
+    assert "started the learning curve" in capsys.readouterr().out
+    assert call("wait", tmp / "o2", "--job", "curve", unit_cmd=cmd, deadline="60") == 0
+    got = json.loads((tmp / "o2" / mod.CURVE_RESULT).read_text())
+    assert got["recipes"]["today"]["success"] == {"0": 0.1, "1000": 0.1}
+    argv = got["argv"]
+    assert argv[argv.index("--preset") + 1] == "smoke"
+    assert [argv[i + 1] for i, a in enumerate(argv) if a == "--recipe"] == ["today", "libero10"]
+    assert argv[argv.index("--at") + 1] == "0,1000,2500,5000"
+    assert "[curve today] step 1000/1000" in (tmp / "o2" / mod.CURVE_LOG).read_text()
+    assert len(_files_under(tmp / "o2")) <= 8
+    assert (tmp / "root" / "curve" / "calls").read_text() == "x"  # one run, not restarted
+    assert call("wait", tmp / "o3", "--job", "curve", unit_cmd=cmd) == 0  # done stays done
+
+
+def test_a_failing_curve_is_restarted_once_then_the_driver_stops(lease, tmp_path, capsys):
+    mod, call, tmp = lease
+    stub = tmp / "curve_stub.py"
+    stub.write_text(CURVE_STUB)
+    cmd = f"{sys.executable} {stub}"
+    # fails on its first run only: the restart (a resume for the real script) finishes it
+    assert call("wait", tmp / "o1", "--job", "curve", unit_cmd=cmd, deadline="60",
+                *("--", "--recipe", "mine", "--fail", "1")) == 0
+    out = capsys.readouterr().out
+    assert out.count("started the learning curve") == 2 and "failure 1" in out
+    got = json.loads((tmp / "o1" / mod.CURVE_RESULT).read_text())
+    assert "libero10" not in got["argv"] and "mine" in got["argv"]  # -- replaces the defaults
+    shutil.rmtree(tmp / "root")
+    assert call("wait", tmp / "o2", "--job", "curve", unit_cmd=cmd, deadline="60",
+                *("--", "--fail", "5")) == mod.EXIT_FAILED
+    assert "failed 2 times; stopped" in capsys.readouterr().out
+    assert (tmp / "o2" / mod.CURVE_RESULT).is_file()  # what it had still comes back
