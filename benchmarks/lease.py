@@ -227,6 +227,16 @@ def estimates_from(bundles, preset: str) -> tuple[dict, str]:
 # ----------------------------------------------------------------------------- the driver
 
 
+def job_env(args, root: Path) -> dict:
+    """The background job's environment: this checkout first on PYTHONPATH, the compilation
+    cache in ROOT, and the wheels installed into ROOT/site unless a stand-in command runs."""
+    env = dict(os.environ)
+    env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
+    env.setdefault("STAGEJAX_JAX_CACHE", str(root / "jaxcache"))
+    env["PYTHONUNBUFFERED"] = "1"
+    return env if args.unit_cmd else ensure_packages(args.python, args.wheels, root / "site", env)
+
+
 class Lease:
     def __init__(self, args, extra):
         self.args, self.extra = args, extra
@@ -238,12 +248,7 @@ class Lease:
                                                       "delivered": [], "history": []}
         self.base = (shlex.split(args.unit_cmd) if args.unit_cmd
                      else [args.python, "-m", "stagejax.run"])
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
-        env.setdefault("STAGEJAX_JAX_CACHE", str(self.root / "jaxcache"))
-        env["PYTHONUNBUFFERED"] = "1"
-        self.env = env if args.unit_cmd else ensure_packages(args.python, args.wheels,
-                                                             self.root / "site", env)
+        self.env = job_env(args, self.root)
         self.plan = self._plan()
 
     def save(self) -> None:
@@ -408,12 +413,7 @@ class CurveLease:
                 else [args.python, str(ROOT / "benchmarks" / "learning_curve.py")])
         self.cmd = [*base, "--preset", args.preset, "--out", str(self.root / "curve"),
                     "--json", str(self.root / CURVE_RESULT), *curve_args]
-        env = dict(os.environ)
-        env["PYTHONPATH"] = os.pathsep.join(p for p in (str(ROOT), env.get("PYTHONPATH")) if p)
-        env.setdefault("STAGEJAX_JAX_CACHE", str(self.root / "jaxcache"))
-        env["PYTHONUNBUFFERED"] = "1"
-        self.env = env if args.unit_cmd else ensure_packages(args.python, args.wheels,
-                                                             self.root / "site", env)
+        self.env = job_env(args, self.root)
 
     def save(self) -> None:
         _write_json(self.state_path, self.state)
