@@ -123,13 +123,13 @@ def main(argv=None) -> int:
 
     shared = R.Runner(base, R.RunOptions(out=args.out / "shared"))
     t0 = time.perf_counter()
-    demos_dir = shared.demos()
-    source = shared.pretrain()
+    demos_dir, _ = shared.make("demos")
+    source, _ = shared.make("pretrain")
     result["shared_wall_s"] = round(time.perf_counter() - t0, 1)
     save()
     if not args.no_source_check:  # step 0 of the direct fine-tune, every interface (issue 31)
         t0 = time.perf_counter()
-        quality = source_quality.load(shared.source_quality() / source_quality.FILE)
+        quality = source_quality.load(shared.make("source_quality")[0] / source_quality.FILE)
         result["source_quality"] = {"results": quality["results"],
                                     "episodes_per_task": quality["episodes_per_task"],
                                     "max_steps": quality["max_steps"],
@@ -139,7 +139,7 @@ def main(argv=None) -> int:
     for name, assigns, cfg, points in plans:
         steps = cfg.train.direct_steps
         rec = result["recipes"].setdefault(name, {})
-        recipe = jobs.finetune_recipe(cfg, steps)
+        recipe = cfg.train.recipe("finetune", steps=steps)
         rec.update(assignments=assigns, batch_size=recipe.batch_size, lr=recipe.lr,
                    steps=steps, warmup_ratio=recipe.warmup_ratio)
         folder = args.out / "curves" / name
@@ -156,16 +156,18 @@ def main(argv=None) -> int:
                     with art.building(ckpts[done]) as tmp:  # standalone: eval --ckpt reads it
                         extra = {"phase": "finetune", "interface": "original", "seed": SEED,
                                  "init": str(source), "recipe": name}
-                        jobs.save_weights(tmp, params, done, cfg, tok, extra, src=src)
+                        jobs.save_weights(src, tmp, params, done, tok, extra)
                         art.mark_done(tmp, {"recipe": name, "step": done}, step=f"curve {name}")
 
             if 0 in missing:  # the start of the fine-tune: the source's weights, untrained here
-                keep(0, jobs.load_params(source, cfg))
+                keep(0, jobs.load_params(src, source))
             if any(s > 0 for s in missing):
                 t1 = time.perf_counter()
-                res, _ = jobs.finetune(src, source, recipe, interface="original", seed=SEED,
-                                       name=f"curve {name}", snapshot=snap,
-                                       on_chunk=lambda done, state, k=keep: k(done, state.params))
+                # (the state carries the member axis: one member here)
+                (res,), _ = jobs.finetune(src, [source], recipe, [(SEED, "original")],
+                                          name=f"curve {name}", snapshot=snap,
+                                          on_chunk=lambda done, state, k=keep: k(
+                                              done, train.member(state.params, 0)))
                 Path(snap.path).unlink(missing_ok=True)
                 rec.update(train_wall_s=round(time.perf_counter() - t1, 1),
                            train_steps_per_s=round(float(res.log["steps_per_s"]), 2),
@@ -183,8 +185,9 @@ def main(argv=None) -> int:
             part = todo[i:i + size]
             t2 = time.perf_counter()
             members = [(SEED, "original")] * len(part)
-            records, _ = jobs.eval_many(src, [ckpts[s] for s in part], source, members,
-                                        f"curve-{name}", log=shared.log, devices=None)
+            records, _ = jobs.run_eval(src, jobs.cell_inputs(src, [ckpts[s] for s in part], source),
+                                       [i for _, i in members], label=f"curve-{name} x{len(part)}",
+                                       log=shared.log, devices=None)
             wall = round(time.perf_counter() - t2, 1)
             for s, rec_s in zip(part, records):
                 ok = np.asarray(rec_s.success, bool)

@@ -1,6 +1,6 @@
 """Model benchmark: forward latency of one action-chunk request (batch 1 and 50), train
 steps/s at the preset batch (64 for `paper`), param counts, compile times; also one vmapped
-program training 3 members (`train.train_many`'s step) against 3 separate runs.
+program training 3 members (`train.train`'s step for M = 3) against 3 separate runs.
 
     python benchmarks/model.py [--presets paper,cpu] [--train-steps 50]
                                [--batch-sizes 64 640] [--train-only]

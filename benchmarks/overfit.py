@@ -182,9 +182,9 @@ def run_probe(*, task: int, demos: int = 8, steps: int = 4000, batch: int = 32, 
         # everything trainable (from scratch), the fine-tune's recipe otherwise
         recipe = dataclasses.replace(cfg.train.recipe("finetune", steps=steps),
                                      trainable="pretrain", lr=lr, batch_size=batch)
-        result = train.train(params, recipe, cfg, train.TrainData(dataset, prompts), seed,
-                             "original", train.TrainOptions(f"overfit task {task}"))
-        params = result.params
+        result = train.train(params, recipe, cfg, train.TrainData(dataset, prompts), [seed],
+                             ["original"], train.TrainOptions(f"overfit task {task}"))
+        params = train.member(result.params, 0)  # the group of one's member
         timings["train_s"] = time.perf_counter() - t0
         timings["train_steps_per_s"] = result.log["steps_per_s"]
 
@@ -196,9 +196,10 @@ def run_probe(*, task: int, demos: int = 8, steps: int = 4000, batch: int = 32, 
 
         def run(label, episodes, cfg_eval, inits=None):
             t1 = time.perf_counter()
-            res, _ = evaluation.run_episodes(
-                scene, evaluation.Agent(policy_params=params, progress_params=params,
-                                        interface="original", prompts=prompts, norm_stats=norm),
+            (res,), _ = evaluation.run_episodes(
+                scene, evaluation.Agent(policy_params=evaluation.stack_params([params]),
+                                        progress_params=params, interface=["original"],
+                                        prompts=prompts, norm_stats=norm),
                 cfg_eval, np.full(len(episodes), task, np.int32), np.asarray(episodes, np.int32),
                 log=log, label=label, inits=inits)
             timings[f"eval_{label}_s"] = time.perf_counter() - t1

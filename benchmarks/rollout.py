@@ -54,10 +54,10 @@ def main():
     timings = []
     for rep in range(2):  # the first call includes compilation
         t0 = time.perf_counter()
-        agent = evaluation.Agent(policy_params=pol, progress_params=pol, interface="stage_state",
-                                 prompts=prompts, norm_stats=ns)
-        rec = evaluation.evaluate(scene, agent, cfg, tasks, args.episodes, n_envs=r.n_envs,
-                                  log=print)
+        agent = evaluation.Agent(policy_params=evaluation.stack_params([pol]), progress_params=pol,
+                                 interface=["stage_state"], prompts=prompts, norm_stats=ns)
+        (rec,) = evaluation.evaluate(scene, agent, cfg, tasks, args.episodes, n_envs=r.n_envs,
+                                     log=print)
         timings.append(time.perf_counter() - t0)
     n = len(rec)
     steps = int(rec.steps.sum())

@@ -549,7 +549,7 @@ def _dispatch(args, start_log=lambda out: None) -> int:
         tensorboard=getattr(args, "tensorboard", False))
     r = runner.Runner(cfg, opts)
     if args.command == "scenes":
-        r.scenes()
+        r.make("scenes")
     elif args.command == "export":
         r.export_demos(args.format, args.dest, pix_fmt=args.pix_fmt)
     elif args.command == "demos" and args.from_lerobot is not None:
@@ -559,11 +559,11 @@ def _dispatch(args, start_log=lambda out: None) -> int:
                               "choose tasks)")
         r.import_demos(args.from_lerobot)
     elif args.command == "demos":
-        r.demos(parse_tasks(args.demo_tasks) if args.demo_tasks else None)
+        r.make("demos", tasks=parse_tasks(args.demo_tasks) if args.demo_tasks else None)
     elif args.command == "pretrain":
-        r.pretrain()
+        r.make("pretrain")
     elif args.command == "progress":
-        r.progress_model()
+        r.make("progress")
     elif args.command in arrangements.ARRANGEMENTS:
         r.run_arrangement(args.command)
     elif args.command == "unit":

@@ -22,10 +22,12 @@ per-frame fine stage indices (what the experts record).
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Mapping, Sequence
 
 import numpy as np
@@ -224,6 +226,32 @@ def load(path: str | os.PathLike, k_max: int = K_MAX) -> Annotations:
     except OSError as e:  # a folder, an unreadable file
         raise AnnotationError(f"{path}: cannot read the annotation file ({e.strerror})") from None
     return validate_dict(raw, path, k_max=k_max)
+
+
+def task_phrases(path, set_name: str, k_max: int = K_MAX) -> list:
+    """Every LIBERO-10 task's stage phrases: the annotation file's at `path` (which may be a
+    user's), the set `set_name`'s (`stages.ANNOTATION_SETS`) for the tasks it leaves out."""
+    fallback = annotation_set(set_name).phrases
+    ann = load(path, k_max=k_max)
+    have = set(ann.task_ids)
+    return [ann.task(t).phrases if t in have else fallback[t] for t in range(len(fallback))]
+
+
+def annotation_info(path, set_name: str, k_max: int = K_MAX, user_file=None) -> dict:
+    """Which stage annotation a run used, for its report: the set's name, or the user's file
+    (`user_file`: then `set` is None), with the file in use at `path` (when it exists) giving
+    its sha256, the set named inside it (`file_set`) and the stages per task."""
+    info = {"set": set_name, "file": None, "file_set": None, "sha256": None, "k_max": k_max,
+            "stages_per_task": {str(t): k for t, k in
+                                enumerate(annotation_set(set_name).stages_per_task)}}
+    if user_file:
+        info.update(set=None, file=str(Path(user_file).resolve()))
+    if Path(path).is_file():  # the file in use (always there after a real run)
+        ann = load(path, k_max=k_max)
+        info.update(file_set=ann.set_name,
+                    sha256=hashlib.sha256(Path(path).read_bytes()).hexdigest(),
+                    stages_per_task={str(t.task_id): len(t.phrases) for t in ann.tasks})
+    return info
 
 
 def _known_instructions() -> tuple[str, ...] | None:

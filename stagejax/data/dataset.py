@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from stagejax._host import atomic_write_text
+from stagejax._host import NUM_TASKS, atomic_write_text
 from stagejax.data import annotations as ann_lib
 from stagejax.data.stages import K_MAX
 from stagejax.errors import AnnotationError, InputError
@@ -299,6 +299,21 @@ def episodes_for_task(demos_dir, task_ann: ann_lib.TaskAnnotation, demos_per_tas
             stage=k, phrase_stage=c, progress=ann_lib.progress_targets(a.stages, n),
             task_id=tid, prompt_id=tid if prompt_id is None else prompt_id))
     return eps
+
+
+def demo_tasks(cfg) -> tuple[int, ...]:
+    """Tasks with demonstrations (and corpus episodes) under a StudyConfig: all ten unless its
+    data section names fewer (`data.tasks`, for tiny presets)."""
+    return tuple(getattr(cfg.data, "tasks", None) or range(NUM_TASKS))
+
+
+def finetune_dataset(cfg, demos_dir, annotations_path) -> tuple[Dataset, NormStats]:
+    """The fine-tuning Dataset of a run's demos under a StudyConfig: the first
+    `data.demos_per_task` demos of each of its tasks (`demo_tasks`), stages from the annotation
+    file in use, the data section's k_max and horizon."""
+    return load_dataset(demos_dir, annotations_path=annotations_path,
+                        demos_per_task=cfg.data.demos_per_task, tasks=list(demo_tasks(cfg)),
+                        k_max=cfg.data.k_max, horizon=cfg.data.horizon)
 
 
 def load_dataset(demos_dir, annotations_path=None, demos_per_task: int = 30,

@@ -13,15 +13,14 @@ Folders are built in a hidden temp sibling and published with `os.replace`, so a
 either the old folder or nothing — never half an artifact under the final name
 (`publish_step`: build, write config.json and DONE.json, publish).
 
-The study's own keys and folders: `SPECS` (the config fields each step depends on),
-`step_key(cfg, step, ...)` (those fields, the upstream steps' hashes, the format versions and,
-for grouped cells, the group's members) and `step_folder(out, step, ...)`.
+What a key is made of (`select`: config fields; `artifact_key`: those, upstream hashes and
+extras; `formats`: the code's format versions) is here; which step's key reads what, and
+where each step's folder is, is its record's (`experiment.steps`).
 """
 
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import hashlib
 import json
 import os
@@ -40,8 +39,7 @@ from stagejax import recipes
 from stagejax.config import StudyConfig, to_dict
 from stagejax.errors import ConfigError
 from stagejax.data import demos, pretrain_corpus
-from stagejax.experiment import groups, source_quality
-from stagejax.experiment.arrangements import ARRANGEMENTS
+from stagejax.experiment import source_quality
 from stagejax.model import checkpoint
 from stagejax.rollout import csv as rollout_csv
 
@@ -59,15 +57,11 @@ def step_dir(out, *parts) -> Path:
     return Path(out).joinpath(*(str(p) for p in parts))
 
 
-_STEP_DIRS = {"demos": ("demos",), "corpus": ("pretrain", "corpus"), "pretrain": ("pretrain", "ckpt"),
-              "source_quality": ("pretrain", "quality"), "progress": ("progress", "ckpt")}
-
-
 def eval_horizon(cfg: StudyConfig) -> int | None:
     """The evaluation horizon when it is not the task suite's own (`rollout.max_steps` other
     than `sim.max_episode_steps`, e.g. NVIDIA's 720 for LIBERO-10's 520), else None. Such
-    evaluations go beside the suite's, in folders named with it (`step_folder`,
-    `arrangement_folder`)."""
+    evaluations go beside the suite's, in folders named with it (the eval step's record in
+    `experiment.steps`, `arrangement_folder`)."""
     steps = cfg.rollout.max_steps
     return None if steps == cfg.sim.max_episode_steps else int(steps)
 
@@ -75,24 +69,6 @@ def eval_horizon(cfg: StudyConfig) -> int | None:
 def eval_suffix(pointer: str = "learned", horizon: int | None = None) -> str:
     """What an eval folder's name adds for another pointer or horizon: "-oracle", "-720"."""
     return (f"-{pointer}" if pointer != "learned" else "") + (f"-{horizon}" if horizon else "")
-
-
-def step_folder(out, step: str, seed=None, interface=None, part=None, *,
-                pointer: str = "learned", horizon: int | None = None) -> Path:
-    """The folder of a step under `out`: a shared step's (`demos`, `corpus`, `pretrain`,
-    `source_quality`, `progress`) or an arrangement cell's part (`ckpt`, `eval`; the
-    evaluation of a pointer other than the learned one goes beside it, `eval-<pointer>`, and
-    one over another horizon than the suite's too (`eval_horizon`): `eval-720`,
-    `eval-oracle-720`; the source check's step 0 at that horizon in `quality-720`)."""
-    if step == "source_quality" and horizon:
-        return step_dir(out, "pretrain", f"quality-{horizon}")
-    if step in _STEP_DIRS:
-        return step_dir(out, *_STEP_DIRS[step])
-    if step in ARRANGEMENTS:
-        if part == "eval":
-            part += eval_suffix(pointer, horizon)  # beside the learned pointer's at the suite's
-        return step_dir(out, step, seed, interface, part)
-    raise ValueError(step)
 
 
 def arrangement_folder(out, arrangement: str, horizon: int | None = None) -> Path:
@@ -156,114 +132,12 @@ def artifact_key(cfg: StudyConfig, spec: Spec, upstream: Mapping[str, str] | Non
     return key
 
 
-# Fields of the config that change each of the study's artifacts. Anything not listed
-# (rollout.n_envs, the seed list itself, ...) can change without invalidating the cache;
-# results must not depend on it. Upstream artifacts enter through their own hashes. A
-# training step's recipe record enters whole (`select`'s "recipe").
-_SHARED_SPECS = {
-    "demos": {"sim": None, "camera": None, "data": None},
-    "corpus": {"sim": None, "camera": None, "data": None},
-    "pretrain": {"model": None, "recipe": "pretrain", "train": ["log_every", "pretrain_seed"]},
-    "progress": {"model": None, "recipe": "progress", "train": ["log_every", "progress_seed"]},
-    "eval": {"sim": None, "camera": None, "model": None,
-             # eval_group enters as the group's members (step_key), as train.group does
-             "rollout": [f.name for f in dataclasses.fields(config_mod.RolloutConfig)
-                         if f.name not in ("n_envs", "eval_group", "source_check_episodes")]},
-    # the cells' evaluation settings at the check's own episodes, always the learned pointer
-    # (source_quality.check_config); its programs enter as a group does (step_key)
-    "source_quality": {"sim": None, "camera": None, "model": None, "interfaces": None,
-                       "rollout": [f.name for f in dataclasses.fields(config_mod.RolloutConfig)
-                                   if f.name not in ("n_envs", "eval_group", "pointer",
-                                                     "episodes_per_task")]},
-}
-
-
-class _Specs(Mapping):
-    """The shared steps' specs, then each arrangement's (`arrangements.ARRANGEMENTS`, read
-    live: a record registered after import has its spec): the model, the fine-tune recipe
-    and the record's budget fields."""
-
-    def __getitem__(self, step):
-        if step in _SHARED_SPECS:
-            return _SHARED_SPECS[step]
-        return {"model": None, "recipe": "finetune",
-                "train": ["log_every", *ARRANGEMENTS[step].budget]}
-
-    def __iter__(self):
-        return iter((*_SHARED_SPECS, *ARRANGEMENTS))
-
-    def __len__(self):
-        return len(_SHARED_SPECS) + len(ARRANGEMENTS)
-
-
-SPECS = _Specs()
-
-
 def formats() -> dict:
     """Format versions of the artifacts whose content changes with the code, not the config
     (in their keys, so folders made by older code are rebuilt rather than reused)."""
     return {"demos": demos.FORMAT, "corpus": pretrain_corpus.FORMAT,
             "eval": rollout_csv.FORMAT, "checkpoint": checkpoint.FORMAT,
             "source_quality": source_quality.FORMAT}
-
-
-def step_key(cfg: StudyConfig, step: str, *, arrangement: str | None = None,
-             seed: int | None = None, interface: str | None = None,
-             demos_source: str | None = None, annotations: str | None = None) -> dict:
-    """The artifact key of one of the study's steps: `SPECS[step]`'s config fields, the
-    upstream steps' hashes and extras. seed / interface name an arrangement cell (and, with
-    `arrangement`, its evaluation, step "eval"). demos_source: the fingerprint of a dataset the
-    demos were imported from (their DONE marker's `source`); annotations: the hash of a
-    user's annotation file (`--annotations FILE`)."""
-    def key(name, **cell):
-        return step_key(cfg, name, demos_source=demos_source, annotations=annotations, **cell)
-
-    fmt = formats()
-    if step in ("demos", "corpus"):
-        # The format names the code's version of the artifact, so a folder made by older
-        # code (another keep rule, other prompts) is rebuilt, not silently reused.
-        return artifact_key(cfg, SPECS[step], format=fmt[step])
-    if step == "pretrain":
-        return artifact_key(cfg, SPECS[step], {"corpus": hash_key(key("corpus"))},
-                            format=fmt["checkpoint"])
-    up = {"demos": hash_key(key("demos"))}
-    if demos_source:  # demos imported from a dataset (demos --from-lerobot), not generated
-        up["demos_source"] = hash_key({"source": demos_source})
-    if annotations:
-        up["annotations"] = annotations
-    up["pretrain"] = hash_key(key("pretrain"))
-    if step == "progress":
-        return artifact_key(cfg, SPECS[step], up, format=fmt["checkpoint"])
-    if step == "source_quality":
-        # the source, the demos' norm stats and prompts (demos, their source, a user's
-        # annotation: `up`), the progress model that drives the pointer; the programs as a
-        # group's members (float rounding differs with the vmapped width)
-        up["progress"] = hash_key(key("progress"))
-        programs = source_quality.check_programs(cfg)
-        more = {"programs": [list(m) for m in programs]} if any(len(m) > 1 for m in programs) \
-            else {}
-        return artifact_key(cfg, SPECS[step], up, format=fmt["source_quality"], **more)
-    if step in ARRANGEMENTS:
-        init = ARRANGEMENTS[step].init  # another arrangement's cell of the seed: its hash
-        if init is not None:
-            up["source"] = hash_key(key(init[0], seed=seed, interface=init[1]))
-        more = {}
-        members = groups.train_group(cfg, step, seed, interface)
-        if len(members) > 1:  # a vmapped program: its members are part of what made it
-            more["group"] = [list(m) for m in members]
-        # the checkpoint format: folders written by older code are rebuilt, not reused
-        return artifact_key(cfg, SPECS[step], up, seed=seed, interface=interface,
-                            format=fmt["checkpoint"], **more)
-    if step == "eval":
-        up = {"ckpt": hash_key(key(arrangement, seed=seed, interface=interface)),
-              "progress": hash_key(key("progress"))}
-        more = {}
-        members = groups.eval_group(cfg, arrangement, seed, interface)
-        if len(members) > 1:  # one vmapped program: records differ in float rounding
-            more["group"] = [list(m) for m in members]
-        return artifact_key(cfg, SPECS["eval"], up, arrangement=arrangement, seed=seed,
-                            interface=interface, format=fmt["eval"], **more)
-    raise ValueError(step)
 
 
 # ---------------------------------------------------------------------------------------

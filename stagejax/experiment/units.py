@@ -59,7 +59,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from stagejax._host import atomic_write_bytes, building, provenance
+from stagejax._host import atomic_write_bytes, building
 from stagejax.config import get_preset, to_dict
 from stagejax.errors import ConfigError, InputError
 from stagejax.experiment import source_quality
@@ -470,11 +470,10 @@ def run_unit(runner, study_seeds, bundle=None, *, started: float, log_path=None,
         runner.run_arrangement(arrangement)
     after = seed_steps(_json(out / TIMINGS_FILE), seed)
     built = {n for n, rec in after.items() if before.get(n) != rec}
-    bundle = Path(bundle) if bundle else out / "unit" / bundle_name(cfg.name, seed)
-    config = to_dict(cfg)
-    pack(out, seed, bundle, config=config, study_seeds=study_seeds,
-         provenance=provenance(unit_config_hash(config)), built=built,
-         wall_s=time.perf_counter() - started, log_path=log_path, shared_from=shared_from)
+    # the step `unit` (experiment.steps): `pack` of the finished folder
+    bundle, _ = runner.make("unit", (seed, str(bundle) if bundle else None),
+                            study_seeds=study_seeds, built=built, started=started,
+                            log_path=log_path, shared_from=shared_from)
     runner.log(f"[unit] seed {seed}: bundle {bundle}")
     return bundle
 

@@ -4,8 +4,8 @@ log and a loss-curve PNG.
 
 What a run does is its `recipes.Recipe` (loss, trainable part, AdamW and its warmup + cosine
 schedule, batch, steps, dropout, image augmentation, state dropout): `train(params, recipe,
-cfg, data, seed, interface, options)` and `train_many` (several members as one vmapped
-program over a leading axis) take it whole; `TrainData` is what it trains on and
+cfg, data, seeds, interfaces, options)` takes it whole, for M members (one run is the group
+of one; several are one vmapped program over a leading member axis); `TrainData` is what it trains on and
 `TrainOptions` the host side (name, logs, snapshot, callback), which never changes results.
 
 While it runs, training can append one JSON line per chunk to a `train_log.jsonl` (see
@@ -63,8 +63,8 @@ class TrainOptions(NamedTuple):
     JSON log (with its loss-curve PNG and, by default, its .jsonl beside it), the live jsonl
     and TensorBoard folder (`TrainWatch`); the snapshot to keep and resume from
     (`Snapshot`); `on_chunk(steps_done, TrainState)` after every compiled chunk (host side;
-    the state is donated to the next chunk, so copy what you keep); `devices` for
-    `train_many` (the member axis split over them)."""
+    the state is donated to the next chunk, so copy what you keep); `devices` for a group of
+    several members (the member axis split over them)."""
 
     name: str = "train"
     log_path: Any = None
@@ -86,14 +86,14 @@ class TrainWatch:
 
     jsonl_path: one JSON line per chunk: `step` (the global step at the chunk's end), `steps`
     (steps in the chunk), `loss` and `grad_norm` (means over the chunk's steps; for
-    `train_many` one value per member), `lr` (at the chunk's last step), `steps_per_s` (this
+    several members one value each), `lr` (at the chunk's last step), `steps_per_s` (this
     chunk's rate, compile excluded) and `train_s` (this process's training seconds so far).
     The lines are kept in the log as `log["chunks"]`: at the start the file is rewritten from
     them (empty, or the lines up to the step a snapshot resumes from: what a killed run wrote
     after its last snapshot is dropped, because those steps are trained again), then each
     chunk appends one.
     tensorboard: a folder for TensorBoard event files (scalars `loss`, `grad_norm`, `lr`,
-    `steps_per_s`; `loss/member_i` for `train_many`); a resumed run purges the events after
+    `steps_per_s`; `loss/member_i` for several members); a resumed run purges the events after
     its resume step. Without tensorboardX this warns once and skips them.
     """
 
@@ -173,7 +173,7 @@ class TrainRun(NamedTuple):
     on_chunk: Callable | None = None
     jsonl_path: Any = None
     tensorboard: Any = None
-    members: int | None = None  # train_many's member count (None: one run)
+    members: int | None = None  # the member count of a vmapped group (None: one run)
 
 
 class TrainResult(NamedTuple):
@@ -440,61 +440,42 @@ def _log_extra(recipe: Recipe) -> dict:
             "state_dropout": recipe.state_dropout, "recipe": to_dict(recipe)}
 
 
-def train(params, recipe: Recipe, cfg, data: TrainData, seed: int, interface,
-          options: TrainOptions = TrainOptions()) -> TrainResult:
-    """Train `recipe.steps` steps from `params` as `recipe` says (AdamW with warmup + cosine
-    over those steps, its part trainable, its regularisation in training only).
+def train(params, recipe: Recipe, cfg, data: TrainData, seeds: Sequence[int],
+          interfaces: Sequence, options: TrainOptions = TrainOptions()) -> TrainResult:
+    """Train M = len(seeds) members `recipe.steps` steps from `params` as `recipe` says (AdamW
+    with warmup + cosine over those steps, its part trainable, its regularisation in training
+    only). One run is the group of one.
 
     cfg: the StudyConfig (its model, `train.log_every` steps per compiled chunk, and the log's
-    config record). data: `TrainData`. seed: the run's key (`PRNGKey(seed)`; step t draws
-    from `fold_in(key, t)`). interface: a name/code, or a list of them (each example draws
-    one uniformly). options: `TrainOptions` (logs, snapshot, callback; never the results).
-    With state dropout the params get GR00T's mask token if they have none
-    (`policy.add_mask_token`, key `fold_in(PRNGKey(seed), MASK_TOKEN_TAG)`).
+    config record). data: `TrainData`. seeds[i]: member i's key (`PRNGKey(seed)`; step t
+    draws from `fold_in(key, t)`); interfaces[i]: its interface, a name/code or a list of them
+    (each example draws one uniformly). params: one tree (every member starts from it) or a
+    tree stacked on a leading M axis. options: `TrainOptions` (logs, snapshot, callback,
+    devices; never the results). With state dropout the params get GR00T's mask token if they
+    have none (`policy.add_mask_token`, member i's key `fold_in(PRNGKey(seeds[i]),
+    MASK_TOKEN_TAG)`); each member draws its own dropout and augmentation from its own seed.
+
+    Returns params / opt_state stacked on a leading M axis (`member(tree, i)`). M > 1 is one
+    vmapped program, whose member i equals the group of one with its seed and interface up
+    to float reassociation; the group of one trains without the member axis (a vmapped
+    program of one member may round differently), so one run's weights do not depend on how
+    others are grouped. `on_chunk` sees the state with the member axis too.
+    options.devices: with several (and M > 1), the member axis is split over them
+    (`shard_map` on a 1-D mesh); M is padded to a multiple of the device count with copies of
+    the last member, which are dropped again. The parameters equal the one-device run's up
+    to float rounding only (XLA's kernels round differently for another per-device member
+    count or thread split). Logs: per-member values in each line when M > 1.
     """
-    base_key = jax.random.PRNGKey(seed)
-    params, mask, tx, schedule = _prep(params, recipe, cfg, base_key[None])
-    step = make_step(cfg.model, recipe, tx, mask, data.sample_fn)
-    params = jax.tree_util.tree_map(jnp.array, params)  # own copy: the chunk donates its state
-    state = TrainState(params, tx.init(params), jnp.zeros((), jnp.int32))
-    fns = {"make": lambda n: _chunk_fn(step, n, many=False)}
-    codes = jnp.asarray(_codes(interface))
-    run = TrainRun(options.name, fns, data.dataset, data.prompts, codes, base_key, recipe.steps,
-                   cfg.train.log_every, schedule, cfg, log_path=options.log_path,
-                   snapshot=options.snapshot, on_chunk=options.on_chunk,
-                   jsonl_path=options.jsonl_path, tensorboard=options.tensorboard)
-    state, log = _run_loop(run, state, {**_log_extra(recipe), "seed": seed,
-                                        "interface": codes.tolist()})
-    return TrainResult(state.params, state.opt_state, recipe.steps, log)
-
-
-def train_many(params, recipe: Recipe, cfg, data: TrainData, seeds: Sequence[int],
-               interfaces_: Sequence, options: TrainOptions = TrainOptions()) -> TrainResult:
-    """Train N members as one vmapped program. Member i uses seeds[i] and interfaces_[i].
-
-    params: one tree (every member starts from it) or a tree stacked on a leading N axis.
-    Returns params / opt_state stacked on the leading axis; member i equals what `train`
-    with the same seed and interface gives (up to float reassociation).
-    options.devices: with several, the member axis is split over them (`shard_map` on a 1-D
-    mesh); N is padded to a multiple of the device count with copies of the last member,
-    which are dropped again. The parameters equal the one-device run's up to float rounding
-    only (XLA's kernels round differently for another per-device member count or thread
-    split). Logs as `train` (per-member values in each line); each member draws its own
-    dropout, augmentation and mask token from its own seed.
-    """
-    n = len(seeds)
-    if len(interfaces_) != n:
-        raise InputError(f"train_many: {n} seeds but {len(interfaces_)} interfaces")
-    stacked = _is_stacked(params, cfg)
-    lead = {np.shape(x)[0] if np.ndim(x) else None for x in jax.tree_util.tree_leaves(params)}
-    if stacked and lead != {n}:
-        raise InputError(f"train_many: stacked params must have leading axis {n}")
-    if not stacked:
-        params = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), params)
+    n = _check_members(params, cfg, seeds, interfaces)
+    one = n == 1
     seed_keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    if one:  # the group of one, without the member axis
+        params = member(params, 0) if _is_stacked(params, cfg) else params
+    elif not _is_stacked(params, cfg):
+        params = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (n,) + x.shape), params)
     params, mask, tx, schedule = _prep(params, recipe, cfg, seed_keys)
     step = make_step(cfg.model, recipe, tx, mask, data.sample_fn)
-    devices = list(options.devices) if options.devices is not None else []
+    devices = list(options.devices) if options.devices is not None and not one else []
     mesh, pad = None, 0
     if len(devices) > 1:
         from jax.sharding import Mesh, NamedSharding, PartitionSpec
@@ -502,25 +483,36 @@ def train_many(params, recipe: Recipe, cfg, data: TrainData, seeds: Sequence[int
         mesh = Mesh(np.asarray(devices), ("member",))
         pad = -n % len(devices)
     idx = np.minimum(np.arange(n + pad), n - 1)  # padding repeats the last member
-    params = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[idx], params)
-    opt_state = jax.vmap(tx.init)(params)
-    state = TrainState(params, opt_state, jnp.zeros((n + pad,), jnp.int32))
-    codes = jnp.asarray(np.stack([_codes(interfaces_[i]) for i in idx]))  # (N, 1)
-    keys = seed_keys[idx]
+    codes = np.stack([_codes(interfaces[i]) for i in idx])  # (M + pad, codes per member)
+    if one:
+        params = jax.tree_util.tree_map(jnp.array, params)  # own copy: the chunk donates it
+        state = TrainState(params, tx.init(params), jnp.zeros((), jnp.int32))
+        codes, keys = jnp.asarray(codes[0]), seed_keys[0]
+    else:
+        params = jax.tree_util.tree_map(lambda x: jnp.asarray(x)[idx], params)
+        state = TrainState(params, jax.vmap(tx.init)(params), jnp.zeros((n + pad,), jnp.int32))
+        codes, keys = jnp.asarray(codes), seed_keys[idx]
     dataset, prompts = data.dataset, data.prompts
     if mesh is not None:
         shard = NamedSharding(mesh, PartitionSpec("member"))
         state, codes, keys = jax.device_put((state, codes, keys), shard)
         dataset, prompts = jax.device_put((dataset, prompts), NamedSharding(mesh, PartitionSpec()))
-    fns = {"make": lambda m: _chunk_fn(step, m, many=True, mesh=mesh)}
+    on_chunk = options.on_chunk
+    if one and on_chunk is not None:
+        on_chunk = _with_member_axis_for(on_chunk)
+    fns = {"make": lambda m: _chunk_fn(step, m, many=not one, mesh=mesh)}
     run = TrainRun(options.name, fns, dataset, prompts, codes, keys, recipe.steps,
                    cfg.train.log_every, schedule, cfg, log_path=options.log_path,
-                   snapshot=options.snapshot, jsonl_path=options.jsonl_path,
-                   tensorboard=options.tensorboard, members=n)
-    state, log = _run_loop(run, state, {**_log_extra(recipe), "seeds": list(seeds),
-                                        "interfaces": codes[:n, 0].tolist(),
-                                        "devices": max(1, len(devices))})
-    if pad:
+                   snapshot=options.snapshot, on_chunk=on_chunk, jsonl_path=options.jsonl_path,
+                   tensorboard=options.tensorboard, members=None if one else n)
+    # (the log of a group of one is a single run's: its seed, codes and per-step floats)
+    extra = ({"seed": seeds[0], "interface": codes.tolist()} if one else
+             {"seeds": list(seeds), "interfaces": codes[:n, 0].tolist(),
+              "devices": max(1, len(devices))})
+    state, log = _run_loop(run, state, {**_log_extra(recipe), **extra})
+    if one:
+        state = _with_member_axis(state)
+    elif pad:
         state = jax.tree_util.tree_map(lambda x: x[:n], state)
         for name_ in ("loss", "grad_norm"):
             log[name_] = [v[:n] for v in log[name_]]
@@ -529,8 +521,30 @@ def train_many(params, recipe: Recipe, cfg, data: TrainData, seeds: Sequence[int
     return TrainResult(state.params, state.opt_state, recipe.steps, log)
 
 
+def _check_members(params, cfg, seeds, interfaces) -> int:
+    """M, the member count, after checking seeds, interfaces and stacked params agree."""
+    n = len(seeds)
+    if isinstance(interfaces, str) or n < 1 or len(interfaces) != n:
+        raise InputError(f"train: {n} seed(s) but interfaces {interfaces!r}; give one interface "
+                         "(a name, or a list of names) per seed, e.g. [101], ['original']")
+    lead = {np.shape(x)[0] if np.ndim(x) else None for x in jax.tree_util.tree_leaves(params)}
+    if _is_stacked(params, cfg) and lead != {n}:
+        raise InputError(f"train: stacked params must have leading axis {n}")
+    return n
+
+
+def _with_member_axis(tree):
+    """A group of one's tree as the members' (a leading axis of 1)."""
+    return jax.tree_util.tree_map(lambda x: jnp.asarray(x)[None], tree)
+
+
+def _with_member_axis_for(on_chunk):
+    """`on_chunk` called with a group of one's state as the members' (`_with_member_axis`)."""
+    return lambda done, state: on_chunk(done, _with_member_axis(state))
+
+
 def member(tree, i: int):
-    """Member i of a tree stacked by `train_many`."""
+    """Member i of a tree stacked on the member axis (`train`'s results)."""
     return jax.tree_util.tree_map(lambda x: x[i], tree)
 
 

@@ -1,8 +1,9 @@
 """Closed-loop evaluation: `pointer.update` (the stage pointer), `loop` (one episode as a
-`lax.scan`, vmapped over envs), `evaluate(scene, Agent, cfg, ...) -> EpisodeRecords` and
-`evaluate_many` (several checkpoints as one program; both in `evaluation`, with `Agent`: the
-evaluated policy/progress params, interface, prompts, norm stats and `Views` (the centre
-crop each model was trained with) in one bundle), `csv`
+`lax.scan`, vmapped over envs), `evaluate(scene, Agent, cfg, ...) -> [EpisodeRecords]` (M
+checkpoints as one program, one checkpoint the group of one; in `evaluation`, with `Agent`:
+the evaluated policy params stacked over members, the progress params, the M interfaces,
+prompts, norm stats and `Views` (the centre crop each model was trained with) in one bundle,
+and `stack_params`), `csv`
 (the episodes CSV: `records_to_rows`, `write_rows`, `read_rows`, `write_provenance`) and
 `video.save_videos`.
 
@@ -13,7 +14,7 @@ Submodules load lazily so that CSV readers (the report) never import JAX. (The m
 import importlib
 
 _SUBMODULES = ("pointer", "loop", "evaluation", "csv", "video")
-_NAMES = {"evaluate": "evaluation", "evaluate_many": "evaluation", "EpisodeRecords": "evaluation",
+_NAMES = {"evaluate": "evaluation", "stack_params": "evaluation", "EpisodeRecords": "evaluation",
           "Agent": "evaluation", "Views": "evaluation", "save_videos": "video"}
 
 

@@ -1,4 +1,4 @@
-"""Batched closed-loop evaluation of one checkpoint with one interface.
+"""Batched closed-loop evaluation of checkpoints, each with its interface.
 
 All (task, episode) pairs of a run form one flat list, sorted by (task, episode), cut into
 batches of `n_envs` (the last one padded with copies of its final pair, dropped on the
@@ -8,18 +8,21 @@ its key is `fold_in(key(rollout_seed), task_id * EPISODE_STRIDE + e)`: every epi
 depends only on (seed, task, episode), never on `n_envs`, on the batch it landed in, on the
 device count or on which other tasks were run.
 
-One jit serves every batch, interface and checkpoint of a process: what is evaluated is one
-`Agent` (policy params, progress params, interface name, prompts, norm stats); the jit's traced
-argument is its `AgentArrays` (the same with the interface as its code); the scene and the
-config pick the compiled program and are passed beside it.
+One jit serves every batch, interface and checkpoint of a process (per member count): what
+is evaluated is one `Agent` (policy params, progress params, interface names, prompts, norm
+stats); the jit's traced argument is its `AgentArrays` (the same with the interfaces as their
+codes); the scene and the config pick the compiled program and are passed beside it.
 With several devices the env batch is sharded along a 1-D `jax.sharding.Mesh`
 (NamedSharding); the per-episode computation is unchanged.
 
-`evaluate_many` runs M checkpoints (an Agent whose policy params are stacked on a leading
-axis, one interface each) over the same episode list as one program: the per-batch function
-vmapped over members, so a batch steps M x n_envs envs (MJX on a GPU is latency-bound: wider batches cost little
-more). Member j's records equal `evaluate` of checkpoint j up to float rounding (its matmuls
-run at another batch width).
+What is evaluated is always a group of M checkpoints (an Agent whose policy params are
+stacked on a leading member axis, `stack_params`, one interface name each) over the same
+episode list; one checkpoint is the group of one. M > 1 runs as one program, the per-batch
+function vmapped over members, so a batch steps M x n_envs envs (MJX on a GPU is
+latency-bound: wider batches cost little more); member j's records equal the group of one of
+checkpoint j up to float rounding (its matmuls run at another batch width). A group of one
+runs the program without the member axis (a vmapped program of one member may round
+differently), so one checkpoint's records do not depend on how groups are formed elsewhere.
 """
 
 from __future__ import annotations
@@ -61,14 +64,13 @@ class Agent(NamedTuple):
 
     The scene and the config are not in it: they are static (they pick the compiled program
     and key its cache), while everything here may change between calls of one program
-    (but `views`, static too). For the member functions (`evaluate_many`,
-    `run_episodes_many`) `policy_params` carry a leading member axis (`stack_params`) and
-    `interface` is a sequence of M names; the other fields are shared by the members
-    (`MEMBER_AXES`)."""
+    (but `views`, static too). `policy_params` carry a leading member axis of M checkpoints
+    (`stack_params`; one checkpoint: M = 1) and `interface` is a sequence of M names; the
+    other fields are shared by the members (`MEMBER_AXES`)."""
 
-    policy_params: Any  # the VLA's params (`model.policy.init`)
+    policy_params: Any  # the VLA's params (`model.policy.init`), stacked: [M, ...]
     progress_params: Any  # the progress model's params
-    interface: Any  # the interface's name (`interface_registry.names()`); M names for members
+    interface: Any  # M interface names (`interface_registry.names()`), one per member
     prompts: Any  # `model.interfaces.PromptTable`, one row per LIBERO-10 task
     norm_stats: Any  # `data.dataset.NormStats` of the policy's training data
     views: Views = Views()  # the crop each model was trained with (shared by members)
@@ -76,11 +78,11 @@ class Agent(NamedTuple):
 
 class AgentArrays(NamedTuple):
     """An `Agent` as the one jit (`_batch_fn`) takes it: its interface as the i32 code (M
-    codes for the member functions), everything else as is."""
+    codes, with the member axis), everything else as is."""
 
     policy_params: Any
     progress_params: Any
-    interface_code: Any  # i32[] (i32[M] for members)
+    interface_code: Any  # i32[M] (i32[] for the group of one, run without the member axis)
     prompts: Any
     norm_stats: Any
 
@@ -372,38 +374,49 @@ def _init_rows(scene, task_ids, init_idx):
     return jax.tree_util.tree_map(lambda *xs: np.stack(xs), *rows)
 
 
-def _interface_codes(agent, where: str, members: bool = False):
-    """Host: `agent` checked; its interface's code (members: i32[M], one per name)."""
+def _interface_codes(agent, where: str) -> np.ndarray:
+    """Host: `agent` checked (M interface names, policy params with a leading axis of M);
+    its interfaces' codes, i32[M]."""
     if not isinstance(agent, Agent):
-        raise InputError(f"{where}: pass the evaluated checkpoint as a rollout.evaluation.Agent("
+        raise InputError(f"{where}: pass the evaluated checkpoints as a rollout.evaluation.Agent("
                          f"policy_params, progress_params, interface, prompts, norm_stats), got "
                          f"{type(agent).__name__}")
-    if members and (isinstance(agent.interface, str) or np.ndim(agent.interface) != 1):
+    if isinstance(agent.interface, str) or np.ndim(agent.interface) != 1:
         raise InputError(f"{where}: Agent.interface must be a sequence of M interface names "
-                         f"(one per stacked checkpoint), got {agent.interface!r}")
-    names = list(agent.interface) if members else [agent.interface]
+                         f"(one per stacked checkpoint; one checkpoint: [name]), got "
+                         f"{agent.interface!r}")
+    names = list(agent.interface)
     bad = [n for n in names if not isinstance(n, str)]
     if bad:
         raise InputError(f"{where}: Agent.interface takes interface names "
                          f"({', '.join(interface_registry.names())}), got {bad[0]!r}")
-    codes = [interface_code(n) for n in names]
-    return np.asarray(codes, np.int32) if members else codes[0]
+    lead = {np.shape(x)[0] if np.ndim(x) else None
+            for x in jax.tree_util.tree_leaves(agent.policy_params)}
+    if not names or lead != {len(names)}:
+        raise InputError(f"{where}: {len(names)} interface(s) but policy params with leading "
+                         f"axes {sorted(map(str, lead))}; stack one checkpoint per interface "
+                         "(stack_params)")
+    return np.asarray([interface_code(n) for n in names], np.int32)
 
 
 def run_episodes(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=None, devices=None,
                  record_frames=False, log=None, label="", inits=None):
-    """Run explicit (task_ids[i], episodes[i]) pairs of one Agent; returns (EpisodeResult as
-    numpy, wall s).
+    """Run explicit (task_ids[i], episodes[i]) pairs of the agent's M checkpoints; returns
+    ([EpisodeResult as numpy] per member, wall s).
 
-    Used by `evaluate` and by the video pass (`record_frames=True`). inits: an InitState with
-    one row per pair (e.g. the demos' sampled training states) instead of LIBERO's state
-    episodes[i] mod 50; the episode key is unchanged."""
-    code = _interface_codes(agent, "run_episodes")
+    The episodes, their keys and init states, the progress params, prompts and norm stats are
+    shared by the members; a batch holds `n_envs` episodes of the list for every member
+    (M x n_envs envs). M = 1 runs without the member axis (module doc). Used by `evaluate`
+    and by the video pass (`record_frames=True`). inits: an InitState with one row per pair
+    (e.g. the demos' sampled training states) instead of LIBERO's state episodes[i] mod 50;
+    the episode key is unchanged."""
+    codes = _interface_codes(agent, "run_episodes")
+    m = len(codes)
     task_ids = np.asarray(task_ids, np.int32)
     episodes = np.asarray(episodes, np.int32)
     mesh = _mesh(devices)
     spec = loop.LoopSpec.from_config(cfg, record_frames=record_frames)
-    fn = _batch_fn(scene, cfg, spec, mesh,
+    fn = _batch_fn(scene, cfg, spec, mesh, members=m > 1,
                    oracle_set=oracle_set_for(cfg, agent.prompts, task_ids), views=agent.views)
     if inits is None:
         inits = _init_rows(scene, task_ids, episodes % NUM_INIT_STATES)
@@ -413,36 +426,17 @@ def run_episodes(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=None, d
             raise InputError(f"run_episodes: inits must have one row per episode "
                              f"({len(task_ids)}), got leading axes {sorted(map(str, rows))}")
         inits = jax.tree_util.tree_map(np.asarray, inits)
-    keys = episode_keys(cfg.rollout.rollout_seed, task_ids, episodes)
-    consts = (agent_arrays(agent, jnp.int32(code)),)
-    return drive(fn, consts, task_ids, inits, keys, n_envs=int(n_envs or cfg.rollout.n_envs),
-                 lanes=spec.lanes, mesh=mesh, log=log, label=label)
-
-
-def run_episodes_many(scene, agent: Agent, cfg, task_ids, episodes, *, n_envs=None,
-                      devices=None, log=None, label=""):
-    """`run_episodes` for M members at once: the agent's `policy_params` stacked on a leading
-    axis of M (`stack_params`), its `interface` M names; the episodes, progress
-    params, prompts and norm stats are shared. A batch holds `n_envs` episodes of the list for
-    every member (M x n_envs envs). Returns ([EpisodeResult as numpy] * M, wall s)."""
-    codes = _interface_codes(agent, "evaluate_many", members=True)
-    m = len(codes)
-    lead = {np.shape(x)[0] if np.ndim(x) else None
-            for x in jax.tree_util.tree_leaves(agent.policy_params)}
-    if m < 1 or lead != {m}:
-        raise InputError(f"evaluate_many: {m} interface(s) but policy params with leading "
-                         f"axes {sorted(map(str, lead))}; stack one checkpoint per interface")
-    task_ids = np.asarray(task_ids, np.int32)
-    episodes = np.asarray(episodes, np.int32)
-    mesh = _mesh(devices)
-    spec = loop.LoopSpec.from_config(cfg)
-    fn = _batch_fn(scene, cfg, spec, mesh, members=True,
-                   oracle_set=oracle_set_for(cfg, agent.prompts, task_ids), views=agent.views)
-    inits = _init_rows(scene, task_ids, episodes % NUM_INIT_STATES)
     keys = episode_keys(cfg.rollout.rollout_seed, task_ids, episodes)  # the same for every member
-    consts = (agent_arrays(agent, jnp.asarray(codes)),)
-    res, wall = drive(fn, consts, task_ids, inits, keys, n_envs=int(n_envs or cfg.rollout.n_envs),
-                      lanes=spec.lanes, mesh=mesh, log=log, label=label, members=m)
+    if m > 1:
+        arrays = agent_arrays(agent, jnp.asarray(codes))
+    else:  # the group of one, without the member axis
+        one = jax.tree_util.tree_map(lambda x: x[0], agent.policy_params)
+        arrays = agent_arrays(agent._replace(policy_params=one), jnp.int32(codes[0]))
+    res, wall = drive(fn, (arrays,), task_ids, inits, keys,
+                      n_envs=int(n_envs or cfg.rollout.n_envs), lanes=spec.lanes, mesh=mesh,
+                      log=log, label=label, members=m)
+    if m == 1:
+        return [res], wall
     return [jax.tree_util.tree_map(lambda a: a[:, j], res) for j in range(m)], wall
 
 
@@ -504,45 +498,29 @@ def drive(fn, consts, task_ids, inits, keys, *, n_envs: int, lanes: int = 0, mes
 
 
 def evaluate(scene, agent: Agent, cfg, tasks=None, episodes=None, *, n_envs=None, devices=None,
-             log=None, label="") -> EpisodeRecords:
-    """Closed-loop evaluation of one Agent on tasks x episodes -> EpisodeRecords (host numpy,
-    sorted).
+             log=None, label="") -> list[EpisodeRecords]:
+    """Closed-loop evaluation of the agent's M checkpoints on tasks x episodes -> one
+    EpisodeRecords per member, in order (host numpy, sorted).
 
-    agent: the checkpoint evaluated (`Agent`; its interface a name);
+    agent: an `Agent` whose policy_params are the members' params stacked on a leading axis
+    (`stack_params`; one checkpoint: a stack of one) and whose interface is M names (member j
+    runs checkpoint j with interface[j]); the rest is shared by all members (same episodes,
+    init states and keys). M > 1 is one program (module doc).
     tasks: task ids (default cfg.rollout.tasks); episodes: count per task (default
     cfg.rollout.episodes_per_task) or explicit indices;
-    n_envs: batch size (default cfg.rollout.n_envs; results do not depend on it);
+    n_envs: episodes per member in a batch (default cfg.rollout.n_envs; results do not depend
+    on it), so a batch steps M x n_envs envs;
     devices: None (default device), an int N (the first N of jax.devices()) or a device list;
     log: callable for progress lines (e.g. print).
     """
     tasks = cfg.rollout.tasks if tasks is None else tasks
     episodes = cfg.rollout.episodes_per_task if episodes is None else episodes
-    code = _interface_codes(agent, "evaluate")
+    codes = [int(c) for c in _interface_codes(agent, "evaluate")]
     task_ids, eps = episode_plan(tasks, episodes)
     _check_prompts(agent.prompts, task_ids)
-    res, _ = run_episodes(scene, agent, cfg, task_ids, eps,
-                          n_envs=n_envs, devices=devices, log=log,
-                          label=label or interface_registry.names()[code])
-    return _records(task_ids, eps, res, code, cfg)
-
-
-def evaluate_many(scene, agent: Agent, cfg, tasks=None, episodes=None, *, n_envs=None,
-                  devices=None, log=None, label="") -> list[EpisodeRecords]:
-    """`evaluate` of M checkpoints as one program -> one EpisodeRecords per member, in order.
-
-    agent: an Agent whose policy_params are the members' params stacked on a leading axis
-    (`stack_params`) and whose interface is M names (member j runs checkpoint j with
-    interface[j]); everything else as in `evaluate`, shared by all members (same episodes,
-    init states and keys). n_envs counts episodes per member, so a batch steps M x n_envs
-    envs."""
-    tasks = cfg.rollout.tasks if tasks is None else tasks
-    episodes = cfg.rollout.episodes_per_task if episodes is None else episodes
-    codes = [int(c) for c in _interface_codes(agent, "evaluate_many", members=True)]
-    task_ids, eps = episode_plan(tasks, episodes)
-    _check_prompts(agent.prompts, task_ids)
-    res, _ = run_episodes_many(scene, agent, cfg, task_ids, eps,
-                               n_envs=n_envs, devices=devices, log=log,
-                               label=label or f"x{len(codes)}")
+    default = interface_registry.names()[codes[0]] if len(codes) == 1 else f"x{len(codes)}"
+    res, _ = run_episodes(scene, agent, cfg, task_ids, eps, n_envs=n_envs, devices=devices,
+                          log=log, label=label or default)
     return [_records(task_ids, eps, r, c, cfg) for r, c in zip(res, codes)]
 
 

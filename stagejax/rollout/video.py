@@ -17,7 +17,7 @@ import numpy as np
 
 from stagejax import interface_registry
 from stagejax.data.stages import annotation_set
-from stagejax.errors import ConfigError
+from stagejax.errors import ConfigError, InputError
 from stagejax.model.interfaces import interface_code
 from stagejax.rollout import evaluation  # one direction only: evaluation never imports video
 from stagejax.sim import video as sim_video
@@ -63,9 +63,9 @@ def stage_lines(stage, progress, stride: int, steps: int, phrases) -> list[str]:
 
 def save_videos(scene, agent: evaluation.Agent, cfg, records, out_dir, which: str = "failures",
                 *, n_envs=None, devices=None, fps=None, log=None, phrases=None) -> list[Path]:
-    """Re-run the selected episodes of `records` (evaluated with `agent`) with frames and write
-    one mp4 each: both cameras, with the task, step, success, active stage and progress
-    estimate overlaid.
+    """Re-run the selected episodes of `records` (evaluated with `agent`, one checkpoint: a
+    group of one) with frames and write one mp4 each: both cameras, with the task, step,
+    success, active stage and progress estimate overlaid.
 
     `phrases[t]` are task t's stage phrases, as the prompts were built (default: the
     selected annotation set's, `cfg.data.annotations`)."""
@@ -73,8 +73,11 @@ def save_videos(scene, agent: evaluation.Agent, cfg, records, out_dir, which: st
     if len(idx) == 0:
         return []
     sub = records.select(idx)
-    name = interface_registry.names()[interface_code(agent.interface)]
-    res, _ = evaluation.run_episodes(scene, agent, cfg, sub.task_id, sub.episode, n_envs=n_envs,
+    if isinstance(agent.interface, str) or len(agent.interface) != 1:
+        raise InputError(f"save_videos: one checkpoint's agent (interface [name]), got "
+                         f"interface {agent.interface!r}")
+    name = interface_registry.names()[interface_code(agent.interface[0])]
+    (res,), _ = evaluation.run_episodes(scene, agent, cfg, sub.task_id, sub.episode, n_envs=n_envs,
                                      devices=devices, record_frames=True, log=log,
                                      label=f"video {name}")
     mismatch = np.flatnonzero((res.success != sub.success) | (res.steps != sub.steps))

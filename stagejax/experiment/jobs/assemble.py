@@ -6,7 +6,6 @@ from __future__ import annotations
 import csv
 from pathlib import Path
 
-from stagejax.config import StudyConfig
 from stagejax.errors import ConfigError
 from stagejax.experiment import artifacts as art
 from stagejax.experiment.files import ANNOTATION_INFO
@@ -28,10 +27,11 @@ def cell_rows(path: Path, *, arrangement: str, run: int, seed: int) -> list[dict
     return rows
 
 
-def assemble(dest: Path, cells, cfg: StudyConfig, src: Sources, *, arrangement: str) -> Path:
+def assemble(src: Sources, dest: Path, cells, *, arrangement: str) -> Path:
     """dest (OUT/<arrangement>/episodes.csv) from `cells`: (eval folder, train seed) pairs,
     complete, in the file's order; `run` is the seed's position (1-based) in the config's
     seed list. config.json and the annotation in use (`ANNOTATION_INFO`) go beside it."""
+    cfg = src.cfg
     rows = []
     for folder, seed in cells:
         rows += cell_rows(Path(folder) / "episodes.csv", arrangement=arrangement,

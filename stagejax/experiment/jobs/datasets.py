@@ -1,6 +1,7 @@
 """The jobs that make the data the study trains on: the scene pictures (`write_scenes`), the
 demonstrations (`make_demos`, resumable per task), the pretraining corpus (`make_corpus`), and
-the demos' LeRobot import (`import_demos`) and export (`export_demos`)."""
+the demos' LeRobot import (`import_demos`) and export (`export_demos`). Each takes the run's
+`Sources` first."""
 
 from __future__ import annotations
 
@@ -9,20 +10,19 @@ from typing import Callable
 
 from stagejax import config as config_mod
 from stagejax import sim
-from stagejax.config import StudyConfig
 from stagejax.data import demos, lerobot, pretrain_corpus
+from stagejax.data.dataset import demo_tasks
 from stagejax.errors import ConfigError
 from stagejax.experiment import artifacts as art
-from stagejax.experiment.arrangements import ARRANGEMENTS
-from stagejax.experiment.jobs.sources import Sources, demo_tasks
+from stagejax.experiment.jobs.sources import Sources
 
 Log = Callable[[str], None]
 
 
-def write_scenes(cfg: StudyConfig, folder: Path) -> None:
+def write_scenes(src: Sources, folder: Path) -> None:
     """A picture of every task from both cameras, OUT/scenes/taskN.png (`folder` is
     OUT/scenes itself)."""
-    sim.write_scene_images(folder, cfg)  # writes folder/scenes/taskN.png
+    sim.write_scene_images(folder, src.cfg)  # writes folder/scenes/taskN.png
     inner = Path(folder) / "scenes"
     if inner.is_dir():
         for p in inner.iterdir():
@@ -51,18 +51,15 @@ def make_corpus(src: Sources, folder: Path, *, log: Log) -> dict:
     return pretrain_corpus.build_corpus(src.cfg, folder, log=log, recorder=src.recorder())
 
 
-def downstream_steps() -> tuple[str, ...]:
-    """OUT's folders made from the demos: an import into an OUT holding any of them would
-    leave checkpoints and evaluations of other demos under the same cache keys."""
-    return ("pretrain", "progress", *ARRANGEMENTS, "eval")
-
-
-def import_demos(dataset: Path, out: Path, folder: Path, cfg: StudyConfig, key: dict, *,
-                 force: bool, log: Log) -> None:
-    """OUT/demos (`folder`) from a LeRobot dataset, marked complete for `cfg` under `key` (the
-    demos step's) with the dataset's fingerprint as its `source`, so that the later steps
-    train on it."""
-    stale = [d for d in downstream_steps() if (Path(out) / d).exists()]
+def import_demos(src: Sources, dataset: Path, key: dict, *, out: Path, downstream, force: bool,
+                 log: Log) -> None:
+    """OUT/demos (`src.demos_dir`) from a LeRobot dataset, marked complete for the run's config
+    under `key` (the demos step's) with the dataset's fingerprint as its `source`, so that the
+    later steps train on it. downstream: OUT's folders made from the demos; an import into an
+    OUT holding any of them would leave checkpoints and evaluations of other demos under the
+    same cache keys."""
+    cfg, folder = src.cfg, Path(src.demos_dir)
+    stale = [d for d in downstream if (Path(out) / d).exists()]
     if stale:
         raise ConfigError(f"demos --from-lerobot: {out} already holds {', '.join(stale)}/, made "
                           "from other demos; import into a fresh --out")
@@ -77,10 +74,11 @@ def import_demos(dataset: Path, out: Path, folder: Path, cfg: StudyConfig, key: 
     log(f"[demos] {folder} ready")
 
 
-def export_demos(demos_dir: Path, dest: Path, fmt: str, *, out: Path, k_max: int,
-                 pix_fmt: str, log: Log) -> None:
-    """OUT/demos (complete) -> a LeRobot dataset in `dest`."""
+def export_demos(src: Sources, dest: Path, fmt: str, *, out: Path, pix_fmt: str,
+                 log: Log) -> None:
+    """OUT/demos (`src.demos_dir`, complete) -> a LeRobot dataset in `dest`."""
+    demos_dir = src.demos_dir
     if art.read_marker(demos_dir) is None:
         raise ConfigError(f"export: {demos_dir} holds no complete demos; make them first with "
                           f"`python -m stagejax.run demos --out {out}`")
-    lerobot.export(demos_dir, dest, fmt, k_max=k_max, pix_fmt=pix_fmt, log=log)
+    lerobot.export(demos_dir, dest, fmt, k_max=src.cfg.data.k_max, pix_fmt=pix_fmt, log=log)

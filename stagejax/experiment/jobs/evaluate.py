@@ -1,7 +1,9 @@
-"""The evaluation jobs: one checkpoint (`run_eval`), several as one program (`eval_many`),
-an eval folder's files (`write_eval`: episodes.csv, provenance.json, summary.json, records) and
-its videos (`write_videos`). What an evaluation runs with is an `EvalInputs`: the run folder's
-(`run_inputs`) or a standalone checkpoint's (`experiment.jobs.standalone`).
+"""The evaluation jobs: checkpoints evaluated as one program (`run_eval`, the one
+`rollout.evaluate` call; one checkpoint is the group of one), a cell's eval folder files
+(`write_eval`: episodes.csv, provenance.json, summary.json, records) and its videos
+(`write_videos`). What an evaluation runs with is an `EvalInputs`: the run folder's
+checkpoints' (`cell_inputs`) or a standalone checkpoint's (`experiment.jobs.standalone`).
+Every job takes the run's `Sources` first.
 """
 
 from __future__ import annotations
@@ -17,7 +19,6 @@ from stagejax.experiment.files import RECORDS_FILE
 from stagejax import config as config_mod
 from stagejax import rollout
 from stagejax._host import provenance, select_devices
-from stagejax.config import StudyConfig
 from stagejax.errors import ConfigError
 from stagejax.experiment import artifacts as art
 from stagejax.experiment.jobs.sources import Sources
@@ -32,10 +33,11 @@ Log = Callable[[str], None]
 
 
 class EvalInputs(NamedTuple):
-    """What an evaluation of one checkpoint runs with: its prompts, norm stats, params, the
-    progress model's params (the policy's for the oracle pointer, which never runs them),
-    the stage phrases (for videos) and each model's view (`rollout.Views`: the crop it was
-    trained with, read from its own checkpoint)."""
+    """What an evaluation of M checkpoints runs with: their prompts and norm stats (shared),
+    their params stacked on a leading member axis (`rollout.stack_params`), the progress
+    model's params (the policy's for the oracle pointer, which never runs them), the stage
+    phrases (for videos) and each model's view (`rollout.Views`: the crop it was trained
+    with, read from its own checkpoint; shared by the members)."""
 
     prompts: Any
     norm_stats: Any
@@ -44,10 +46,10 @@ class EvalInputs(NamedTuple):
     phrases: list
     views: Any = Views()
 
-    def agent(self, interface):
-        """The `rollout.Agent` that evaluates these inputs with `interface`."""
+    def agent(self, interfaces):
+        """The `rollout.Agent` that evaluates these inputs, member j with interfaces[j]."""
         return rollout.Agent(policy_params=self.params, progress_params=self.progress_params,
-                             interface=interface, prompts=self.prompts,
+                             interface=list(interfaces), prompts=self.prompts,
                              norm_stats=self.norm_stats, views=self.views)
 
 
@@ -62,62 +64,34 @@ def checkpoint_views(ckpts, progress_ckpt: Path | None):
     return Views(crops.pop(), progress_crop)
 
 
-def run_inputs(src: Sources, ckpt: Path, progress_ckpt: Path | None) -> EvalInputs:
-    """EvalInputs of a checkpoint of this run folder (the demos' prompts with its tokenizer
-    and norm stats)."""
-    cfg = src.cfg
-    return EvalInputs(src.task_prompts(load_tokenizer(ckpt)), src.norm_stats(),
-                      load_params(ckpt, cfg), load_params(progress_ckpt, cfg),
-                      src.stage_phrases(), checkpoint_views([ckpt], progress_ckpt))
-
-
-def run_eval(src: Sources, ckpt: Path, progress_ckpt: Path | None, dest: Path, *,
-             interface: str, arrangement: str, seed: int, key_hash: str | None, log: Log,
-             devices: int | None, video: str = "none", inputs: EvalInputs | None = None) -> dict:
-    """One checkpoint's evaluation (`rollout.evaluate`) and its eval folder's files
-    (`write_eval`; `key_hash` goes into provenance.json), then its videos (`video`). inputs:
-    default the run folder's (`run_inputs`)."""
-    cfg = src.cfg
-    if inputs is None:  # loaded once, for the evaluation and its videos
-        inputs = run_inputs(src, ckpt, progress_ckpt)
-    kwargs = {"n_envs": cfg.rollout.n_envs, "log": log, "devices": select_devices(devices),
-              "label": f"{arrangement} {seed} {interface}"}
-    t0 = time.perf_counter()
-    records = rollout.evaluate(src.scene(), inputs.agent(interface), cfg, cfg.rollout.tasks,
-                               cfg.rollout.episodes_per_task, **kwargs)
-    eval_s = time.perf_counter() - t0
-    summary = write_eval(cfg, records, ckpt, progress_ckpt, dest, interface=interface,
-                         arrangement=arrangement, seed=seed, eval_s=eval_s, key_hash=key_hash)
-    if video != "none":
-        write_videos(src, ckpt, progress_ckpt, dest, interface, mode=video, log=log,
-                     devices=devices, inputs=inputs)
-    return summary
-
-
-def eval_many(src: Sources, ckpts: list[Path], progress_ckpt: Path, members, arrangement: str,
-              *, log: Log, devices: int | None):
-    """rollout.evaluate_many over the members' checkpoints -> ([records] per member, seconds)."""
-    cfg = src.cfg
+def cell_inputs(src: Sources, ckpts: list[Path], progress_ckpt: Path | None) -> EvalInputs:
+    """EvalInputs of checkpoints of this run folder, to be evaluated as one program: the
+    demos' prompts under their one tokenizer, the demos' norm stats, their params stacked."""
     fps = {load_tokenizer(p).fingerprint for p in ckpts}
     if len(fps) != 1:  # one prompt table is shared by every member
         raise ConfigError(f"checkpoints {[str(p) for p in ckpts]} use different tokenizers")
-    prompts, norm = src.task_prompts(load_tokenizer(ckpts[0])), src.norm_stats()
-    params = stack_params([load_params(p, cfg) for p in ckpts])
-    progress_params = load_params(progress_ckpt, cfg)
-    kwargs = {"n_envs": cfg.rollout.n_envs, "log": log, "devices": select_devices(devices),
-              "label": f"{arrangement} x{len(members)}"}
+    return EvalInputs(src.task_prompts(load_tokenizer(ckpts[0])), src.norm_stats(),
+                      stack_params([load_params(src, p) for p in ckpts]),
+                      load_params(src, progress_ckpt), src.stage_phrases(),
+                      checkpoint_views(ckpts, progress_ckpt))
+
+
+def run_eval(src: Sources, inputs: EvalInputs, interfaces, *, label: str, log: Log,
+             devices: int | None):
+    """`rollout.evaluate` of `inputs`' M checkpoints, member j with interfaces[j], on the
+    run's tasks and episodes -> ([EpisodeRecords] per member, seconds)."""
+    cfg = src.cfg
     t0 = time.perf_counter()
-    agent = rollout.Agent(policy_params=params, progress_params=progress_params,
-                          interface=[i for _, i in members], prompts=prompts, norm_stats=norm,
-                          views=checkpoint_views(ckpts, progress_ckpt))
-    records = rollout.evaluate_many(src.scene(), agent, cfg, cfg.rollout.tasks,
-                                    cfg.rollout.episodes_per_task, **kwargs)
+    records = rollout.evaluate(src.scene(), inputs.agent(interfaces), cfg, cfg.rollout.tasks,
+                               cfg.rollout.episodes_per_task, n_envs=cfg.rollout.n_envs,
+                               log=log, devices=select_devices(devices), label=label)
     return records, time.perf_counter() - t0
 
 
-def eval_summary(cfg: StudyConfig, records_list, eval_s: float) -> dict:
+def eval_summary(src: Sources, records_list, eval_s: float) -> dict:
     """Counts and throughput of the records evaluated in `eval_s` seconds (one cell, or
     every member of a group: then the rates are the group program's)."""
+    cfg = src.cfg
     n = sum(len(rec) for rec in records_list)
     k = sum(int(np.sum(rec.success)) for rec in records_list)
     executed = sum(int(np.sum(rec.steps)) for rec in records_list)
@@ -128,13 +102,14 @@ def eval_summary(cfg: StudyConfig, records_list, eval_s: float) -> dict:
             "simulated_env_steps_per_s": round(simulated / eval_s, 1)}
 
 
-def write_eval(cfg: StudyConfig, records, ckpt: Path, progress_ckpt: Path | None, dest: Path, *,
+def write_eval(src: Sources, records, ckpt: Path, progress_ckpt: Path | None, dest: Path, *,
                interface: str, arrangement: str, seed: int, eval_s: float,
                key_hash: str | None, group=None, group_records=None) -> dict:
     """One cell's eval folder contents: episodes.csv, provenance.json (`key_hash`: the eval
     artifact's hash, None outside an arrangement), summary.json and the records. With `group`
-    (the members evaluated together) and `group_records` (all their records) eval_s and the
-    rates in the summary are the group's; the counts are this cell's."""
+    (the members evaluated together, when several) and `group_records` (all their records)
+    eval_s and the rates in the summary are the group's; the counts are this cell's."""
+    cfg = src.cfg
     run = cfg.train.seeds.index(seed) + 1 if seed in cfg.train.seeds else 0
     rows = rollout_csv.records_to_rows(records, arrangement=arrangement, interface=interface,
                                        run=run, train_seed=seed)
@@ -146,9 +121,9 @@ def write_eval(cfg: StudyConfig, records, ckpt: Path, progress_ckpt: Path | None
         progress_checkpoint=None if progress_ckpt is None else str(progress_ckpt),
         pointer=cfg.rollout.pointer, interface=interface, arrangement=arrangement,
         train_seed=seed, **extra))
-    summary = eval_summary(cfg, [records], eval_s)
+    summary = eval_summary(src, [records], eval_s)
     if group is not None:  # the seconds were spent on every member: rates of the program
-        whole = eval_summary(cfg, group_records, eval_s)
+        whole = eval_summary(src, group_records, eval_s)
         summary.update(executed_env_steps_per_s=whole["executed_env_steps_per_s"],
                        simulated_env_steps_per_s=whole["simulated_env_steps_per_s"],
                        eval_group_members=len(group))
@@ -162,16 +137,16 @@ def write_videos(src: Sources, ckpt: Path, progress_ckpt: Path | None, eval_dir:
                  inputs: EvalInputs | None = None) -> None:
     """Videos of the chosen episodes (`mode`: failures | all) into eval_dir/videos; a marker
     per mode lets a later run with videos fill in a reused evaluation. inputs: default the
-    run folder's (`run_inputs`)."""
+    run folder's (`cell_inputs`)."""
     marker = eval_dir / "videos" / f".{mode}.done"
     if marker.exists() or (mode == "failures" and (eval_dir / "videos" / ".all.done").exists()):
         return
     cfg = src.cfg
     if inputs is None:
-        inputs = run_inputs(src, ckpt, progress_ckpt)
+        inputs = cell_inputs(src, [ckpt], progress_ckpt)
     kwargs = {"n_envs": cfg.rollout.n_envs, "log": log, "devices": select_devices(devices),
               "phrases": inputs.phrases}
-    paths = rollout_video.save_videos(src.scene(), inputs.agent(interface), cfg,
+    paths = rollout_video.save_videos(src.scene(), inputs.agent([interface]), cfg,
                                       load_records(eval_dir / RECORDS_FILE), eval_dir / "videos",
                                       mode, **kwargs)
     art.atomic_write_json(marker, {"videos": [p.name for p in paths]})

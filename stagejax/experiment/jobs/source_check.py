@@ -8,14 +8,15 @@ import dataclasses
 import time
 from pathlib import Path
 
-from stagejax import rollout
-from stagejax._host import fmt_seconds, select_devices
+import jax
+import jax.numpy as jnp
+
+from stagejax._host import fmt_seconds
 from stagejax.config import INTERFACE_LABELS
 from stagejax.experiment import artifacts as art
 from stagejax.experiment import source_quality
-from stagejax.experiment.jobs.evaluate import run_inputs
+from stagejax.experiment.jobs.evaluate import cell_inputs, run_eval
 from stagejax.experiment.jobs.sources import Sources
-from stagejax.rollout.evaluation import stack_params
 from stagejax.sim.tasks import libero_goal_names
 
 
@@ -26,27 +27,19 @@ def check_source(src: Sources, source: Path, progress_ckpt: Path, dest: Path, *,
     the figures for timings.json."""
     cfg = source_quality.check_config(src.cfg)
     check_src = dataclasses.replace(src, cfg=cfg)  # same demos, annotation and cache
-    inputs = run_inputs(check_src, source, progress_ckpt)  # the fine-tune's step-0 inputs
-    scene = check_src.scene()
+    inputs = cell_inputs(check_src, [source], progress_ckpt)  # the fine-tune's step-0 inputs
     wanted = source_quality.check_interfaces(cfg)
     programs = source_quality.check_programs(cfg)
-    kwargs = {"n_envs": cfg.rollout.n_envs, "devices": select_devices(devices), "log": log}
     per_interface, t0, seconds = {}, time.perf_counter(), []
     for j, members in enumerate(programs):
-        t_program = time.perf_counter()
-        if len(members) == 1:
-            recs = [rollout.evaluate(scene, inputs.agent(members[0]), cfg, cfg.rollout.tasks,
-                                     cfg.rollout.episodes_per_task,
-                                     label=f"source check {members[0]}", **kwargs)]
-        else:  # the cells' group program, the source in every member's place
-            agent = rollout.Agent(policy_params=stack_params([inputs.params] * len(members)),
-                                  progress_params=inputs.progress_params,
-                                  interface=list(members), prompts=inputs.prompts,
-                                  norm_stats=inputs.norm_stats, views=inputs.views)
-            recs = rollout.evaluate_many(scene, agent, cfg, cfg.rollout.tasks,
-                                         cfg.rollout.episodes_per_task,
-                                         label=f"source check x{len(members)}", **kwargs)
-        seconds.append(time.perf_counter() - t_program)
+        # the cells' group program, the source in every member's place
+        source_m = jax.tree_util.tree_map(lambda x, m=len(members): jnp.concatenate([x] * m),
+                                          inputs.params)
+        label = f"source check {members[0]}" if len(members) == 1 else \
+            f"source check x{len(members)}"
+        recs, sec = run_eval(check_src, inputs._replace(params=source_m), members, label=label,
+                             log=log, devices=devices)
+        seconds.append(sec)
         elapsed, left = time.perf_counter() - t0, len(programs) - j - 1
         # the first program carries the compile: the rate starts after it (as `drive`'s)
         eta = 0.0 if not left else (sum(seconds[1:]) / j * left if j else None)

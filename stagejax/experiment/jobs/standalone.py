@@ -1,6 +1,7 @@
 """Evaluating one checkpoint folder on its own (`eval --ckpt`): the config it runs under
-(`eval_config`), its inputs (`standalone_inputs`), the progress model beside it
-(`choose_progress`) and its eval folder's key (`step_key`)."""
+(`eval_config`), its inputs (`standalone_inputs`) and the progress model beside it
+(`choose_progress`); its eval folder's key is the `checkpoint_eval` step's
+(`experiment.steps`)."""
 
 from __future__ import annotations
 
@@ -18,7 +19,7 @@ from stagejax.experiment.jobs.evaluate import EvalInputs, Log
 from stagejax.experiment.jobs.sources import Sources
 from stagejax.model import checkpoint
 from stagejax.model.interfaces import PromptTable
-from stagejax.rollout.evaluation import Views
+from stagejax.rollout.evaluation import Views, stack_params
 
 
 def standalone_inputs(src: Sources, bundle, progress) -> EvalInputs:
@@ -32,14 +33,15 @@ def standalone_inputs(src: Sources, bundle, progress) -> EvalInputs:
                                 list(bundle.interface.instructions), phrases)
     # each model sees the crop it was trained with (its own config.json's recipe)
     views = Views(bundle.crop_scale, 1.0 if progress is None else progress.crop_scale)
-    return EvalInputs(prompts, bundle.norm_stats, bundle.params,
+    return EvalInputs(prompts, bundle.norm_stats, stack_params([bundle.params]),
                       bundle.params if progress is None else progress.params, phrases, views)
 
 
-def eval_config(cfg: StudyConfig, bundle, *, log: Log) -> StudyConfig:
+def eval_config(src: Sources, bundle, *, log: Log) -> StudyConfig:
     """The config a standalone checkpoint is evaluated under: the checkpoint's model (but the
     evaluator's numerics: compute dtype, sampler steps), camera and data settings (what its
-    inputs were trained on), with this run's (`cfg`'s) sim and rollout settings."""
+    inputs were trained on), with this run's (`src.cfg`'s) sim and rollout settings."""
+    cfg = src.cfg
     model = dataclasses.replace(bundle.model, **{
         f: getattr(cfg.model, f) for f in checkpoint.COMPATIBLE_MODEL_FIELDS})
     kw = {"model": model}
@@ -74,12 +76,13 @@ def progress_mismatch(bundle, progress) -> str | None:
     return None
 
 
-def choose_progress(cfg: StudyConfig, bundle, progress_ckpt: Path | None, pointer: str | None,
+def choose_progress(src: Sources, bundle, progress_ckpt: Path | None, pointer: str | None,
                     *, own: Path, own_hash: str, log: Log):
     """(progress model bundle or None, pointer) of a standalone evaluation of `bundle`:
     `progress_ckpt` if given, else the run folder's finished progress model (`own`, complete
     for `own_hash`) when it fits, else the oracle pointer. pointer: None (choose), "learned"
-    or "oracle" (forced; `cfg.rollout.pointer` other than learned forces it too)."""
+    or "oracle" (forced; `rollout.pointer` other than learned forces it too)."""
+    cfg = src.cfg
     if pointer is None and cfg.rollout.pointer != "learned":
         pointer = cfg.rollout.pointer  # --set rollout.pointer=oracle
     if progress_ckpt is not None:
@@ -114,17 +117,3 @@ def choose_progress(cfg: StudyConfig, bundle, progress_ckpt: Path | None, pointe
         f"{own}): the stage pointer is the oracle's (the simulator's stage "
         "predicates); pass --progress-ckpt DIR for the learned pointer")
     return None, "oracle"
-
-
-def step_key(cfg: StudyConfig, ckpt: Path, progress, *, annotations: str | None,
-             arrangement: str, interface: str) -> dict:
-    """The key of a standalone checkpoint's eval folder: the eval step's config fields
-    (`artifacts.SPECS["eval"]`, `cfg` being `eval_config`'s), with the content hashes of the
-    checkpoint and of the progress model (`progress`: its bundle, None for the oracle pointer)
-    in place of the run's upstream steps; annotations: the hash of a user's annotation file."""
-    up = {"ckpt": checkpoint.content_hash(ckpt),
-          "progress": checkpoint.content_hash(progress.path) if progress else "oracle"}
-    if annotations:
-        up["annotations"] = annotations
-    return art.artifact_key(cfg, art.SPECS["eval"], up, arrangement=arrangement,
-                            interface=interface, format=art.formats()["eval"])

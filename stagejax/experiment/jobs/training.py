@@ -1,11 +1,12 @@
 """The training jobs: the source checkpoint (`train_pretrain`, from the corpus), the progress
-model (`train_progress`), one cell's fine-tune (`train_finetune`; `finetune` trains without
-saving, e.g. for a learning curve's `on_chunk` checkpoints) and a vmapped group of fine-tunes
-(`train_group`, then `save_member` per checkpoint), with the checkpoint writers they share
-(`save_checkpoint`, `save_weights`).
+model (`train_progress`) and fine-tunes (`finetune`: M members, each from its own start
+checkpoint, as one program; one fine-tune is the group of one; nothing saved, so a learning
+curve's `on_chunk` can keep its own checkpoints), with the checkpoint writers they share
+(`save_checkpoint`, `save_weights`, `save_cell` for an arrangement cell's).
 
-Each job writes into the folder it is given (the runner's temp folder, published whole by
-`artifacts.publish_step`) and knows nothing of the run's schedule or cache keys.
+Every job takes the run's `Sources` (its config, demos and annotation) first, writes into the
+folder it is given (the runner's temp folder, published whole by `artifacts.publish_step`) and
+knows nothing of the run's schedule or cache keys.
 """
 
 from __future__ import annotations
@@ -18,12 +19,12 @@ import jax
 import jax.numpy as jnp
 
 from stagejax._host import select_devices
-from stagejax.config import StudyConfig
 from stagejax.data import pretrain_corpus
 from stagejax.data.stages import ANNOTATION_SETS
+from stagejax.data.dataset import demo_tasks
 from stagejax.errors import ConfigError, InputError
 from stagejax.experiment import artifacts as art
-from stagejax.experiment.jobs.sources import Sources, demo_tasks, interface_spec
+from stagejax.experiment.jobs.sources import Sources, interface_spec
 from stagejax.model import checkpoint, policy, train
 from stagejax.model.interfaces import PromptTable
 from stagejax.model.tokenizer import Tokenizer
@@ -42,8 +43,9 @@ def load_tokenizer(folder: Path):
     return checkpoint.load_tokenizer(folder)
 
 
-def load_params(ckpt: Path, cfg: StudyConfig):
-    return checkpoint.load(ckpt, cfg).params
+def load_params(src: Sources, ckpt: Path):
+    """A checkpoint's params, checked against the run's config."""
+    return checkpoint.load(ckpt, src.cfg).params
 
 
 def _interface_name(extra: dict) -> str | None:
@@ -51,33 +53,38 @@ def _interface_name(extra: dict) -> str | None:
                                                           extra.get("interface"))
 
 
-def save_weights(folder: Path, params, step: int, cfg: StudyConfig, tok, extra: dict, *,
-                 src: Sources | None, opt_state=None, norm_stats=None) -> None:
+def save_weights(src: Sources, folder: Path, params, step: int, tok, extra: dict, *,
+                 opt_state=None, corpus=None) -> None:
     """A standalone checkpoint of `params` at `step` (config + interface, tokenizer, norm
-    stats; the optimizer state under training_state/ when given). src: the run's demos (None
-    for the source checkpoint, which has none: then pass the corpus's `norm_stats`);
-    norm_stats default to the fine-tuning demos'. The interface: `extra`'s phase and
-    interface, with the prompts of `interface_spec`."""
-    if norm_stats is None:
-        norm_stats = src.finetune_data()[1]
-    checkpoint.save(folder, params, opt_state, step, cfg, extra, tokenizer=tok,
-                    norm_stats=norm_stats, interface=interface_spec(cfg, _interface_name(extra), src))
+    stats; the optimizer state under training_state/ when given). corpus: the pretraining
+    corpus of the source checkpoint, made before the demos: then the norm stats are the
+    corpus's and the interface's phrases the selected set's; otherwise both are the demos'.
+    The interface: `extra`'s phase and interface, with the prompts of `interface_spec`."""
+    norm_stats = src.finetune_data()[1] if corpus is None else corpus.norm_stats
+    checkpoint.save(folder, params, opt_state, step, src.cfg, extra, tokenizer=tok,
+                    norm_stats=norm_stats,
+                    interface=interface_spec(src, _interface_name(extra), demos=corpus is None))
 
 
-def save_checkpoint(folder: Path, result, cfg: StudyConfig, tok, extra: dict, *,
-                    src: Sources | None, norm_stats=None) -> dict:
-    """A training result's checkpoint (`save_weights`, with its optimizer state) and its
-    training log; returns the training figures for timings.json."""
-    # checkpoint.save publishes the folder as a whole (replacing it), so the log goes in
-    # afterwards.
-    save_weights(folder, result.params, int(result.step), cfg, tok, extra, src=src,
-                 opt_state=result.opt_state, norm_stats=norm_stats)
+def train_figures(result) -> dict:
+    """A training result's figures for timings.json (the same for every member of a group)."""
     log = result.log
-    train.write_log(Path(folder) / TRAIN_LOG, log)
     return {"train_steps": int(result.step),
             "train_compile_s": round(sum(log.get("compile_s", {}).values()), 3),
             "train_s": round(float(log.get("train_s", 0.0)), 3),
             "train_steps_per_s": round(float(log.get("steps_per_s", 0.0)), 3)}
+
+
+def save_checkpoint(src: Sources, folder: Path, result, tok, extra: dict, *,
+                    corpus=None) -> dict:
+    """A training result's checkpoint (`save_weights`, with its optimizer state) and its
+    training log; returns the training figures for timings.json (`train_figures`)."""
+    # checkpoint.save publishes the folder as a whole (replacing it), so the log goes in
+    # afterwards.
+    save_weights(src, folder, result.params, int(result.step), tok, extra,
+                 opt_state=result.opt_state, corpus=corpus)
+    train.write_log(Path(folder) / TRAIN_LOG, result.log)
+    return train_figures(result)
 
 
 def train_logs(snapshot, jsonl_dir: Path | None = None, *, out: Path,
@@ -100,7 +107,7 @@ def train_logs(snapshot, jsonl_dir: Path | None = None, *, out: Path,
 # the source checkpoint
 
 
-def corpus_coverage(cfg: StudyConfig, corpus_dir: Path) -> dict:
+def corpus_coverage(src: Sources, corpus_dir: Path) -> dict:
     """How the corpus in `corpus_dir` (its corpus.json episodes) covers the words and token
     positions of the run's study prompts (its tasks' instructions and TaskCtx / progress
     prompts under every annotation set): `pretrain_corpus.coverage`."""
@@ -110,16 +117,18 @@ def corpus_coverage(cfg: StudyConfig, corpus_dir: Path) -> dict:
         texts = pretrain_corpus.corpus_json_prompts(meta)
     except (OSError, ValueError, KeyError, IndexError, TypeError) as e:
         raise InputError(f"{path}: cannot read the corpus episodes' prompts ({e})") from None
-    cov = pretrain_corpus.coverage(texts, pretrain_corpus.study_prompts(demo_tasks(cfg)))
-    return {**cov, "tasks": list(demo_tasks(cfg)), "annotation_sets": list(ANNOTATION_SETS)}
+    tasks = demo_tasks(src.cfg)
+    cov = pretrain_corpus.coverage(texts, pretrain_corpus.study_prompts(tasks))
+    return {**cov, "tasks": list(tasks), "annotation_sets": list(ANNOTATION_SETS)}
 
 
-def train_pretrain(cfg: StudyConfig, corpus_dir: Path, dest: Path, *, snapshot,
-                   logs: dict, log: Log = print) -> dict:
+def train_pretrain(src: Sources, corpus_dir: Path, dest: Path, *, snapshot, logs: dict,
+                   log: Log = print) -> dict:
     """The source checkpoint: the policy pretrained on the corpus (`logs`: `train_logs`).
     Its summary.json holds the training figures and the corpus's coverage of the study's
     words and positions (`corpus_coverage`), which is also logged before training."""
-    coverage = corpus_coverage(cfg, corpus_dir)
+    cfg = src.cfg
+    coverage = corpus_coverage(src, corpus_dir)
     log(f"[pretrain] corpus coverage: {pretrain_corpus.coverage_line(coverage)}")
     corpus = pretrain_corpus.load_corpus(corpus_dir, horizon=cfg.data.horizon)
     tok = Tokenizer.build(tuple(corpus.instructions))
@@ -127,12 +136,12 @@ def train_pretrain(cfg: StudyConfig, corpus_dir: Path, dest: Path, *, snapshot,
     params = policy.init(jax.random.PRNGKey(cfg.train.pretrain_seed), cfg.model)
     # the corpus has no stages: the source trains as the baseline interface reads (no z)
     result = train.train(params, cfg.train.recipe("pretrain"), cfg,
-                         train.TrainData(corpus.dataset, prompts), cfg.train.pretrain_seed,
-                         "original", train.TrainOptions("pretrain", snapshot=snapshot, **logs))
+                         train.TrainData(corpus.dataset, prompts), [cfg.train.pretrain_seed],
+                         ["original"], train.TrainOptions("pretrain", snapshot=snapshot, **logs))
     # Its interface: the LIBERO-10 prompts it is evaluated with (the selected set's phrases;
     # the pretraining corpus prompts are never LIBERO's).
-    info = save_checkpoint(dest, result, cfg, tok, {"phase": "pretrain"}, src=None,
-                           norm_stats=corpus.norm_stats)
+    info = save_checkpoint(src, dest, _member_result(result, 0), tok, {"phase": "pretrain"},
+                           corpus=corpus)
     art.atomic_write_json(Path(dest) / PRETRAIN_SUMMARY, {**info, "corpus_coverage": coverage})
     return info
 
@@ -141,87 +150,64 @@ def train_pretrain(cfg: StudyConfig, corpus_dir: Path, dest: Path, *, snapshot,
 # on the demos
 
 
-def finetune(src: Sources, init_ckpt: Path, recipe, *, interface: str, seed: int,
-             name: str, snapshot=None, logs: dict | None = None,
+def finetune(src: Sources, inits: list[Path], recipe, cells, *, name: str,
+             devices: int | None = None, snapshot=None, logs: dict | None = None,
              on_chunk: Callable | None = None):
-    """`init_ckpt` trained on the demos as `recipe` says (a fine-tune's, or the progress
-    model's) -> (TrainResult, tokenizer); nothing is saved. on_chunk: `train.TrainOptions`'
-    (after every compiled chunk)."""
-    cfg = src.cfg
-    tok = load_tokenizer(init_ckpt)
-    dataset, _ = src.finetune_data()
-    params = load_params(init_ckpt, cfg)
-    options = train.TrainOptions(name, snapshot=snapshot, on_chunk=on_chunk, **(logs or {}))
-    result = train.train(params, recipe, cfg, train.TrainData(dataset, src.task_prompts(tok)),
-                         seed, interface, options)
-    return result, tok
-
-
-def finetune_recipe(cfg: StudyConfig, steps: int):
-    """The fine-tune recipe (`train.finetune`) with an arrangement's budget of `steps`."""
-    return cfg.train.recipe("finetune", steps=steps)
-
-
-def train_progress(src: Sources, source: Path, dest: Path, *, snapshot, logs: dict) -> dict:
-    """The progress model, trained on the demos from the source checkpoint."""
-    cfg = src.cfg
-    # (the progress loss reads no interface: "original" only fills the step's code table)
-    result, tok = finetune(src, source, cfg.train.recipe("progress"), interface="original",
-                           seed=cfg.train.progress_seed, name="progress", snapshot=snapshot,
-                           logs=logs)
-    return save_checkpoint(dest, result, cfg, tok, {"phase": "progress"}, src=src)
-
-
-def finetune_extra(init_ckpt: Path, seed: int, interface: str, group=None) -> dict:
-    """What a fine-tuned checkpoint records of how it was made."""
-    extra = {"phase": "finetune", "interface": interface, "seed": seed, "init": str(init_ckpt)}
-    if group is not None:
-        extra["group"] = [list(m) for m in group]
-    return extra
-
-
-def train_finetune(src: Sources, init_ckpt: Path, dest: Path, *, interface: str, steps: int,
-                   seed: int, snapshot, logs: dict) -> dict:
-    """One cell's checkpoint: `init_ckpt` fine-tuned on the demos with `interface`."""
-    result, tok = finetune(src, init_ckpt, finetune_recipe(src.cfg, steps), interface=interface,
-                           seed=seed, name=f"finetune {seed} {interface}", snapshot=snapshot,
-                           logs=logs)
-    return save_checkpoint(dest, result, src.cfg, tok, finetune_extra(init_ckpt, seed, interface),
-                           src=src)
-
-
-def train_group(src: Sources, inits: list[Path], members, steps: int, *, devices: int | None,
-                snapshot, logs: dict):
-    """train_many over members (seed, interface); member j starts from inits[j]. Returns
-    ([TrainResult] per member, tokenizer)."""
+    """Checkpoints `inits` trained on the demos as `recipe` says (a fine-tune's, or the
+    progress model's), member j from inits[j] with cells[j] = (seed, interface), as one
+    program (`train.train`; one member: the group of one) -> ([TrainResult] per member,
+    tokenizer); nothing is saved. The members share one tokenizer; with several `devices`
+    the member axis is split over them (results do not depend on how many). on_chunk:
+    `train.TrainOptions`' (after every compiled chunk, the state with the member axis)."""
     cfg = src.cfg
     toks = {load_tokenizer(p).fingerprint: load_tokenizer(p) for p in inits}
     if len(toks) != 1:
         raise ConfigError(f"checkpoints {inits} use different tokenizers")
     tok = next(iter(toks.values()))
     dataset, _ = src.finetune_data()
-    unique = {str(p): load_params(p, cfg) for p in inits}
-    if len(unique) == 1:
+    unique = {str(p): load_params(src, p) for p in inits}
+    if len(unique) == 1:  # one start for every member: broadcast by train.train
         params = next(iter(unique.values()))
     else:
         params = jax.tree_util.tree_map(lambda *xs: jnp.stack(xs),
                                         *[unique[str(p)] for p in inits])
-    # The members are split over the selected devices (`--devices`); results do not depend
-    # on how many.
-    options = train.TrainOptions(f"finetune x{len(members)}", snapshot=snapshot,
-                                 devices=select_devices(devices), **logs)
-    result = train.train_many(params, finetune_recipe(cfg, steps), cfg,
-                              train.TrainData(dataset, src.task_prompts(tok)),
-                              [s for s, _ in members], [i for _, i in members], options)
-    per_member = [train.TrainResult(train.member(result.params, j),
-                                    train.member(result.opt_state, j), result.step, result.log)
-                  for j in range(len(members))]
-    return per_member, tok
+    options = train.TrainOptions(name, snapshot=snapshot, on_chunk=on_chunk,
+                                 devices=select_devices(devices), **(logs or {}))
+    result = train.train(params, recipe, cfg, train.TrainData(dataset, src.task_prompts(tok)),
+                         [s for s, _ in cells], [i for _, i in cells], options)
+    return [_member_result(result, j) for j in range(len(cells))], tok
 
 
-def save_member(folder: Path, result, tok, src: Sources, *, cell, init_ckpt: Path,
-                members) -> dict:
-    """One member's checkpoint of a group trained by `train_group`."""
+def _member_result(result, j: int):
+    """Member j of a `train.train` result as a TrainResult of its own."""
+    return train.TrainResult(train.member(result.params, j), train.member(result.opt_state, j),
+                             result.step, result.log)
+
+
+def train_progress(src: Sources, source: Path, dest: Path, *, snapshot, logs: dict) -> dict:
+    """The progress model, trained on the demos from the source checkpoint."""
+    cfg = src.cfg
+    # (the progress loss reads no interface: "original" only fills the step's code table)
+    (result,), tok = finetune(src, [source], cfg.train.recipe("progress"),
+                              [(cfg.train.progress_seed, "original")], name="progress",
+                              snapshot=snapshot, logs=logs)
+    return save_checkpoint(src, dest, result, tok, {"phase": "progress"})
+
+
+def cells_name(cells) -> str:
+    """A fine-tune's name in progress lines: its cell, or the group's size."""
+    if len(cells) == 1:
+        return f"finetune {cells[0][0]} {cells[0][1]}"
+    return f"finetune x{len(cells)}"
+
+
+def save_cell(src: Sources, folder: Path, result, tok, *, cell, init_ckpt: Path,
+              members) -> dict:
+    """An arrangement cell's checkpoint (seed, interface) = `cell`, one of `members` trained
+    together by `finetune`; what it records of how it was made: its start checkpoint and,
+    for a group of several, the group."""
     seed, interface = cell
-    return save_checkpoint(folder, result, src.cfg, tok,
-                           finetune_extra(init_ckpt, seed, interface, group=members), src=src)
+    extra = {"phase": "finetune", "interface": interface, "seed": seed, "init": str(init_ckpt)}
+    if len(members) > 1:
+        extra["group"] = [list(m) for m in members]
+    return save_checkpoint(src, folder, result, tok, extra)
