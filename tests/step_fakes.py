@@ -21,3 +21,14 @@ def skip_steps(monkeypatch, *names, calls=None):
             if calls is not None:
                 calls.append(_name)
         fake_job(monkeypatch, name, job)
+
+
+def step_key(cfg, step, *, arrangement=None, seed=None, interface=None, facts=None):
+    """A key by the names of before the step records: a shared step's, an arrangement's cell
+    (`step` the arrangement), or a cell's evaluation (`step` "eval" with `arrangement`)."""
+    facts = facts or steps.Facts()
+    if step == "eval":
+        return steps.key(cfg, "eval", steps.At(arrangement, seed, interface), facts)
+    if seed is not None:
+        return steps.key(cfg, "finetune", steps.At(step, seed, interface), facts)
+    return steps.key(cfg, step, (), facts)

@@ -297,7 +297,7 @@ def test_assembled_run_names_its_annotation_set_in_the_report(tmp_path):
     for seed in cfg.train.seeds:
         for interface in C.INTERFACES:
             _write_cell(r, "direct", seed, interface, [1, 0])
-    csv_path = r.assemble("direct")
+    csv_path = r.make("assemble", ("direct",))[0] / "episodes.csv"
     info = json.loads((csv_path.parent / ANNOTATION_INFO).read_text())
     assert info["set"] == "fine" and info["file"] is None
     assert info["stages_per_task"]["9"] == 6

@@ -15,7 +15,10 @@ from stagejax.errors import ConfigError
 from stagejax.experiment import arrangements, groups, jobs
 from stagejax.experiment import artifacts as art
 from stagejax.experiment.arrangements import Arrangement
+from stagejax.experiment import steps
 from stagejax.experiment.runner import RunOptions, Runner
+from stagejax.experiment.steps import At
+from step_fakes import skip_steps
 
 SMOKE = C.get_preset("smoke")
 FIFTH = Arrangement("after_matched", "After-matched arrangement: continue each seed's matched "
@@ -75,41 +78,46 @@ def test_fifth_arrangement_reaches_the_cli(tmp_path, monkeypatch):
         run.build_parser().parse_args([FIFTH.name])
 
 
-def test_fifth_arrangement_reaches_the_artifact_specs_and_keys():
+def test_fifth_arrangement_reaches_the_step_records_and_keys():
+    def key(cfg, a):
+        return steps.key(cfg, "finetune", At(a, 202, "original"))
+
     with registered(FIFTH):
-        assert art.SPECS[FIFTH.name] == {"model": None, "recipe": "finetune",
-                                         "train": ["log_every", "continuation_steps"]}
-        assert FIFTH.name in list(art.SPECS)
-        key = art.step_key(SMOKE, FIFTH.name, seed=202, interface="original")
+        assert steps.get("finetune").spec(At(FIFTH.name, 202, "original")) == {
+            "model": None, "recipe": "finetune", "train": ["log_every", "continuation_steps"]}
+        k = key(SMOKE, FIFTH.name)
         # built from the seed's matched checkpoint: its hash is the upstream "source"
-        matched = art.step_key(SMOKE, "matched", seed=202, interface="original")
-        assert key["upstream"]["source"] == art.hash_key(matched)
+        assert k["upstream"]["source"] == art.hash_key(key(SMOKE, "matched"))
         longer = C.override(SMOKE, ["train.continuation_steps=99"])
-        assert art.step_key(longer, FIFTH.name, seed=202, interface="original") != key
+        assert key(longer, FIFTH.name) != k
         other = C.override(SMOKE, ["train.direct_steps=99"])  # changes it through matched only
-        assert (art.step_key(other, FIFTH.name, seed=202, interface="original")["config"]
-                == key["config"])
-        assert art.step_folder("x", FIFTH.name, 202, "original", "eval",
-                               pointer="oracle") == Path("x/after_matched/202/original/eval-oracle")
+        assert key(other, FIFTH.name)["config"] == k["config"]
+        oracle = C.override(SMOKE, ["rollout.pointer=oracle"])
+        assert steps.folder("x", oracle, "eval", At(FIFTH.name, 202, "original")) == Path(
+            "x/after_matched/202/original/eval-oracle")
         assert groups.cells(SMOKE, FIFTH.name) == [(s, "original") for s in SMOKE.train.seeds]
-        assert FIFTH.name in jobs.datasets.downstream_steps()
-    assert FIFTH.name not in list(art.SPECS)
+        assert FIFTH.name in steps.downstream_of_demos()
+    assert FIFTH.name not in steps.downstream_of_demos()
 
 
 def test_fifth_arrangement_starts_from_its_init_checkpoint(tmp_path, monkeypatch):
     """The runner trains the fifth arrangement's cell from the seed's matched checkpoint,
     which it makes first (from the source, for direct + continuation steps)."""
     calls = []
-    for step in ("demos", "pretrain"):  # (folders only: nothing of them is read)
-        monkeypatch.setattr(Runner, step, lambda self, *a, step=step: self.folder(step))
-    monkeypatch.setattr(jobs, "train_finetune", lambda src, init, tmp, **kw: calls.append(
-        (Path(init).relative_to(tmp_path).as_posix(), kw["interface"], kw["steps"], kw["seed"]))
-        or {})
+    skip_steps(monkeypatch, "demos", "pretrain")  # (folders only: nothing of them is read)
+
+    def finetune(src, inits, recipe, cells, **kw):
+        ((seed, interface),), (init,) = cells, inits
+        calls.append((Path(init).relative_to(tmp_path).as_posix(), interface, recipe.steps, seed))
+        return [None], None
+
+    monkeypatch.setattr(jobs, "finetune", finetune)
+    monkeypatch.setattr(jobs, "save_cell", lambda *a, **k: {})
     with registered(FIFTH):
         r = Runner(SMOKE, RunOptions(out=tmp_path), stream=open(os.devnull, "w"))
-        folder, _ = r.finetune(FIFTH.name, 202, "original")
+        folder, _ = r.make("finetune", At(FIFTH.name, 202, "original"))
         assert folder == tmp_path / FIFTH.name / "202" / "original" / "ckpt"
-        assert art.check_complete(folder, r.key(FIFTH.name, seed=202, interface="original"))
+        assert art.check_complete(folder, r.key("finetune", At(FIFTH.name, 202, "original")))
     t = SMOKE.train
     assert calls == [("pretrain/ckpt", "original", t.direct_steps + t.continuation_steps, 202),
                      ("matched/202/original/ckpt", "original", t.continuation_steps, 202)]

@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from stagejax import config as C
 from stagejax.errors import ConfigError
 from stagejax.experiment import artifacts as art
+from stagejax.experiment import steps
 from stagejax.experiment.runner import RunOptions, Runner
 
 
@@ -139,8 +140,17 @@ def test_key_differences_is_empty_exactly_for_equal_keys(a, b):
     assert (art.hash_key({"s": a}) == art.hash_key({"s": b})) == (a == b)
 
 
-def test_runner_step_reuses_redoes_and_refuses(tmp_path):
-    """A real step (a function that writes a file) through Runner._step."""
+def _thing(monkeypatch, build, seed=None, in_place=False, name="thing"):
+    """A step record `name` (folder OUT/<name>, key: the data section and `seed`) whose job
+    is `build(folder)`."""
+    extra = (lambda cfg, cell: {"seed": seed}) if seed is not None else (lambda cfg, cell: {})
+    monkeypatch.setitem(steps._RECORDS, name, steps.Step(
+        name, lambda out, cfg, cell: out / name, lambda run, call: build(call.dest[()]),
+        spec=lambda cell: {"data": None}, extra=extra, in_place=in_place))
+
+
+def test_runner_step_reuses_redoes_and_refuses(tmp_path, monkeypatch):
+    """A real step (a function that writes a file) through Runner.make."""
     cfg = C.get_preset("smoke")
     calls = []
 
@@ -151,8 +161,10 @@ def test_runner_step_reuses_redoes_and_refuses(tmp_path):
     r = Runner(cfg, RunOptions(out=tmp_path), stream=open(os.devnull, "w"))
     folder = tmp_path / "thing"
     key = art.artifact_key(cfg, {"data": None})
-    r._step("thing", folder, key, build)
-    r._step("thing", folder, key, build)
+    _thing(monkeypatch, build)
+    assert r.key("thing") == key
+    r.make("thing")
+    r.make("thing")
     assert len(calls) == 1  # second call reused it
     saved = json.loads((folder / art.CONFIG).read_text())
     assert C.from_dict(saved) == cfg  # the resolved config sits beside the result
@@ -163,13 +175,16 @@ def test_runner_step_reuses_redoes_and_refuses(tmp_path):
         raise Boom("killed")
 
     other = art.artifact_key(cfg, {"data": None}, seed=1)
+    _thing(monkeypatch, crashing, seed=1)
+    assert r.key("thing") == other
     with pytest.raises(ConfigError, match="made by another config"):
-        r._step("thing", folder, other, crashing)
+        r.make("thing")
     r_force = Runner(cfg, RunOptions(out=tmp_path, force=True), stream=open(os.devnull, "w"))
     with pytest.raises(Boom):
-        r_force._step("thing", folder, other, crashing)
+        r_force.make("thing")
     assert (folder / "payload.txt").read_text() == "made 1"  # the crash changed nothing
-    r_force._step("thing", folder, other, build)
+    _thing(monkeypatch, build, seed=1)
+    r_force.make("thing")
     assert (folder / "payload.txt").read_text() == "made 2"
     assert art.check_complete(folder, other)
     assert _listing(tmp_path) == ["thing", "timings.json"]
@@ -229,12 +244,11 @@ def test_an_altered_marker_reads_as_no_marker(tmp_path):
     assert art.read_marker(folder) is None and not art.check_complete(folder, key)
 
 
-def test_an_in_place_step_makes_a_damaged_file_again(tmp_path):
+def test_an_in_place_step_makes_a_damaged_file_again(tmp_path, monkeypatch):
     """The demos step resumes from the files it finds: a file damaged since publication is
     removed first, so the builder makes it again instead of keeping it."""
     cfg = C.get_preset("smoke")
-    r = Runner(cfg, RunOptions(out=tmp_path))
-    key = {"k": 1}
+    r = Runner(cfg, RunOptions(out=tmp_path), stream=open(os.devnull, "w"))
     made = []
 
     def build(folder):
@@ -243,8 +257,10 @@ def test_an_in_place_step_makes_a_damaged_file_again(tmp_path):
             (folder / "task0.npz").write_bytes(b"good data")
 
     folder = tmp_path / "demos"
-    r._step("demos", folder, key, build, in_place=True)
+    _thing(monkeypatch, build, in_place=True, name="demos")
+    key = r.key("demos")
+    r.make("demos")
     (folder / "task0.npz").write_bytes(b"bad! data")  # same size, other bytes
-    r._step("demos", folder, key, build, in_place=True)
+    r.make("demos")
     assert len(made) == 2 and (folder / "task0.npz").read_bytes() == b"good data"
     assert art.check_complete(folder, key)

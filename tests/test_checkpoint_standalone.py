@@ -19,6 +19,7 @@ import jax
 import numpy as np
 import pytest
 
+from stagejax.experiment.steps import At
 from stagejax import config as C
 from stagejax import run
 from stagejax.data.dataset import NormStats
@@ -186,10 +187,10 @@ def test_checkpoint_keys_carry_the_format():
     """Folders written by an older checkpoint format are rebuilt, and evaluations of them
     redone (the eval key holds the checkpoint's key's hash)."""
     r = Runner(SMOKE, RunOptions(out=Path("x")))
-    for step, kw in (("pretrain", {}), ("progress", {}),
-                     ("direct", {"seed": 101, "interface": "taskctx"}),
-                     ("continuation", {"seed": 101, "interface": "taskctx"})):
-        assert r.key(step, **kw)["extra"]["format"] == checkpoint.FORMAT
+    for step, cell in (("pretrain", ()), ("progress", ()),
+                       ("finetune", At("direct", 101, "taskctx")),
+                       ("finetune", At("continuation", 101, "taskctx"))):
+        assert r.key(step, cell)["extra"]["format"] == checkpoint.FORMAT
 
 
 def _cli(*args, cwd):

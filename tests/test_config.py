@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 
 from stagejax import config as C
 from stagejax.errors import ConfigError
+from step_fakes import step_key
 
 PRESET_NAMES = ("smoke", "cpu", "paper")
 
@@ -134,7 +135,7 @@ def test_state_dropout_is_checked_and_enters_only_the_fine_tune_keys():
     assert C.from_dict(C.to_dict(dropped)) == dropped
 
     def key(cfg, step, **cell):
-        return art.hash_key(art.step_key(cfg, step, **cell))
+        return art.hash_key(step_key(cfg, step, **cell))
 
     cell = {"seed": 101, "interface": "stage_state"}
     for step in ("demos", "corpus", "pretrain", "progress"):  # the shared steps are reused
@@ -144,7 +145,7 @@ def test_state_dropout_is_checked_and_enters_only_the_fine_tune_keys():
         assert (key(dropped, "eval", arrangement=arrangement, **cell)
                 != key(base, "eval", arrangement=arrangement, **cell))
     # at the default the keys hold no trace of the field: checkpoints made before it stay valid
-    assert "state_dropout" not in json.dumps(art.step_key(base, "direct", **cell))
+    assert "state_dropout" not in json.dumps(step_key(base, "direct", **cell))
 
 
 def test_expert_pace_is_checked_when_set():

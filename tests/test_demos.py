@@ -391,6 +391,6 @@ def test_runner_gives_the_demos_and_the_corpus_one_recorder(tmp_path, monkeypatc
     monkeypatch.setattr(P, "build_corpus",
                         lambda cfg, tmp, log, recorder: seen.append(recorder) or {})
     r = runner.Runner(get_preset("smoke"), runner.RunOptions(out=tmp_path))
-    r.demos()
-    r.corpus()
+    r.make("demos")
+    r.make("corpus")
     assert len(seen) == 2 and seen[0] is seen[1] and made == [1]

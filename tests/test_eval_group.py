@@ -14,11 +14,13 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from stagejax.experiment.steps import At
 from stagejax import config as C
 from stagejax.errors import ConfigError, InputError
 from stagejax.experiment import artifacts as art
 from stagejax.experiment import groups, jobs
 from stagejax.experiment.runner import RunOptions, Runner
+from step_fakes import skip_steps
 from stagejax.rollout import evaluation, loop
 
 FIELDS = ("success", "steps", "final_stage", "advance_steps", "stage")
@@ -137,11 +139,12 @@ def test_real_env_members_equal_single_checkpoint_evaluations(real_setup):
     interfaces = ["stage_state", "original", "taskctx"]
     shared = evaluation.Agent(policy_params=None, progress_params=prog, interface=None,
                               prompts=prompts, norm_stats=ns)
-    alone = [evaluation.evaluate(scene, shared._replace(policy_params=p, interface=i), cfg,
-                                 tasks=(0,), episodes=2, n_envs=2)
-             for p, i in zip(pols, interfaces)]
+    alone = [evaluation.evaluate(scene, shared._replace(policy_params=evaluation.stack_params([p]),
+                                                        interface=[i]), cfg,
+                                 tasks=(0,), episodes=2, n_envs=2)[0]
+             for p, i in zip(pols, interfaces)]  # each the group of one
     lines = []
-    many = evaluation.evaluate_many(
+    many = evaluation.evaluate(
         scene, shared._replace(policy_params=evaluation.stack_params(pols), interface=interfaces),
         cfg, tasks=(0,), episodes=2, n_envs=2, log=lines.append)
     assert len(many) == 3
@@ -159,7 +162,7 @@ def test_real_env_members_equal_single_checkpoint_evaluations(real_setup):
                for a in alone[1:])
     assert lines[-1].startswith("[eval x3] 6/6 episodes")
     with pytest.raises(InputError, match="stack one checkpoint per interface"):
-        evaluation.evaluate_many(
+        evaluation.evaluate(
             scene, shared._replace(policy_params=evaluation.stack_params(pols[:2]),
                                    interface=interfaces), cfg, tasks=(0,), episodes=1)
 
@@ -174,12 +177,13 @@ def test_evaluations_take_one_agent_and_say_what_is_wrong_with_it():
     one = evaluation.Agent(policy_params={"w": jnp.ones(2)}, progress_params=None,
                            interface="original", prompts=None, norm_stats=None)
     with pytest.raises(InputError, match="sequence of M interface names"):
-        evaluation.evaluate_many(None, one, cfg)
+        evaluation.evaluate(None, one, cfg)  # one checkpoint is a group of one: [name]
+    stacked = one._replace(policy_params=evaluation.stack_params([one.policy_params]))
     with pytest.raises(InputError, match="takes interface names.*got 2"):  # a code is not a name
-        evaluation.evaluate(None, one._replace(interface=2), cfg)
+        evaluation.evaluate(None, stacked._replace(interface=[2]), cfg)
     with pytest.raises(InputError, match="stack one checkpoint per interface"):
-        evaluation.run_episodes_many(None, one._replace(interface=["original"] * 3), cfg,
-                                     [0], [0])
+        evaluation.run_episodes(None, stacked._replace(interface=["original"] * 3), cfg,
+                                [0], [0])
 
 
 # ----------------------------------------------------------------------------- config
@@ -213,8 +217,8 @@ def _with_group(cfg, group):
 def test_eval_group_is_part_of_the_eval_key_only():
     cfg = C.get_preset("smoke")
     runners = {g: Runner(_with_group(cfg, g), RunOptions(out=Path("x"))) for g in C.EVAL_GROUPS}
-    kw = dict(arrangement="direct", seed=202, interface="taskctx")
-    keys = {g: r.key("eval", **kw) for g, r in runners.items()}
+    cell = At("direct", 202, "taskctx")
+    keys = {g: r.key("eval", cell) for g, r in runners.items()}
     assert len({art.hash_key(k) for k in keys.values()}) == 3
     assert "group" not in keys["cell"]["extra"]
     assert keys["seed"]["extra"]["group"] == [[202, i] for i in C.INTERFACES]
@@ -223,14 +227,14 @@ def test_eval_group_is_part_of_the_eval_key_only():
     assert "eval_group" not in keys["cell"]["config"]["rollout"]
     # The checkpoints are the same whatever the evaluation grouping.
     for step in ("direct", "continuation"):
-        assert len({art.hash_key(r.key(step, seed=202, interface="taskctx"))
+        assert len({art.hash_key(r.key("finetune", At(step, 202, "taskctx")))
                     for r in runners.values()}) == 1
     # Membership: from the config alone (a narrower interface selection is another program).
     assert groups.eval_group(runners["seed"].cfg, "direct", 101, "original") == [
         (101, i) for i in C.INTERFACES]
     narrow = Runner(_with_group(dataclasses.replace(cfg, interfaces=("original", "taskctx")),
                                 "seed"), RunOptions(out=Path("x")))
-    assert narrow.key("eval", **kw) != keys["seed"]
+    assert narrow.key("eval", cell) != keys["seed"]
 
 
 def _fake_records(seed, interface):
@@ -252,21 +256,28 @@ def grouped_runner(tmp_path, monkeypatch):
     recorded instead of run (the real program is pinned by the slow test above)."""
     calls = []
 
-    def fake_eval_many(src, ckpts, progress_ckpt, members, arrangement, *, log, devices):
-        calls.append(list(members))
+    def fake_run_eval(src, inputs, interfaces, *, label, log, devices):
+        members = list(zip(inputs.params, interfaces))
+        calls.append(members)
         return [_fake_records(s, i) for s, i in members], 1.0
 
-    monkeypatch.setattr(jobs, "eval_many", fake_eval_many)
-    monkeypatch.setattr(Runner, "finetune",
-                        lambda self, a, s, i: (self.folder(a, s, i, "ckpt"), None))
-    monkeypatch.setattr(Runner, "progress_model", lambda self: self.folder("progress"))
-    # the source check (an evaluation too, run before the cells) has its own tests
-    monkeypatch.setattr(Runner, "source_quality", lambda self: self.folder("source_quality"))
+    monkeypatch.setattr(jobs, "run_eval", fake_run_eval)
+    # the checkpoints' "params" are their seeds, so the fake knows each member
+    monkeypatch.setattr(jobs, "cell_inputs", lambda src, ckpts, progress: jobs.EvalInputs(
+        None, None, [int(Path(p).parts[-3]) for p in ckpts], None, []))
+    # the checkpoints, the progress model and the source check (an evaluation too, run before
+    # the cells, with its own tests) exist: their folders are published empty
+    skip_steps(monkeypatch, "finetune", "progress", "source_quality", "demos", "pretrain")
     cfg = _with_group(C.get_preset("smoke"), "seed")
 
     def make(**kw):
-        return Runner(cfg, RunOptions(out=tmp_path, only="eval", **kw),
-                      stream=open(os.devnull, "w"))
+        r = Runner(cfg, RunOptions(out=tmp_path, only="eval", **kw), stream=open(os.devnull, "w"))
+        for s, i in groups.cells(cfg, "direct"):  # (--only eval: made before, never here)
+            folder = r.folder("finetune", At("direct", s, i))
+            if not folder.is_dir():
+                folder.mkdir(parents=True)
+                art.mark_done(folder, r.key("finetune", At("direct", s, i)), step="train")
+        return r
 
     return make, calls
 
@@ -279,8 +290,8 @@ def test_runner_evaluates_a_group_once_and_publishes_every_cell(grouped_runner):
     assert calls == [[(s, i) for i in C.INTERFACES] for s in seeds]  # one program per seed
     for s in seeds:
         for i in C.INTERFACES:
-            folder = r.folder("direct", s, i, "eval")
-            key = r.key("eval", arrangement="direct", seed=s, interface=i)
+            folder = r.folder("eval", At("direct", s, i))
+            key = r.key("eval", At("direct", s, i))
             assert art.check_complete(folder, key)
             rows = list(csv.DictReader(open(folder / "episodes.csv")))
             exp = _fake_records(s, i)
@@ -292,11 +303,10 @@ def test_runner_evaluates_a_group_once_and_publishes_every_cell(grouped_runner):
     calls.clear()
     make().run_arrangement("direct")
     assert calls == []
-    victim = r.folder("direct", seeds[1], "taskctx", "eval")
-    before = (r.folder("direct", seeds[1], "original", "eval") / art.DONE).read_text()
+    victim = r.folder("eval", At("direct", seeds[1], "taskctx"))
+    before = (r.folder("eval", At("direct", seeds[1], "original")) / art.DONE).read_text()
     shutil.rmtree(victim)
     make().run_arrangement("direct")
     assert calls == [[(seeds[1], i) for i in C.INTERFACES]]
-    assert art.check_complete(victim, r.key("eval", arrangement="direct", seed=seeds[1],
-                                            interface="taskctx"))
-    assert (r.folder("direct", seeds[1], "original", "eval") / art.DONE).read_text() == before
+    assert art.check_complete(victim, r.key("eval", At("direct", seeds[1], "taskctx")))
+    assert (r.folder("eval", At("direct", seeds[1], "original")) / art.DONE).read_text() == before

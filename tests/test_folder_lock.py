@@ -94,13 +94,12 @@ def test_a_full_disk_is_one_error_line(tmp_path, monkeypatch, capsys):
     # raised mid-step, with the command log on the same full disk.
     import errno
 
-    from stagejax.experiment import runner
+    from step_fakes import fake_job
 
-    def full(self, *a, **k):
-        print("[demos] building ...")
+    def full(run_, call):
         raise OSError(errno.ENOSPC, "No space left on device", str(tmp_path / "demos/x.npz"))
 
-    monkeypatch.setattr(runner.Runner, "demos", full)
+    fake_job(monkeypatch, "demos", full)  # (after the runner's "[demos] building" line)
     real_tee_write = run._Tee.write
 
     def failing_log_write(self, text):  # the log file's disk is full too
@@ -119,12 +118,12 @@ def test_a_full_disk_is_one_error_line(tmp_path, monkeypatch, capsys):
 def test_a_full_disk_without_a_file_name_names_the_run_folder(tmp_path, monkeypatch, capsys):
     import errno
 
-    from stagejax.experiment import runner
+    from step_fakes import fake_job
 
-    def full(self, *a, **k):  # a write through an open file: OSError carries no file name
+    def full(run_, call):  # a write through an open file: OSError carries no file name
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(runner.Runner, "demos", full)
+    fake_job(monkeypatch, "demos", full)
     assert run.main(["demos", "--preset", "smoke", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert err == f"error: {tmp_path}: no space left on the device (No space left on device); " \

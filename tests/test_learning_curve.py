@@ -53,31 +53,34 @@ def test_the_curve_is_the_fine_tune_job_with_an_on_chunk_hook(tmp_path, monkeypa
     from stagejax.experiment.runner import Runner
     from stagejax.model import train
 
-    for step in ("demos", "pretrain"):
-        monkeypatch.setattr(Runner, step, lambda self, step=step: self.folder(step))
+    from step_fakes import skip_steps
+
+    skip_steps(monkeypatch, "demos", "corpus", "pretrain")
     monkeypatch.setattr(jobs, "load_tokenizer", lambda folder: "tok")
-    monkeypatch.setattr(jobs, "load_params", lambda ckpt, cfg: "source weights")
+    monkeypatch.setattr(jobs, "load_params", lambda src, ckpt: "source weights")
     saved, trained = {}, []
 
-    def save_weights(folder, params, step, cfg, tok, extra, *, src):
+    def save_weights(src, folder, params, step, tok, extra):
         saved[step] = (params, extra["recipe"], extra["seed"])
         (Path(folder) / "weights").write_text(str(params))
 
-    def finetune(src, init_ckpt, recipe, *, interface, seed, name, snapshot, on_chunk):
+    def finetune(src, inits, recipe, cells, *, name, snapshot, on_chunk):
         steps = recipe.steps
+        ((seed, interface),), (init_ckpt,) = cells, inits
         trained.append((interface, steps, seed, Path(init_ckpt).name))
-        for done in range(2, steps + 1, 2):  # smoke: log_every 2
-            on_chunk(done, train.TrainState(f"weights at {done}", None, None))
+        for done in range(2, steps + 1, 2):  # smoke: log_every 2; the state has a member axis
+            on_chunk(done, train.TrainState(np.array([f"weights at {done}"]), None, None))
         log = {"steps_per_s": 1.0, "compile_s": {}, "loss": [0.5], "resumed_at_step": 0}
-        return train.TrainResult("final", None, steps, log), "tok"
+        return [train.TrainResult("final", None, steps, log)], "tok"
 
-    def eval_many(src, ckpts, progress, members, arrangement, *, log, devices):
+    def run_eval(src, inputs, interfaces, *, label, log, devices):
         one = type("R", (), {"success": np.array([1, 0]), "task_id": np.array([2, 2])})
-        return [one] * len(ckpts), 0.0
+        return [one] * len(interfaces), 0.0
 
     monkeypatch.setattr(jobs, "save_weights", save_weights)
     monkeypatch.setattr(jobs, "finetune", finetune)
-    monkeypatch.setattr(jobs, "eval_many", eval_many)
+    monkeypatch.setattr(jobs, "run_eval", run_eval)
+    monkeypatch.setattr(jobs, "cell_inputs", lambda src, ckpts, progress: None)
     monkeypatch.setenv("STAGEJAX_JAX_CACHE", "off")
     out = tmp_path / "lc"
     assert lc.main(["--preset", "smoke", "--out", str(out), "--recipe", "a:", "--at", "0,2",

@@ -52,7 +52,7 @@ def test_train_writes_jsonl_as_it_goes_and_resumes_consistently(tmp_path):
     tb = tmp_path / "tb"
     recipe, data = CFG.train.recipe("finetune", steps=6), train.TrainData(DATA, PROMPTS,
                                                                          sample_uniform)
-    first = train.train(params, recipe, CFG, data, 101, 2, train.TrainOptions(
+    first = train.train(params, recipe, CFG, data, [101], [2], train.TrainOptions(
         snapshot=snap, jsonl_path=jsonl, tensorboard=tb,
         on_chunk=lambda done, s: seen.append(len(_lines(jsonl)))))
     assert seen == [1, 2, 3]  # 6 steps, log_every 2: one line per chunk, appended each time
@@ -67,7 +67,7 @@ def test_train_writes_jsonl_as_it_goes_and_resumes_consistently(tmp_path):
     # 6. The stale file also carries a line past it, as a killed run's file would.
     with open(jsonl, "a") as f:
         f.write(json.dumps({"step": 8, "stale": True}) + "\n")
-    resumed = train.train(params, recipe, CFG, data, 101, 2, train.TrainOptions(
+    resumed = train.train(params, recipe, CFG, data, [101], [2], train.TrainOptions(
         snapshot=snap, jsonl_path=jsonl, tensorboard=tb))
     assert resumed.log["resumed_at_step"] == 4
     again = _lines(jsonl)

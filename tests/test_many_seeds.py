@@ -13,6 +13,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from stagejax.experiment.steps import At
 from stagejax import config as C
 from stagejax import run
 from stagejax.errors import ConfigError
@@ -106,7 +107,7 @@ def test_runner_groups_30_seeds_by_the_cap_and_keys_name_the_members():
     assert sorted(len(g) for g in eval_groups) == [18] * 5  # ceil(90 / 20) = 5 parts
     # matched has one interface: 30 members, one part under the cap of 40
     assert train_group(cfg, "matched", 202, "original") == [(s, "original") for s in seeds]
-    key = r.key("direct", seed=202, interface="taskctx")
+    key = r.key("finetune", At("direct", 202, "taskctx"))
     assert key["extra"]["group"] == [list(m) for m in train_group(cfg, "direct", 202, "taskctx")]
     # No cap: the whole arrangement, as before the cap existed.
     uncapped = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, group_size=0))

@@ -12,13 +12,16 @@ from pathlib import Path
 
 import pytest
 
+from stagejax.experiment.steps import At
 from stagejax import config as C
 from stagejax import run
 from stagejax.errors import ConfigError
 from stagejax.experiment import artifacts as art
 from stagejax.experiment import report
 from stagejax.experiment import groups, jobs
-from stagejax.experiment.runner import ARRANGEMENTS, RunOptions, Runner
+from stagejax.experiment.arrangements import ARRANGEMENTS
+from stagejax.experiment.runner import RunOptions, Runner
+from step_fakes import fake_job, skip_steps
 from stagejax.rollout.csv import COLUMNS, write_rows
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,15 +39,15 @@ def test_matched_cells_keys_and_folders():
     r = Runner(SMOKE, RunOptions(out=Path("x")))
     assert "matched" in ARRANGEMENTS
     assert groups.cells(SMOKE, "matched") == [(s, "original") for s in SMOKE.train.seeds]
-    assert r.folder("matched", 101, "original", "ckpt") == Path("x/matched/101/original/ckpt")
-    key = r.key("matched", seed=101, interface="original")
-    assert key != r.key("direct", seed=101, interface="original")
+    assert r.folder("finetune", At("matched", 101, "original")) == Path("x/matched/101/original/ckpt")
+    key = r.key("finetune", At("matched", 101, "original"))
+    assert key != r.key("finetune", At("direct", 101, "original"))
     assert {"direct_steps", "continuation_steps"} <= set(key["config"]["train"])
     longer = Runner(dataclasses.replace(SMOKE, train=dataclasses.replace(
         SMOKE.train, continuation_steps=9)), RunOptions(out=Path("x")))
-    assert longer.key("matched", seed=101, interface="original") != key  # its budget
-    assert longer.key("direct", seed=101, interface="original") == r.key(
-        "direct", seed=101, interface="original")
+    assert longer.key("finetune", At("matched", 101, "original")) != key  # its budget
+    assert longer.key("finetune", At("direct", 101, "original")) == r.key(
+        "finetune", At("direct", 101, "original"))
     # The matched Original does not start from a direct checkpoint (no "source" upstream).
     assert "source" not in key["upstream"] and "pretrain" in key["upstream"]
     narrow = dataclasses.replace(SMOKE, interfaces=("taskctx",))
@@ -55,34 +58,35 @@ def test_matched_cells_keys_and_folders():
 def test_matched_trains_original_from_the_source_for_both_budgets(tmp_path, monkeypatch):
     """Same seed and same start as direct's Original, direct + continuation steps."""
     calls = []
-    monkeypatch.setattr(Runner, "demos", lambda self, tasks=None: self.folder("demos"))
-    monkeypatch.setattr(Runner, "pretrain", lambda self: self.folder("pretrain"))
+    skip_steps(monkeypatch, "demos", "pretrain")
 
-    def fake_finetune(src, init_ckpt, tmp, *, interface, steps, seed, snapshot, logs):
-        calls.append((Path(init_ckpt).relative_to(tmp_path).as_posix(), interface, steps, seed))
-        return {}
+    def fake_finetune(src, inits, recipe, cells, **kw):
+        (init_ckpt,), ((seed, interface),) = inits, cells
+        calls.append((Path(init_ckpt).relative_to(tmp_path).as_posix(), interface,
+                       recipe.steps, seed))
+        return [None], None
 
-    monkeypatch.setattr(jobs, "train_finetune", fake_finetune)
+    monkeypatch.setattr(jobs, "finetune", fake_finetune)
+    monkeypatch.setattr(jobs, "save_cell", lambda *a, **k: {})
     r = _quiet(SMOKE, tmp_path)
-    r.finetune("direct", 202, "original")
-    r.finetune("matched", 202, "original")
+    r.make("finetune", At("direct", 202, "original"))
+    r.make("finetune", At("matched", 202, "original"))
     budget = SMOKE.train.direct_steps + SMOKE.train.continuation_steps
     assert calls == [("pretrain/ckpt", "original", SMOKE.train.direct_steps, 202),
                      ("pretrain/ckpt", "original", budget, 202)]
-    assert art.check_complete(r.folder("matched", 202, "original", "ckpt"),
-                              r.key("matched", seed=202, interface="original"))
+    assert art.check_complete(r.folder("finetune", At("matched", 202, "original")),
+                              r.key("finetune", At("matched", 202, "original")))
 
 
 def test_grouped_matched_trains_every_seed_in_one_program(tmp_path, monkeypatch):
     seen = []
-    monkeypatch.setattr(Runner, "demos", lambda self, tasks=None: self.folder("demos"))
-    monkeypatch.setattr(Runner, "pretrain", lambda self: self.folder("pretrain"))
-    monkeypatch.setattr(jobs, "train_group",
-                        lambda src, inits, members, steps, **kw:
-                        seen.append((inits, members, steps)) or ([None] * len(members), None))
-    monkeypatch.setattr(jobs.training, "save_checkpoint", lambda *a, **k: {})  # (save_member's)
+    skip_steps(monkeypatch, "demos", "pretrain")
+    monkeypatch.setattr(jobs, "finetune",
+                        lambda src, inits, recipe, members, **kw:
+                        seen.append((inits, members, recipe.steps)) or ([None] * len(members), None))
+    monkeypatch.setattr(jobs, "save_cell", lambda *a, **k: {})
     r = _quiet(C.override(SMOKE, ["train.group=all"]), tmp_path)
-    r.finetune("matched", 101, "original")
+    r.make("finetune", At("matched", 101, "original"))
     (inits, members, steps), = seen
     assert members == [(s, "original") for s in SMOKE.train.seeds]
     assert inits == [r.folder("pretrain")] * len(members)

@@ -14,6 +14,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
+from stagejax.experiment.steps import At
 from stagejax import config as C
 from stagejax.data.stages import ANNOTATION_SETS, K_MAX
 from stagejax.errors import ConfigError, InputError
@@ -171,10 +172,10 @@ def test_oracle_needs_stage_predicates_and_learned_without_them_records_none():
 def test_pointer_option_config_cli_and_eval_key():
     with pytest.raises(ConfigError, match="rollout.pointer 'x'"):
         C.RolloutConfig(pointer="x")
-    from stagejax.experiment.artifacts import SPECS
+    from stagejax.experiment import steps
     from stagejax.run import build_parser, resolve_config
 
-    assert "pointer" in SPECS["eval"]["rollout"]  # oracle cells never reuse learned ones
+    assert "pointer" in steps.get("eval").spec(())["rollout"]  # oracle cells never reuse learned ones
     args = build_parser().parse_args(["direct", "--preset", "smoke", "--pointer", "oracle"])
     assert resolve_config(args).rollout.pointer == "oracle"
     args = build_parser().parse_args(["direct", "--preset", "smoke"])
@@ -189,10 +190,10 @@ def test_runner_puts_oracle_cells_beside_learned_ones(tmp_path):
     cfg = C.get_preset("smoke")
     learned = Runner(cfg, RunOptions(out=tmp_path))
     orc = Runner(C.override(cfg, ["rollout.pointer=oracle"]), RunOptions(out=tmp_path))
-    assert learned.folder("direct", 101, "original", "eval").name == "eval"
-    assert orc.folder("direct", 101, "original", "eval").name == "eval-oracle"
-    assert orc.folder("direct", 101, "original", "ckpt") == learned.folder(
-        "direct", 101, "original", "ckpt")  # same checkpoint
+    assert learned.folder("eval", At("direct", 101, "original")).name == "eval"
+    assert orc.folder("eval", At("direct", 101, "original")).name == "eval-oracle"
+    assert orc.folder("finetune", At("direct", 101, "original")) == learned.folder("finetune", At(
+        "direct", 101, "original"))  # same checkpoint
 
 
 def test_csv_pointer_column_and_older_csvs(tmp_path):
@@ -304,10 +305,11 @@ def test_real_env_learned_records_the_true_stage_and_oracle_drives_the_pointer()
 
     cfg, scene, pols, prog, prompts, ns = real_env_setup(1, max_steps=48)
     cfg = C.override(cfg, ["data.annotations=fine"])  # the fixture's prompts are the fine set
-    agent = evaluation.Agent(policy_params=pols[0], progress_params=prog,
-                             interface="stage_state", prompts=prompts, norm_stats=ns)
+    agent = evaluation.Agent(policy_params=evaluation.stack_params(pols[:1]),
+                             progress_params=prog, interface=["stage_state"], prompts=prompts,
+                             norm_stats=ns)
     recs = {p: evaluation.evaluate(scene, agent, C.override(cfg, [f"rollout.pointer={p}"]),
-                                   tasks=(0,), episodes=2, n_envs=2) for p in C.POINTERS}
+                                   tasks=(0,), episodes=2, n_envs=2)[0] for p in C.POINTERS}
     learned, orc = recs["learned"], recs["oracle"]
     assert learned.pointer == "learned" and orc.pointer == "oracle"
     live = learned.stage > 0

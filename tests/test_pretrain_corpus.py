@@ -39,6 +39,7 @@ from stagejax.data import stages
 from stagejax.errors import ConfigError
 from stagejax.model.interfaces import stage_prompt
 from stagejax.model.tokenizer import UNK_ID, Tokenizer, split_words
+from step_fakes import step_key
 
 REFERENCE = kit_file("libero10", "reference.json")
 B = 5  # the bound the corpus promises (pretrain_corpus.MAX_SHARED_RUN): an object's full name
@@ -404,7 +405,7 @@ def test_the_corpus_is_a_config_field_in_the_corpus_and_pretrain_keys():
     assert P.corpus_task_ids(old.data) == tuple(cfg.data.tasks)
     assert all(t >= 10 for t in P.corpus_task_ids(cfg.data))
     for step in ("corpus", "pretrain"):
-        assert art.hash_key(art.step_key(cfg, step)) != art.hash_key(art.step_key(old, step))
+        assert art.hash_key(step_key(cfg, step)) != art.hash_key(step_key(old, step))
     assert art.formats()["corpus"] == P.FORMAT == "stagejax-corpus/5"
     with pytest.raises(ConfigError, match="data.corpus 'mixed'"):
         override(cfg, ["data.corpus=mixed"])

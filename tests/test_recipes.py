@@ -10,12 +10,15 @@ from pathlib import Path
 
 import pytest
 
+from stagejax.experiment.steps import At
 from stagejax import config as C
 from stagejax import recipes, run
 from stagejax.errors import ConfigError
 from stagejax.experiment import artifacts as art
 from stagejax.experiment import jobs
 from stagejax.experiment.runner import RunOptions, Runner
+from step_fakes import fake_job, skip_steps, step_key
+from stagejax.experiment import steps
 
 SMOKE = C.get_preset("smoke")
 CELL = {"seed": 101, "interface": "stage_state"}
@@ -26,7 +29,7 @@ PHASE_OF = {"pretrain": "pretrain", "progress": "progress", "direct": "finetune"
 
 def _key(cfg, step):
     cell = CELL if step not in ("pretrain", "progress") else {}
-    return art.hash_key(art.step_key(cfg, step, **cell))
+    return art.hash_key(step_key(cfg, step, **cell))
 
 
 def _other(value):
@@ -66,11 +69,11 @@ def test_todays_keys_name_the_flat_fields_of_before():
     t = SMOKE.train
     opt = {"weight_decay": 1e-5, "warmup_ratio": 0.05, "grad_clip": 1.0, "batch_size": 8,
            "log_every": 2}
-    assert art.step_key(SMOKE, "pretrain")["config"]["train"] == {
+    assert step_key(SMOKE, "pretrain")["config"]["train"] == {
         **opt, "pretrain_lr": 3e-4, "pretrain_steps": 6, "pretrain_seed": 0}
-    assert art.step_key(SMOKE, "progress")["config"]["train"] == {
+    assert step_key(SMOKE, "progress")["config"]["train"] == {
         **opt, "lr": 1e-4, "progress_steps": 4, "progress_seed": 1}
-    assert art.step_key(SMOKE, "continuation", **CELL)["config"]["train"] == {
+    assert step_key(SMOKE, "continuation", **CELL)["config"]["train"] == {
         **opt, "lr": 1e-4, "continuation_steps": t.continuation_steps}
 
 
@@ -141,15 +144,15 @@ def test_the_evaluation_horizon_is_outside_the_checkpoint_keys():
     for step in STEPS:
         assert _key(longer, step) == _key(SMOKE, step), step  # no checkpoint is retrained
     for a in ("direct", "continuation"):
-        assert (art.hash_key(art.step_key(longer, "eval", arrangement=a, **CELL))
-                != art.hash_key(art.step_key(SMOKE, "eval", arrangement=a, **CELL)))
+        assert (art.hash_key(step_key(longer, "eval", arrangement=a, **CELL))
+                != art.hash_key(step_key(SMOKE, "eval", arrangement=a, **CELL)))
     assert art.eval_horizon(SMOKE) is None and art.eval_horizon(longer) == 720
-    assert art.step_folder("o", "direct", 101, "taskctx", "eval", horizon=720) == Path(
-        "o/direct/101/taskctx/eval-720")
-    assert art.step_folder("o", "direct", 101, "taskctx", "eval", pointer="oracle",
-                           horizon=720) == Path("o/direct/101/taskctx/eval-oracle-720")
+    cell = At("direct", 101, "taskctx")
+    assert steps.folder("o", longer, "eval", cell) == Path("o/direct/101/taskctx/eval-720")
+    oracle = C.override(longer, ["rollout.pointer=oracle"])
+    assert steps.folder("o", oracle, "eval", cell) == Path("o/direct/101/taskctx/eval-oracle-720")
     assert art.arrangement_folder("o", "direct", 720) == Path("o/direct/eval-720")
-    assert art.step_folder("o", "source_quality", horizon=720) == Path("o/pretrain/quality-720")
+    assert steps.folder("o", longer, "source_quality") == Path("o/pretrain/quality-720")
 
 
 def test_bad_recipe_values_are_named(tmp_path):
@@ -178,33 +181,31 @@ def test_a_720_evaluation_reuses_the_checkpoint_and_goes_beside_eval(tmp_path, m
     is published in eval-720/ beside the 520-step eval/, and the arrangement's CSV and
     report for it go to OUT/direct/eval-720/ with a note saying the horizon."""
     base = _quiet(SMOKE, tmp_path)
-    ckpt = base.folder("direct", 101, "original", "ckpt")
+    ckpt = base.folder("finetune", At("direct", 101, "original"))
     ckpt.mkdir(parents=True)
-    art.mark_done(ckpt, base.key("direct", seed=101, interface="original"), step="direct")
+    art.mark_done(ckpt, base.key("finetune", At("direct", 101, "original")), step="direct")
     longer = _quiet(C.override(SMOKE, ["rollout.max_steps=720", "interfaces=original",
                                        "train.seeds=101"]), tmp_path)
-    monkeypatch.setattr(Runner, "demos", lambda self, tasks=None: self.folder("demos"))
-    monkeypatch.setattr(Runner, "pretrain", lambda self: self.folder("pretrain"))
-    monkeypatch.setattr(Runner, "progress_model", lambda self: self.folder("progress"))
+    skip_steps(monkeypatch, "demos", "corpus", "pretrain", "progress")
 
     def no_training(*a, **k):
         raise AssertionError("a training step ran")
 
     evaluated = []
 
-    def run_eval(src, ckpt_dir, progress, dest, **kw):
-        evaluated.append((Path(ckpt_dir), src.cfg.rollout.max_steps))
-        (Path(dest) / "episodes.csv").write_text("x")
-        (Path(dest) / "summary.json").write_text(json.dumps({"successes": 1, "episodes": 2}))
+    def run_eval(run, call):
+        evaluated.append((call.inputs[0]["ckpt"], run.cfg.rollout.max_steps))
+        for dest in call.dest.values():
+            (Path(dest) / "episodes.csv").write_text("x")
+            (Path(dest) / "summary.json").write_text(json.dumps({"successes": 1, "episodes": 2}))
 
-    monkeypatch.setattr(jobs, "train_finetune", no_training)
-    monkeypatch.setattr(jobs, "train_group", no_training)
-    monkeypatch.setattr(jobs, "run_eval", run_eval)
-    folder, sec = longer.evaluate("direct", 101, "original")
+    fake_job(monkeypatch, "finetune", no_training)
+    fake_job(monkeypatch, "eval", run_eval)
+    folder, sec = longer.make("eval", At("direct", 101, "original"))
     assert evaluated == [(ckpt, 720)]
     assert folder == ckpt.parent / "eval-720" and (folder / art.DONE).is_file()
     assert not (ckpt.parent / "eval").exists()
-    assert longer.folder("direct", 101, "original", "ckpt") == ckpt
+    assert longer.folder("finetune", At("direct", 101, "original")) == ckpt
 
 
 def test_checkpoints_load_with_or_without_the_mask_token_and_know_their_crop(tmp_path):

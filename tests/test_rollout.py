@@ -319,20 +319,20 @@ def test_save_videos_films_the_chosen_episodes_and_warns_on_a_differing_rerun(tm
         calls.append((agent.interface, task_id.tolist(), episode.tolist(), kw["record_frames"]))
         steps = np.array([16, 13], np.int32)  # episode 4 re-runs one step longer
         frames = np.zeros((2, r, 8, 2, 16, 16, 3), np.uint8)
-        return types.SimpleNamespace(success=np.zeros(2, bool), steps=steps,
+        return [types.SimpleNamespace(success=np.zeros(2, bool), steps=steps,
                                      stage=np.ones((2, r), np.int32),
                                      progress=np.full((2, r), 0.5, np.float32),
                                      frames=Observation(images=frames,
-                                                        state=np.zeros((2, r, 8, 8)))), None
+                                                        state=np.zeros((2, r, 8, 8))))], None
 
     monkeypatch.setattr(evaluation, "run_episodes", fake_run_episodes)
     cfg = C.get_preset("smoke")
     lines = []
-    agent = evaluation.Agent(policy_params=None, progress_params=None, interface="taskctx",
+    agent = evaluation.Agent(policy_params=None, progress_params=None, interface=["taskctx"],
                              prompts=None, norm_stats=None)
     paths = video.save_videos(None, agent, cfg, rec, tmp_path, which="failures",
                               log=lines.append)
-    assert calls == [("taskctx", [2, 5], [51, 4], True)]
+    assert calls == [(["taskctx"], [2, 5], [51, 4], True)]
     assert [p.name for p in paths] == ["taskctx_task2_init01_ep051_failure.mp4",
                                        "taskctx_task5_init04_ep004_failure.mp4"]
     for path, steps in zip(paths, (16, 13)):  # every control step, both cameras, a text band
@@ -372,12 +372,12 @@ def test_real_env_csv_identical_for_n_envs_2_and_5(real_setup, tmp_path):
     from stagejax.rollout import evaluation
 
     cfg, scene, pol, prog, prompts, ns = real_setup
-    agent = evaluation.Agent(policy_params=pol, progress_params=prog, interface="stage_state",
-                             prompts=prompts, norm_stats=ns)
+    agent = evaluation.Agent(policy_params=evaluation.stack_params([pol]), progress_params=prog,
+                             interface=["stage_state"], prompts=prompts, norm_stats=ns)
     texts, recs = [], []
     for n in (2, 5):
-        rec = evaluation.evaluate(scene, agent, cfg, tasks=(0, 2), episodes=3, n_envs=n,
-                                  log=print)
+        (rec,) = evaluation.evaluate(scene, agent, cfg, tasks=(0, 2), episodes=3, n_envs=n,
+                                     log=print)
         rows = ecsv.records_to_rows(rec, arrangement="direct", run=1, train_seed=101)
         texts.append(ecsv.write_rows(tmp_path / f"n{n}.csv", rows).read_text())
         recs.append(rec)
@@ -413,9 +413,9 @@ def test_real_env_video_pass_retraces_the_evaluation(real_setup, tmp_path):
     from stagejax.rollout import evaluation, video
 
     cfg, scene, pol, prog, prompts, ns = real_setup
-    agent = evaluation.Agent(policy_params=pol, progress_params=prog, interface="taskctx",
-                             prompts=prompts, norm_stats=ns)
-    rec = evaluation.evaluate(scene, agent, cfg, tasks=(2,), episodes=[1, 51], n_envs=2)
+    agent = evaluation.Agent(policy_params=evaluation.stack_params([pol]), progress_params=prog,
+                             interface=["taskctx"], prompts=prompts, norm_stats=ns)
+    (rec,) = evaluation.evaluate(scene, agent, cfg, tasks=(2,), episodes=[1, 51], n_envs=2)
     lines = []
     paths = video.save_videos(scene, agent, cfg, rec, tmp_path, which="all", n_envs=2,
                               log=lines.append)

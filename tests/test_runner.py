@@ -17,11 +17,13 @@ from pathlib import Path
 
 import pytest
 
+from stagejax.experiment.steps import At
 from stagejax import config as C
 from stagejax.errors import ConfigError
 from stagejax.experiment import artifacts as art
 from stagejax.experiment import groups, jobs
 from stagejax.experiment.progress import Progress
+from step_fakes import skip_steps
 from stagejax.experiment.runner import RunOptions, Runner
 from stagejax.rollout.csv import COLUMNS
 
@@ -35,7 +37,7 @@ def _quiet(cfg, out, **kw):
 def _write_cell(r, arrangement, seed, interface, successes):
     """A complete evaluation folder of one cell, as the evaluation step publishes it (no goal
     terms recorded, the learned pointer)."""
-    folder = r.folder(arrangement, seed, interface, "eval")
+    folder = r.folder("eval", At(arrangement, seed, interface))
     folder.mkdir(parents=True)
     buf = io.StringIO()
     w = csv.DictWriter(buf, fieldnames=COLUMNS, lineterminator="\n")
@@ -47,8 +49,12 @@ def _write_cell(r, arrangement, seed, interface, successes):
                     "advance_steps": "", "rollout_seed": 7001, "goal_terms": "",
                     "failed_terms": "", "pointer": "learned"})
     (folder / "episodes.csv").write_text(buf.getvalue())
-    art.mark_done(folder, r.key("eval", arrangement=arrangement, seed=seed,
-                                interface=interface), step="eval")
+    art.mark_done(folder, r.key("eval", At(arrangement, seed, interface)), step="eval")
+
+
+def _assemble(r, arrangement):
+    """The arrangement's assembled CSV (the step `assemble`: its report too)."""
+    return r.make("assemble", (arrangement,))[0] / "episodes.csv"
 
 
 def test_assembled_csv_has_a_fixed_order_and_run_numbers(tmp_path):
@@ -59,7 +65,7 @@ def test_assembled_csv_has_a_fixed_order_and_run_numbers(tmp_path):
     random.Random(0).shuffle(cells)  # finishing order must not matter
     for n, (seed, interface) in enumerate(cells):
         _write_cell(r, "direct", seed, interface, [n % 2, 1])
-    path = r.assemble("direct")
+    path = _assemble(r, "direct")
     rows = list(csv.DictReader(open(path)))
     assert len(rows) == 6 * 2
     order = [(row["train_seed"], row["interface"]) for row in rows[::2]]
@@ -67,20 +73,20 @@ def test_assembled_csv_has_a_fixed_order_and_run_numbers(tmp_path):
     # run = the seed's position in the config's seed list, whatever the cell CSV said
     assert {(row["train_seed"], row["run"]) for row in rows} == {("303", "1"), ("101", "2")}
     first = path.read_bytes()
-    assert r.assemble("direct").read_bytes() == first  # deterministic
+    assert _assemble(r, "direct").read_bytes() == first  # deterministic
 
 
 def test_assembly_refuses_incomplete_cells(tmp_path):
     r = _quiet(C.get_preset("smoke"), tmp_path)
     _write_cell(r, "continuation", 101, "original", [1])
     with pytest.raises(ConfigError, match="incomplete"):
-        r.assemble("continuation")
+        _assemble(r, "continuation")
 
 
 def test_only_eval_needs_existing_checkpoints(tmp_path):
     r = _quiet(C.get_preset("smoke"), tmp_path, only="eval")
     with pytest.raises(ConfigError, match="--only train"):
-        r.finetune("direct", 101, "taskctx")
+        r.make("finetune", At("direct", 101, "taskctx"))
 
 
 def test_cache_keys_ignore_what_cannot_change_results():
@@ -89,18 +95,17 @@ def test_cache_keys_ignore_what_cannot_change_results():
     more_envs = dataclasses.replace(cfg, rollout=dataclasses.replace(cfg.rollout, n_envs=7),
                                     train=dataclasses.replace(cfg.train, seeds=(5,)))
     r2 = Runner(more_envs, RunOptions(out=Path("x")))
-    kw = dict(arrangement="direct", seed=101, interface="taskctx")
-    assert r.key("eval", **kw) == r2.key("eval", **kw)
+    cell = At("direct", 101, "taskctx")
+    assert r.key("eval", cell) == r2.key("eval", cell)
     assert r.key("pretrain") == r2.key("pretrain")
     longer = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, direct_steps=9))
     r3 = Runner(longer, RunOptions(out=Path("x")))
     assert r3.key("pretrain") == r.key("pretrain")  # pretraining does not see direct_steps
-    assert r3.key("direct", seed=101, interface="taskctx") != r.key("direct", seed=101,
-                                                                    interface="taskctx")
-    assert r3.key("eval", **kw) != r.key("eval", **kw)  # through the checkpoint's hash
+    assert r3.key("finetune", At("direct", 101, "taskctx")) != r.key("finetune", At("direct", 101, "taskctx"))
+    assert r3.key("eval", cell) != r.key("eval", cell)  # through the checkpoint's hash
     # the continuation starts from the Original direct checkpoint, so it sees direct_steps
-    assert r3.key("continuation", seed=101, interface="taskctx") != r.key(
-        "continuation", seed=101, interface="taskctx")
+    assert r3.key("finetune", At("continuation", 101, "taskctx")) != r.key(
+        "finetune", At("continuation", 101, "taskctx"))
 
 
 def _grouped(cfg, group):
@@ -114,13 +119,13 @@ def test_train_group_is_part_of_the_checkpoint_key():
     assert groups.train_group(seed.cfg, "direct", 202, "taskctx") == [(202, i) for i in C.INTERFACES]
     assert groups.train_group(_grouped(cfg, "all"), "direct", 202, "taskctx") == [
         (s, i) for s in cfg.train.seeds for i in C.INTERFACES]
-    k_cell = cell.key("direct", seed=202, interface="taskctx")
-    k_seed = seed.key("direct", seed=202, interface="taskctx")
+    k_cell = cell.key("finetune", At("direct", 202, "taskctx"))
+    k_seed = seed.key("finetune", At("direct", 202, "taskctx"))
     assert k_cell != k_seed and "group" in k_seed["extra"] and "group" not in k_cell["extra"]
     # a narrower --interfaces selection is a different program, hence a different key
     narrow = dataclasses.replace(_grouped(cfg, "seed"), interfaces=("original", "taskctx"))
     assert Runner(narrow, RunOptions(out=Path("x"))).key(
-        "direct", seed=202, interface="taskctx") != k_seed
+        "finetune", At("direct", 202, "taskctx")) != k_seed
     bad = dataclasses.replace(cfg, train=dataclasses.replace(cfg.train, group="pairs"))
     with pytest.raises(ConfigError, match="train group"):
         groups.train_group(bad, "direct", 1, "x")
@@ -131,20 +136,19 @@ def test_grouped_finetune_returns_the_asked_cells_checkpoint(tmp_path, monkeypat
     must hand back taskctx's checkpoint, not the group's first member's."""
     cfg = _grouped(C.get_preset("smoke"), "seed")
     r = _quiet(cfg, tmp_path)
-    done = r.folder("direct", 101, "original", "ckpt")
+    done = r.folder("finetune", At("direct", 101, "original"))
     done.mkdir(parents=True)
-    art.mark_done(done, r.key("direct", seed=101, interface="original"), step="direct")
-    monkeypatch.setattr(Runner, "demos", lambda self, tasks=None: self.folder("demos"))
-    monkeypatch.setattr(Runner, "pretrain", lambda self: self.folder("pretrain"))
-    monkeypatch.setattr(jobs, "train_group",
-                        lambda src, inits, members, steps, **kw: ([None] * len(members), None))
+    art.mark_done(done, r.key("finetune", At("direct", 101, "original")), step="direct")
+    skip_steps(monkeypatch, "demos", "pretrain")
+    monkeypatch.setattr(jobs, "finetune",
+                        lambda src, inits, recipe, members, **kw: ([None] * len(members), None))
     saved = []
-    monkeypatch.setattr(jobs.training, "save_checkpoint",  # (what jobs.save_member calls)
-                        lambda tmp, res, cfg_, tok, extra, **kw: saved.append(extra["interface"]))
-    folder, sec = r.finetune("direct", 101, "taskctx")
-    assert folder == r.folder("direct", 101, "taskctx", "ckpt") and sec is not None
+    monkeypatch.setattr(jobs, "save_cell",
+                        lambda src, tmp, res, tok, *, cell, **kw: saved.append(cell[1]))
+    folder, sec = r.make("finetune", At("direct", 101, "taskctx"))
+    assert folder == r.folder("finetune", At("direct", 101, "taskctx")) and sec is not None
     assert saved == [i for i in C.INTERFACES if i != "original"]  # the complete one is kept
-    assert art.check_complete(folder, r.key("direct", seed=101, interface="taskctx"), force=False)
+    assert art.check_complete(folder, r.key("finetune", At("direct", 101, "taskctx")), force=False)
 
 
 def test_progress_line_counts_and_eta():

@@ -14,12 +14,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from stagejax.experiment.steps import At
 from stagejax import config as C
 from stagejax import task_registry
 from stagejax.errors import InputError
 from stagejax.experiment import artifacts as art
 from stagejax.experiment import jobs, report, source_quality
 from stagejax.experiment.runner import RunOptions, Runner
+from step_fakes import fake_job, skip_steps
 
 from kit import kit_file
 from test_report import IFACES, SEEDS, _rows
@@ -317,12 +319,9 @@ def test_check_key_follows_its_inputs_and_only_them():
 
 
 def _fake_steps(monkeypatch, calls):
-    """Runner steps that only record their order (and publish nothing they need not)."""
-    for name in ("demos", "pretrain", "progress_model"):
-        def step(self, *a, _name=name, **kw):
-            calls.append(_name)
-            return self.folder({"progress_model": "progress"}.get(_name, _name))
-        monkeypatch.setattr(Runner, name, step)
+    """Steps that only record their order (their folders published empty)."""
+    skip_steps(monkeypatch, "corpus")
+    skip_steps(monkeypatch, "demos", "pretrain", "progress", calls=calls)
 
 
 def test_check_runs_after_the_progress_model_and_a_new_one_redoes_it(tmp_path, monkeypatch):
@@ -337,41 +336,36 @@ def test_check_runs_after_the_progress_model_and_a_new_one_redoes_it(tmp_path, m
     monkeypatch.setattr(jobs, "check_source", fake_check)
     cfg = C.get_preset("smoke")
     r = Runner(cfg, RunOptions(out=tmp_path), stream=open(os.devnull, "w"))
-    folder = r.source_quality()
-    assert calls == ["pretrain", "progress_model", "check"]
+    folder, _ = r.make("source_quality")
+    assert calls == ["demos", "pretrain", "progress", "check"]
     assert built == [("ckpt", ("progress", "ckpt"))]
     assert art.check_complete(folder, r.key("source_quality"), force=False)
-    r.source_quality()
+    r.make("source_quality")
     assert calls.count("check") == 1  # reused
     other = C.override(cfg, ["train.progress_steps=5"])
     with pytest.raises(C.ConfigError, match="built from a different .*progress"):
-        Runner(other, RunOptions(out=tmp_path), stream=open(os.devnull, "w")).source_quality()
+        Runner(other, RunOptions(out=tmp_path), stream=open(os.devnull, "w")).make("source_quality")
     retrained = Runner(other, RunOptions(out=tmp_path, force=True), stream=open(os.devnull, "w"))
-    retrained.source_quality()
+    retrained.make("source_quality")
     assert calls.count("check") == 2  # another progress model: the check is redone
 
 
 def test_arrangement_order_puts_the_check_between_progress_and_the_cells(tmp_path, monkeypatch):
     calls = []
     _fake_steps(monkeypatch, calls)
-    monkeypatch.setattr(Runner, "source_quality", lambda self: calls.append("check"))
+    skip_steps(monkeypatch, "finetune", calls=calls)
+    fake_job(monkeypatch, "source_quality", lambda run, call: calls.append("check"))
 
-    def finetune(self, arrangement, seed, interface):
-        calls.append("train")
-        return self.folder(arrangement, seed, interface, "ckpt"), None
-
-    def evaluate(self, arrangement, seed, interface):
+    def evaluate(run, call):
         calls.append("eval")
-        folder = self.folder(arrangement, seed, interface, "eval")
-        _write(folder / "summary.json", {"successes": 0, "episodes": 1})
-        return folder, None
+        for folder in call.dest.values():
+            _write(folder / "summary.json", {"successes": 0, "episodes": 1})
 
-    monkeypatch.setattr(Runner, "finetune", finetune)
-    monkeypatch.setattr(Runner, "evaluate", evaluate)
+    fake_job(monkeypatch, "eval", evaluate)
     cfg = C.get_preset("smoke")
     devnull = open(os.devnull, "w")
     Runner(cfg, RunOptions(out=tmp_path, report=False), stream=devnull).run_arrangement("direct")
-    assert calls[:5] == ["demos", "pretrain", "progress_model", "check", "train"]
+    assert calls[:5] == ["demos", "pretrain", "progress", "check", "finetune"]
     assert calls.count("check") == 1
     calls.clear()  # --only train evaluates nothing, so no check; 0 episodes: none either
     Runner(cfg, RunOptions(out=tmp_path, only="train"), stream=devnull).run_arrangement("direct")
@@ -411,27 +405,19 @@ def test_job_runs_each_program_once_and_logs_a_line_per_interface(tmp_path, monk
     calls = []
 
     def evaluate(scene, agent, ecfg, tasks, episodes, **kw):
-        calls.append((agent.interface, episodes, ecfg.rollout.pointer))
-        first = [True, agent.interface == "stage_state"]
-        return _records(interface_code(agent.interface), [agent.interface == "taskctx", False],
-                        first)
-
-    def evaluate_many(scene, agent, ecfg, tasks, episodes, **kw):
+        if len(agent.interface) == 1:  # a group of one
+            (name,) = agent.interface
+            calls.append((name, episodes, ecfg.rollout.pointer))
+            return [_records(interface_code(name), [name == "taskctx", False],
+                             [True, name == "stage_state"])]
         calls.append((tuple(agent.interface), episodes, ecfg.rollout.pointer))
         # a duplicate member (the second seed's) must not overwrite the first one's records
         return [_records(interface_code(i), [j < 3, False], [j < 3, False])
                 for j, i in enumerate(agent.interface)]
 
-    class Inputs:
-        params, progress_params, prompts, norm_stats = {"w": np.zeros(2)}, {}, None, None
-        views = rollout.evaluation.Views()
-
-        def agent(self, interface):
-            return rollout.Agent({}, {}, interface, None, None)
-
+    inputs = jobs.EvalInputs(None, None, {"w": np.zeros((1, 2))}, {}, [])  # one checkpoint
     monkeypatch.setattr(rollout, "evaluate", evaluate)
-    monkeypatch.setattr(rollout, "evaluate_many", evaluate_many)
-    monkeypatch.setattr(source_check, "run_inputs", lambda src, s, p: Inputs())
+    monkeypatch.setattr(source_check, "cell_inputs", lambda src, ckpts, p: inputs)
     lines = []
     src = jobs.Sources(cfg, tmp_path / "demos")
     monkeypatch.setattr(jobs.Sources, "scene", lambda self: "scene")

@@ -22,8 +22,11 @@ def fit(params, *, steps, cfg=CFG, phase="finetune", interface=2, seed=101, data
         recipe=None, **options):
     """`train.train` of `phase`'s recipe of `cfg` for `steps` steps on the synthetic data."""
     recipe = recipe or cfg.train.recipe(phase, steps=steps)
-    return train.train(params, recipe, cfg, train.TrainData(data, PROMPTS, sample_uniform),
-                       seed, interface, train.TrainOptions(**options))
+    res = train.train(params, recipe, cfg, train.TrainData(data, PROMPTS, sample_uniform),
+                      [seed], [interface], train.TrainOptions(**options))
+    # one run is the group of one: its member, without the member axis
+    return res._replace(params=train.member(res.params, 0),
+                        opt_state=train.member(res.opt_state, 0))
 
 
 def test_tiny_model_overfits_eight_examples():
@@ -107,10 +110,10 @@ def test_lr_schedule_warmup_then_cosine():
 
 
 @pytest.mark.slow
-def test_train_many_matches_separate_runs():
+def test_members_match_groups_of_one():
     params = policy.init(jax.random.PRNGKey(0), CFG.model)
-    many = train.train_many(params, CFG.train.recipe("finetune", steps=2), CFG,
-                            train.TrainData(DATA, PROMPTS, sample_uniform), [101, 202], [0, 2])
+    many = train.train(params, CFG.train.recipe("finetune", steps=2), CFG,
+                       train.TrainData(DATA, PROMPTS, sample_uniform), [101, 202], [0, 2])
     one = fit(params, steps=2, seed=202)
     np.testing.assert_allclose(np.asarray(many.log["loss"])[:, 1], one.log["loss"], rtol=2e-4)
     a = train.member(many.params, 1)["dit"]["blocks"]["self_a"]["attn"]["q"]["w"]
@@ -119,9 +122,9 @@ def test_train_many_matches_separate_runs():
 
 
 @pytest.mark.slow
-def test_train_many_over_devices_matches_one_device():
+def test_members_over_devices_match_one_device():
     """issue 8: members split over 4 (virtual CPU) devices (3 members padded to 4) give the
-    one-device parameters up to float rounding (not bitwise: see train_many)."""
+    one-device parameters up to float rounding (not bitwise: see train.train)."""
     import os
     from model_fixtures import run_on_cpu_devices
 
@@ -134,9 +137,9 @@ _, prompts = prompt_table(cfg)
 data = synthetic_dataset(8, cfg.camera.resolution)
 params = policy.init(jax.random.PRNGKey(0), cfg.model)
 def run(devs):
-    return train.train_many(params, cfg.train.recipe("finetune", steps=3), cfg,
-                            train.TrainData(data, prompts, sample_uniform), [101, 202, 303],
-                            [0, 1, 2], train.TrainOptions(devices=devs))
+    return train.train(params, cfg.train.recipe("finetune", steps=3), cfg,
+                       train.TrainData(data, prompts, sample_uniform), [101, 202, 303],
+                       [0, 1, 2], train.TrainOptions(devices=devs))
 def worst(a, b):
     la, lb = jax.tree_util.tree_leaves(a.params), jax.tree_util.tree_leaves(b.params)
     assert all(x.shape == y.shape and x.shape[0] == 3 for x, y in zip(la, lb))

@@ -66,7 +66,8 @@ def install(monkeypatch=None) -> None:
         _write(Path(folder) / "corpus.json", _digest("corpus", key))
         return {"episodes": 1}
 
-    def train_pretrain(cfg, corpus_dir, dest, *, snapshot, logs, log):
+    def train_pretrain(src, corpus_dir, dest, *, snapshot, logs, log):
+        cfg = src.cfg
         corpus = (Path(corpus_dir) / "corpus.json").read_bytes()
         _write(Path(dest) / "model.safetensors", _digest("source", corpus, cfg_key(cfg, "model")))
         return {"train_steps_per_s": 1.0}
@@ -88,14 +89,28 @@ def install(monkeypatch=None) -> None:
         _write(Path(dest) / "model.safetensors", _digest("progress", _weights(source)))
         return {}
 
-    def train_finetune(src, init_ckpt, dest, *, interface, steps, seed, snapshot, logs):
+    def finetune(src, inits, recipe, cells, **kw):
+        # a "result" is what the weights follow from; save_cell writes them
         time.sleep(float(os.environ.get("UNIT_FAKES_SLEEP", "0")))  # a unit that takes time
+        return [(init, recipe.steps) for init in inits], None
+
+    def save_cell(src, dest, result, tok, *, cell, init_ckpt, members):
+        (seed, interface), (init, steps) = cell, result
         _write(Path(dest) / "model.safetensors",
-               _digest("finetune", _weights(init_ckpt), interface, steps, seed))
+               _digest("finetune", _weights(init), interface, steps, seed))
         return {"train_steps_per_s": 2.0}
 
-    def run_eval(src, ckpt, progress_ckpt, dest, *, interface, arrangement, seed, key_hash, log,
-                 devices, video="none", inputs=None):
+    def cell_inputs(src, ckpts, progress_ckpt):  # (nothing loaded: write_eval reads the files)
+        return jobs.EvalInputs(None, None, list(ckpts), progress_ckpt, [])
+
+    def run_eval(src, inputs, interfaces, *, label, log, devices):
+        return [None] * len(interfaces), 0.0
+
+    def eval_summary(src, records_list, eval_s):
+        return {}
+
+    def write_eval(src, records, ckpt, progress_ckpt, dest, *, interface, arrangement, seed,
+                   eval_s, key_hash, group=None, group_records=None):
         cfg = src.cfg
         base = _digest(_weights(ckpt), _weights(progress_ckpt), cfg_key(cfg, "rollout"))
         rows, wins = [], 0
@@ -117,8 +132,10 @@ def install(monkeypatch=None) -> None:
 
     for name, fn in (("make_demos", make_demos), ("make_corpus", make_corpus),
                      ("train_pretrain", train_pretrain), ("check_source", check_source),
-                     ("train_progress", train_progress), ("train_finetune", train_finetune),
-                     ("run_eval", run_eval)):
+                     ("train_progress", train_progress), ("finetune", finetune),
+                     ("save_cell", save_cell), ("cell_inputs", cell_inputs),
+                     ("run_eval", run_eval), ("eval_summary", eval_summary),
+                     ("write_eval", write_eval)):
         (monkeypatch.setattr if monkeypatch is not None else setattr)(jobs, name, fn)
 
 
