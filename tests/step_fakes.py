@@ -5,6 +5,7 @@ named steps publish their folders without doing their work."""
 import dataclasses
 
 from stagejax.experiment import steps
+from stagejax.experiment.arrangements import ARRANGEMENTS
 
 
 def fake_job(monkeypatch, name, job):
@@ -29,6 +30,6 @@ def step_key(cfg, step, *, arrangement=None, seed=None, interface=None, facts=No
     facts = facts or steps.Facts()
     if step == "eval":
         return steps.key(cfg, "eval", steps.At(arrangement, seed, interface), facts)
-    if seed is not None:
+    if step in ARRANGEMENTS:
         return steps.key(cfg, "finetune", steps.At(step, seed, interface), facts)
     return steps.key(cfg, step, (), facts)

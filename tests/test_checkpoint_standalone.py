@@ -229,20 +229,22 @@ class _FakeRollout:
     def __call__(self, scene, agent, cfg, tasks, episodes, **kw):
         from stagejax.rollout.evaluation import EpisodeRecords
 
-        self.calls.append(dict(params=agent.policy_params, progress_params=agent.progress_params,
-                               interface=agent.interface, prompts=agent.prompts,
+        (interface,) = agent.interface  # one checkpoint: the group of one
+        self.calls.append(dict(params=jax.tree_util.tree_map(lambda x: x[0], agent.policy_params),
+                               progress_params=agent.progress_params,
+                               interface=interface, prompts=agent.prompts,
                                norm=agent.norm_stats, cfg=cfg, tasks=tuple(tasks),
                                episodes=episodes))
         n = len(tasks) * episodes
         z = np.zeros(n, np.int32)
-        return EpisodeRecords(
+        return [EpisodeRecords(
             task_id=np.repeat(np.asarray(tasks, np.int32), episodes),
             episode=np.tile(np.arange(episodes, dtype=np.int32), len(tasks)), init_state=z,
             success=np.zeros(n, bool), steps=z + cfg.rollout.max_steps, final_stage=z + 1,
             num_stages=z + 3, advance_steps=np.full((n, 5), -1, np.int32),
             progress=np.zeros((n, 2), np.float32), stage=np.ones((n, 2), np.int32),
-            interface=C.INTERFACES.index(agent.interface), rollout_seed=cfg.rollout.rollout_seed,
-            pointer=cfg.rollout.pointer)
+            interface=C.INTERFACES.index(interface), rollout_seed=cfg.rollout.rollout_seed,
+            pointer=cfg.rollout.pointer)]
 
 
 def _same_tree(a, b):
