@@ -3,12 +3,12 @@ and help, the artifact specs and keys, the cells and the runner's choice of wher
 starts derive from it. A test-only fifth arrangement (Original continued from the matched
 checkpoint) is registered for a test and removed afterwards."""
 
-import contextlib
 import os
 from pathlib import Path
 
 import pytest
 
+from conftest import registered
 from stagejax import config as C
 from stagejax import run
 from stagejax.errors import ConfigError
@@ -25,15 +25,6 @@ FIFTH = Arrangement("after_matched", "After-matched arrangement: continue each s
                     "Original checkpoint for the continuation steps, then evaluate.",
                     ("continuation_steps",), init=("matched", "original"),
                     interfaces=("original",), title="Original after the matched budget")
-
-
-@contextlib.contextmanager
-def registered(record):
-    arrangements.register(record)
-    try:
-        yield record
-    finally:
-        arrangements.unregister(record.name)
 
 
 def test_the_study_arrangements_in_order():
@@ -65,7 +56,7 @@ def test_fifth_arrangement_reaches_the_cli(tmp_path, monkeypatch):
     monkeypatch.setattr(Runner, "run_arrangement",
                         lambda self, name: ran.append((name, self.cfg.train.seeds)))
     monkeypatch.setenv("STAGEJAX_JAX_CACHE", "off")
-    with registered(FIFTH):
+    with registered(arrangements, FIFTH):
         assert run.commands().index(FIFTH.name) == run.commands().index("matched") + 1
         sub = run.build_parser()._subparsers._group_actions[0].choices[FIFTH.name]
         assert "matched Original checkpoint" in sub.format_help()
@@ -82,7 +73,7 @@ def test_fifth_arrangement_reaches_the_step_records_and_keys():
     def key(cfg, a):
         return steps.key(cfg, "finetune", At(a, 202, "original"))
 
-    with registered(FIFTH):
+    with registered(arrangements, FIFTH):
         assert steps.get("finetune").spec(At(FIFTH.name, 202, "original")) == {
             "model": None, "recipe": "finetune", "train": ["log_every", "continuation_steps"]}
         k = key(SMOKE, FIFTH.name)
@@ -113,7 +104,7 @@ def test_fifth_arrangement_starts_from_its_init_checkpoint(tmp_path, monkeypatch
 
     monkeypatch.setattr(jobs, "finetune", finetune)
     monkeypatch.setattr(jobs, "save_cell", lambda *a, **k: {})
-    with registered(FIFTH):
+    with registered(arrangements, FIFTH):
         r = Runner(SMOKE, RunOptions(out=tmp_path), stream=open(os.devnull, "w"))
         folder, _ = r.make("finetune", At(FIFTH.name, 202, "original"))
         assert folder == tmp_path / FIFTH.name / "202" / "original" / "ckpt"

@@ -1,4 +1,4 @@
-"""Contract: grouped evaluation (`rollout.evaluate_many`, `rollout.eval_group`, the runner's
+"""Contract: grouped evaluation (`rollout.evaluate` of M checkpoints, `rollout.eval_group`, the runner's
 eval groups). Several checkpoints evaluated as one vmapped program give each member the
 records its own evaluation gives; the runner publishes every cell's folder as before and keys
 them by their group."""

@@ -27,11 +27,11 @@ from __future__ import annotations
 import dataclasses
 import time
 from pathlib import Path
-from types import MappingProxyType
 from typing import Any, Callable, Mapping, NamedTuple
 
 from stagejax import config as config_mod
 from stagejax._host import provenance
+from stagejax._registry import Registry
 from stagejax.config import StudyConfig, to_dict
 from stagejax.errors import ConfigError
 from stagejax.experiment import artifacts as art
@@ -124,25 +124,12 @@ class Step:
         return self.label(members) if self.label else self.name
 
 
-_RECORDS: dict[str, Step] = {}
-STEPS = MappingProxyType(_RECORDS)  # live read-only {name: record}, in order
-
-
-def register(record: Step) -> Step:
-    if record.name in _RECORDS:
-        raise ConfigError(f"step {record.name!r} is already registered")
-    _RECORDS[record.name] = record
-    return record
-
-
-def unregister(name: str) -> None:
-    del _RECORDS[name]
-
-
-def get(name: str) -> Step:
-    if name not in _RECORDS:
-        raise ConfigError(f"unknown step {name!r}; choose from {list(_RECORDS)}")
-    return _RECORDS[name]
+_REGISTRY: Registry[Step] = Registry("step")
+STEPS = _REGISTRY.mapping  # live read-only {name: record}, in order
+_RECORDS = _REGISTRY._records  # (tests swap a record's job for the block: tests/step_fakes.py)
+register = _REGISTRY.register  # add a step at the end of the order
+unregister = _REGISTRY.unregister
+get = _REGISTRY.get
 
 
 def key(cfg: StudyConfig, name: str, cell: tuple = (), facts: Facts = Facts()) -> dict:
