@@ -511,11 +511,12 @@ def test_pretrain_step_logs_and_writes_the_coverage_of_its_actual_corpus(tmp_pat
     monkeypatch.setattr(policy, "init", lambda *a, **k: {})
     monkeypatch.setattr(policy, "trainable_mask", lambda *a, **k: {})
     monkeypatch.setattr(train, "train", lambda *a, **k: "result")
+    monkeypatch.setattr(jobs.training, "_member_result", lambda result, j: result)
     monkeypatch.setattr(jobs.training, "save_checkpoint", lambda *a, **k: {"train_steps": 6})
     logs = []
     (tmp_path / "ckpt").mkdir()
-    info = jobs.train_pretrain(cfg, tmp_path / "corpus", tmp_path / "ckpt", snapshot=None,
-                               logs={}, log=logs.append)
+    info = jobs.train_pretrain(jobs.Sources(cfg, tmp_path / "demos"), tmp_path / "corpus",
+                               tmp_path / "ckpt", snapshot=None, logs={}, log=logs.append)
     assert info == {"train_steps": 6}
     summary = json.loads((tmp_path / "ckpt" / jobs.PRETRAIN_SUMMARY).read_text())
     cov = summary["corpus_coverage"]
