@@ -5,8 +5,7 @@ count, the JSON reader of the input files (`read_json`).
 Standard library only (JAX is imported inside the functions that ask it about devices), so
 `config`, the CLI, the report and the CSV reader can import it; it sits below `sim`, and
 everything from `sim` to `experiment` imports it rather than keeping its own copy.
-The study's task count is `task_registry.NUM_TASKS` (the records' count); the copy here is
-for the two modules that still read it from `_host` (checked equal by `task_registry`).
+The study's task count is not here: it is `task_registry.NUM_TASKS`, the records' count.
 """
 
 from __future__ import annotations
@@ -28,9 +27,6 @@ from typing import Iterator
 import stagejax
 from stagejax.errors import ConfigError
 
-# Transitional: read by rollout/evaluation.py and experiment/jobs/sources.py only, until they
-# import task_registry.NUM_TASKS (the source); task_registry checks this copy at import.
-NUM_TASKS = 10
 NUM_INIT_STATES = 50  # LIBERO's fixed evaluation init states per task
 
 

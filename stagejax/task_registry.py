@@ -45,7 +45,6 @@ from __future__ import annotations
 import dataclasses
 from typing import Any, NamedTuple
 
-from stagejax import _host
 
 RETRACT = "Retract arms"  # the last stage of every task in every set
 GOAL_KINDS = {"In": 2, "OnObj": 2, "OnRegion": 2, "Open": 1, "Close": 1, "TurnOn": 1}  # -> args
@@ -289,9 +288,3 @@ NUM_TASKS = len(TASKS)  # the study's task count: ids 0..NUM_TASKS - 1 (the corp
 if any(not 0 <= t.layout < len(SCENES) for t in TASKS):
     raise RuntimeError(f"task_registry: a task's layout has no SceneSpec ({len(SCENES)} scenes, "
                        f"layouts {sorted({t.layout for t in TASKS})})")
-# Transitional (issue 33): rollout/evaluation.py and experiment/jobs/sources.py still read
-# _host's copy of the count; it must agree, or they would check ids against another count.
-if _host.NUM_TASKS != NUM_TASKS:
-    raise RuntimeError(f"task_registry: {NUM_TASKS} task records, _host.NUM_TASKS is "
-                       f"{_host.NUM_TASKS}: make the modules that import _host.NUM_TASKS read "
-                       f"task_registry.NUM_TASKS, then delete _host's copy and this check")

@@ -86,10 +86,9 @@ print("eleven")
 """
 
 
-def _run_with_eleven(root: Path, host_copy: bool):
-    """The package copied under `root` with one record appended to task_registry.TASKS (and,
-    with `host_copy`, `_host`'s transitional copy of the count edited to match); the checks
-    run there in a fresh interpreter."""
+def _run_with_eleven(root: Path):
+    """The package copied under `root` with one record appended to task_registry.TASKS and
+    nothing else changed; the checks run there in a fresh interpreter."""
     import shutil
     import subprocess
     import sys
@@ -100,9 +99,6 @@ def _run_with_eleven(root: Path, host_copy: bool):
     count = "\nNUM_TASKS = len(TASKS)"
     assert reg.read_text().count(count) == 1
     reg.write_text(reg.read_text().replace(count, _ELEVENTH_RECORD + count))
-    host = root / "stagejax" / "_host.py"
-    if host_copy and "\nNUM_TASKS = 10\n" in host.read_text():
-        host.write_text(host.read_text().replace("\nNUM_TASKS = 10\n", "\nNUM_TASKS = 11\n"))
     return subprocess.run([sys.executable, "-c", _ELEVEN_CHECKS], cwd=root, text=True,
                           capture_output=True, timeout=300,
                           env={**os.environ, "PYTHONPATH": str(root), "JAX_PLATFORMS": "cpu"})
@@ -110,17 +106,10 @@ def _run_with_eleven(root: Path, host_copy: bool):
 
 def test_an_eleventh_record_in_the_registry_needs_nothing_else(tmp_path):
     """Issue 33: the task count is the registry's alone. Every layer's count follows one
-    appended record (config's tasks, the CLI's and the evaluation's checks, the annotation
-    sets) once `_host`'s copy agrees; with only the record, the one thing left is that copy,
-    which task_registry refuses to let disagree (so a missed reader cannot shrink the study)."""
-    done = _run_with_eleven(tmp_path / "both", host_copy=True)
+    appended record and nothing else: config's tasks, the CLI's and the evaluation's checks
+    and the annotation sets all see eleven tasks (no other module keeps a count of its own)."""
+    done = _run_with_eleven(tmp_path / "eleven")
     assert done.returncode == 0 and "eleven" in done.stdout, done.stderr[-2000:]
-    alone = _run_with_eleven(tmp_path / "alone", host_copy=False)
-    if alone.returncode != 0 and "11 task records, _host.NUM_TASKS is 10" in alone.stderr:
-        pytest.xfail("rollout/evaluation.py and experiment/jobs/sources.py still read "
-                     "_host.NUM_TASKS (their rewrite, issue 33 items 2 and 4, moves them to "
-                     "task_registry.NUM_TASKS; then _host's copy and this xfail go)")
-    assert alone.returncode == 0 and "eleven" in alone.stdout, alone.stderr[-2000:]
 
 
 def test_the_variant_is_placed_in_task_2s_scene():

@@ -23,7 +23,6 @@ tags (`model.policy`): with every regularisation off the program is the one of b
 from __future__ import annotations
 
 import json
-import math
 import os
 import sys
 import time
@@ -409,7 +408,7 @@ def _train_chunks(run: TrainRun, state, log: dict, done: int, t_start: float, ou
 
 def _prep(params, recipe: Recipe, cfg, seed_keys):
     """Checked inputs of a run: (params with the state mask token when the recipe's state
-    dropout needs one, the trainable mask, tx, schedule, step). seed_keys: one key per member
+    dropout needs one, the trainable mask, tx, schedule). seed_keys: one key per member
     (a leading axis when params are stacked) for a new mask token."""
     if not isinstance(recipe, Recipe):
         raise InputError(f"train: recipe must be a stagejax.recipes.Recipe, got "

@@ -38,7 +38,8 @@ import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from stagejax import interface_registry, sim
-from stagejax._host import NUM_INIT_STATES, NUM_TASKS, fmt_seconds, select_devices
+from stagejax._host import NUM_INIT_STATES, fmt_seconds, select_devices
+from stagejax.task_registry import NUM_TASKS
 from stagejax.data.stages import ANNOTATION_SETS, K_MAX
 from stagejax.errors import ConfigError, InputError, UnknownTaskError
 from stagejax.model import augment, interfaces, policy, progress

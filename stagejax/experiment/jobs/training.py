@@ -18,6 +18,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
+from stagejax import interface_registry
 from stagejax._host import select_devices
 from stagejax.data import pretrain_corpus
 from stagejax.data.stages import ANNOTATION_SETS
@@ -49,8 +50,8 @@ def load_params(src: Sources, ckpt: Path):
 
 
 def _interface_name(extra: dict) -> str | None:
-    return {"pretrain": "original", "progress": None}.get(extra.get("phase"),
-                                                          extra.get("interface"))
+    return {"pretrain": interface_registry.baseline(), "progress": None}.get(
+        extra.get("phase"), extra.get("interface"))
 
 
 def save_weights(src: Sources, folder: Path, params, step: int, tok, extra: dict, *,
@@ -137,7 +138,7 @@ def train_pretrain(src: Sources, corpus_dir: Path, dest: Path, *, snapshot, logs
     # the corpus has no stages: the source trains as the baseline interface reads (no z)
     result = train.train(params, cfg.train.recipe("pretrain"), cfg,
                          train.TrainData(corpus.dataset, prompts), [cfg.train.pretrain_seed],
-                         ["original"], train.TrainOptions("pretrain", snapshot=snapshot, **logs))
+                         [interface_registry.baseline()], train.TrainOptions("pretrain", snapshot=snapshot, **logs))
     # Its interface: the LIBERO-10 prompts it is evaluated with (the selected set's phrases;
     # the pretraining corpus prompts are never LIBERO's).
     info = save_checkpoint(src, dest, _member_result(result, 0), tok, {"phase": "pretrain"},
@@ -187,10 +188,10 @@ def _member_result(result, j: int):
 def train_progress(src: Sources, source: Path, dest: Path, *, snapshot, logs: dict) -> dict:
     """The progress model, trained on the demos from the source checkpoint."""
     cfg = src.cfg
-    # (the progress loss reads no interface: "original" only fills the step's code table)
+    # (the progress loss reads no interface: the baseline only fills the step's code table)
     (result,), tok = finetune(src, [source], cfg.train.recipe("progress"),
-                              [(cfg.train.progress_seed, "original")], name="progress",
-                              snapshot=snapshot, logs=logs)
+                              [(cfg.train.progress_seed, interface_registry.baseline())],
+                              name="progress", snapshot=snapshot, logs=logs)
     return save_checkpoint(src, dest, result, tok, {"phase": "progress"})
 
 
