@@ -74,7 +74,7 @@ def main(argv=None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     args = p.parse_args(argv)
     arrangements = [a.strip() for a in args.arrangements.split(",") if a.strip()]
-    from stagejax.experiment.runner import ARRANGEMENTS
+    from stagejax.experiment.arrangements import ARRANGEMENTS
 
     unknown = [a for a in arrangements if a not in ARRANGEMENTS]
     if unknown or not {"direct", "continuation"} <= set(arrangements) \

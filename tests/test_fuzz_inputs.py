@@ -43,8 +43,7 @@ def _write_counts():
 @pytest.fixture
 def no_heavy_work(monkeypatch):
     """The runner's steps as no-ops: a command that passes its checks succeeds at once."""
-    for name in ("scenes", "demos", "pretrain", "progress_model", "run_arrangement",
-                 "export_demos", "import_demos"):
+    for name in ("make", "run_arrangement", "export_demos", "import_demos"):
         monkeypatch.setattr(runner_mod.Runner, name, lambda self, *a, **k: None)
 
 
