@@ -237,6 +237,16 @@ def job_env(args, root: Path) -> dict:
     return env if args.unit_cmd else ensure_packages(args.python, args.wheels, root / "site", env)
 
 
+def spawn(cmd: list[str], rc_file: Path, log_path: Path, env: dict) -> subprocess.Popen:
+    """`cmd` in the background, in its own process session (it outlives this call), through
+    `_job`, which logs it to `log_path` and writes its exit status to `rc_file`."""
+    rc_file.unlink(missing_ok=True)
+    return subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "_job",
+                             str(rc_file), str(log_path), "--", *cmd], env=env, cwd=ROOT,
+                            start_new_session=True, stdin=subprocess.DEVNULL,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+
+
 class Lease:
     def __init__(self, args, extra):
         self.args, self.extra = args, extra
@@ -275,13 +285,9 @@ class Lease:
     def start(self, seed: int) -> None:
         log_path = self.root / f"unit-{seed}.log"
         rc_file = self.root / f"unit-{seed}.rc.json"
-        rc_file.unlink(missing_ok=True)
         cmd = self._unit("--seed", str(seed), "--out", str(self.run),
                          "--bundle", str(self.bundles / self.name(seed)))
-        proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "_job",
-                                 str(rc_file), str(log_path), "--", *cmd], env=self.env,
-                                cwd=ROOT, start_new_session=True, stdin=subprocess.DEVNULL,
-                                stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        proc = spawn(cmd, rc_file, log_path, self.env)
         self.state["job"] = {"seed": seed, "pid": proc.pid, "started": time.time(),
                              "log": str(log_path), "rc_file": str(rc_file), "cmd": cmd}
         self.save()
@@ -420,12 +426,7 @@ class CurveLease:
 
     def start(self) -> None:
         rc_file = self.root / "curve.rc.json"
-        rc_file.unlink(missing_ok=True)
-        proc = subprocess.Popen([sys.executable, str(Path(__file__).resolve()), "_job",
-                                 str(rc_file), str(self.root / CURVE_LOG), "--", *self.cmd],
-                                env=self.env, cwd=ROOT, start_new_session=True,
-                                stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                stderr=subprocess.DEVNULL)
+        proc = spawn(self.cmd, rc_file, self.root / CURVE_LOG, self.env)
         self.state["job"] = {"pid": proc.pid, "started": time.time(), "rc_file": str(rc_file),
                              "cmd": self.cmd}
         self.save()
